@@ -1,5 +1,6 @@
 """Event layer: streams, dense representations, the DVS emulator and file I/O."""
 from .stream import EventStream, MAX_SPAN_US, stack_streams
+from .dvs import DVSConfig, DVSState, dvs, dvs_prei, dvs_prei_history, init_sensor
 from .io import iter_windows, load_events, load_h5, load_npz, load_txt, save_h5, save_npz, save_txt
 from .represent import (
     CountConfig,
@@ -26,6 +27,12 @@ __all__ = [
     "time_surface",
     "event_count",
     "voxel_grid",
+    "DVSConfig",
+    "DVSState",
+    "init_sensor",
+    "dvs",
+    "dvs_prei",
+    "dvs_prei_history",
     "load_events",
     "iter_windows",
     "load_npz",
