@@ -154,21 +154,29 @@ def bench_representations(event_counts, resolutions, repeats, with_numpy=True):
     return rows, kind, peak, on_gpu
 
 
-def bench_dvs(resolutions, n_frames, repeats):
+def bench_dvs(resolutions, n_frames, repeats, batches=(1, 64)):
+    """Frames/s of the emulator on one sweeping-bar video, and on a vmapped
+    batch of videos (what a batched env feeds it); frames/s counts every video."""
     from eventvla_jax.events import DVSConfig, dvs, dvs_prei
+
     rows = []
     for res in resolutions:
         h, w = RESOLUTIONS[res]
         frames, ts = moving_scene_frames(n_frames, h, w)
         cfg = DVSConfig(capacity=max(4 * h * w, 1 << 16))
-        key = jax.random.PRNGKey(0)
-        run_list = jax.jit(lambda f, t, k: dvs(f, t, cfg, key=k)[0].x)
-        run_fused = jax.jit(lambda f, t, k: dvs_prei(f, t, cfg=cfg, key=k)[0])
         f, t = jnp.asarray(frames), jnp.asarray(ts)
-        row = {"res": res, "frames": n_frames}
-        row["dvs_list_fps"] = n_frames / timeit(lambda: run_list(f, t, key).block_until_ready(), repeats)
-        row["dvs_fused_fps"] = n_frames / timeit(lambda: run_fused(f, t, key).block_until_ready(), repeats)
-        rows.append(row)
+        for b in batches:
+            if b > 1 and h * w > 128 * 128:
+                continue
+            keys = jax.random.split(jax.random.PRNGKey(0), b)
+            fb = jnp.broadcast_to(f, (b,) + f.shape)
+            run_list = jax.jit(jax.vmap(lambda f_, k: dvs(f_, t, cfg, key=k)[0].x))
+            run_fused = jax.jit(jax.vmap(lambda f_, k: dvs_prei(f_, t, cfg=cfg, key=k)[0]))
+            row = {"res": res, "frames": n_frames, "batch": b}
+            row["dvs_list_fps"] = b * n_frames / timeit(lambda: run_list(fb, keys).block_until_ready(), repeats)
+            row["dvs_fused_fps"] = b * n_frames / timeit(lambda: run_fused(fb, keys).block_until_ready(), repeats)
+            rows.append(row)
+            print(f"  done dvs {res} batch {b}", file=sys.stderr, flush=True)
     return rows
 
 
@@ -204,10 +212,10 @@ def print_tables(rows, dvs_rows, kind, peak):
     print("\n(M events/s, median of repeats; '—' = not run)")
     if dvs_rows:
         print("\n## DVS emulator (frames at 1 kHz, one sweeping bar)\n")
-        print("| res | frames | events list (frames/s) | fused dvs_prei (frames/s) |")
-        print("|---|---|---|---|")
+        print("| res | frames per video | videos (vmap) | events list (frames/s) | fused dvs_prei (frames/s) |")
+        print("|---|---|---|---|---|")
         for r in dvs_rows:
-            print(f"| {r['res']} | {r['frames']} | {r['dvs_list_fps']:,.0f} | {r['dvs_fused_fps']:,.0f} |")
+            print(f"| {r['res']} | {r['frames']} | {r['batch']} | {r['dvs_list_fps']:,.0f} | {r['dvs_fused_fps']:,.0f} |")
 
 
 def main(argv=None):
@@ -218,12 +226,13 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--no-numpy", action="store_true", help="skip the NumPy/Tonic columns")
     ap.add_argument("--dvs-frames", type=int, default=40)
+    ap.add_argument("--dvs-batches", type=int, nargs="+", default=[1, 64])
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
     counts = [int(c) for c in (a.events or ([1e5, 1e6] if a.quick else [1e5, 1e6, 1e7]))]
     res = a.res or (["128x128", "346x260"] if a.quick else list(RESOLUTIONS))
     rows, kind, peak, _ = bench_representations(counts, res, a.repeats, not a.no_numpy)
-    dvs_rows = bench_dvs([r for r in res if r != "640x480"], a.dvs_frames, a.repeats)
+    dvs_rows = bench_dvs([r for r in res if r != "640x480"], a.dvs_frames, a.repeats, a.dvs_batches)
     print_tables(rows, dvs_rows, kind, peak)
     if a.json:
         a.json.write_text(json.dumps({"device": kind, "jax": jax.__version__, "rows": rows, "dvs": dvs_rows}, indent=1))
