@@ -1,0 +1,369 @@
+"""Pure-function tabletop environment on MJX (Playground / Brax style).
+
+``env.reset(key, task_index) -> State`` and ``env.step(state, action) -> State``
+work on ONE environment and are meant to be ``jax.vmap``-ed and ``jax.jit``-ed
+(``env.reset_batch`` / ``env.step_batch`` do both, validating their inputs on
+the host).  All tasks of one :class:`Env` share one model, so a whole suite is
+one compiled function; the task index lives in the state.
+
+Timing (defaults): control at 20 Hz (``control_dt`` 50 ms), physics at 5 ms
+(10 sub-steps per control step), the event camera at 100 Hz: 5 agentview
+frames per control step (every 2 physics steps) feed the DVS emulator, whose
+per-pixel state lives in ``state.info['dvs']``.  Each control step appends one
+PREI map (of that step's events) to a history of ``history`` maps.
+
+A rendered frame shows the state that ``mjx.step`` last ran its kinematics on,
+i.e. the state one physics step before the data's ``qpos``; frame times (µs,
+since reset) are those of the shown state: ``t_us = (j - 1) * physics_dt`` after
+physics step ``j`` (the reset frame is ``t = 0``).  Proprio and success use the
+same kinematics, so every observation of a step describes one instant.
+
+Actions (LIBERO's 7-D, each in [-1, 1], clipped):
+
+* ``a[0:3]`` Δ position of the end-effector target in the world frame:
+  ``pos_scale`` m per control step at ±1 (default 1 cm, i.e. 0.2 m/s).
+* ``a[3:6]`` Δ rotation (world-frame axis-angle vector): ``rot_scale`` rad per
+  control step at ±1 (default 0.05 rad, i.e. 1 rad/s).
+* ``a[6]`` gripper: -1 open (8 cm), +1 closed (the finger targets then sit
+  5 mm past closed so that a grasped object is squeezed); values between
+  interpolate the finger targets linearly.
+
+Targets accumulate on the previous targets (``data.ctrl``), stay within the
+joint ranges, and are kept within ``max_lead`` m / ``max_lead_rot`` rad of the
+current pose so that a blocked gripper does not wind up.
+
+Proprio (8-D float32): TCP position (3, world m), end-effector orientation as
+the (yaw, pitch, roll) joint angles relative to the pointing-down pose (3, rad;
+continuous, unlike the axis-angle of a pointing-down gripper which sits at the
+pi singularity), finger openings (2, m, 0 closed to 0.04 open).
+
+Non-finite actions are replaced by zeros inside ``jit`` (a NaN never reaches
+the physics), ``info['nonfinite_action']`` is set and the episode ends as a
+failure.  Episodes end (``done``) on success, failure or the horizon; a done
+state is frozen by ``step``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from . import render as render_lib
+from . import scene as scene_lib
+from ..events.dvs import DVSConfig, init_sensor, dvs_prei  # the module, not events.dvs (the function)
+from ..events.represent import PREIConfig
+
+ACTION_DIM = 7
+PROPRIO_DIM = 8
+FINGER_CLOSED_TARGET = -0.005
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpec:
+    """A task plugged into the env (tasks.py builds these).
+
+    init_fn(key, qpos0) -> qpos: (nq,) float32 initial joint positions from a key and
+      the model's qpos0 with open fingers (object poses jittered; the gripper joints may
+      be moved too: the actuator targets start at the returned gripper joint positions).
+    success_fn(info: SceneInfo, data: mjx.Data) -> () bool: the goal predicate.
+    """
+
+    name: str
+    instruction: str
+    init_fn: Callable
+    success_fn: Callable
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Static env settings (times in seconds unless noted)."""
+
+    image_size: int = 128
+    control_dt: float = 0.05
+    physics_dt: float = 0.005
+    event_fps: float = 100.0
+    history: int = 8
+    render_wrist: bool = True
+    events: bool = True
+    shadows: bool = False
+    horizon: int = 300
+    pos_scale: float = 0.01
+    rot_scale: float = 0.05
+    max_lead: float = 0.03
+    max_lead_rot: float = 0.3
+    dvs: DVSConfig = DVSConfig()
+    prei: PREIConfig = PREIConfig()
+
+    def __post_init__(self):
+        if not (isinstance(self.image_size, int) and 16 <= self.image_size <= 256):
+            raise ValueError(f"image_size must be an int in [16, 256], got {self.image_size!r}")
+        for n in ("control_dt", "physics_dt", "event_fps", "pos_scale", "rot_scale", "max_lead", "max_lead_rot"):
+            v = getattr(self, n)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"EnvConfig.{n} must be a positive number, got {v!r}")
+        n_sub = self.control_dt / self.physics_dt
+        if abs(n_sub - round(n_sub)) > 1e-6 or round(n_sub) < 1:
+            raise ValueError(f"control_dt {self.control_dt} must be a whole multiple of physics_dt {self.physics_dt}")
+        frames = self.control_dt * self.event_fps
+        if abs(frames - round(frames)) > 1e-6 or round(frames) < 1 or round(n_sub) % round(frames):
+            raise ValueError(
+                f"event_fps {self.event_fps} must give a whole number of frames per control step that divides the "
+                f"{round(n_sub)} physics sub-steps (got {frames:.3g} frames)"
+            )
+        if not (isinstance(self.history, int) and self.history >= 1):
+            raise ValueError(f"history must be an int >= 1, got {self.history!r}")
+        if not (isinstance(self.horizon, int) and self.horizon >= 1):
+            raise ValueError(f"horizon must be an int >= 1, got {self.horizon!r}")
+
+    @property
+    def n_substeps(self) -> int:
+        return int(round(self.control_dt / self.physics_dt))
+
+    @property
+    def frames_per_step(self) -> int:
+        return int(round(self.control_dt * self.event_fps))
+
+
+@struct.dataclass
+class State:
+    """One environment's state (leading batch axes after vmap).
+
+    data: mjx.Data; obs: dict with 'rgb' (H, W, 3) float32 [0, 1] agentview,
+    'wrist' (H, W, 3) (if rendered), 'proprio' (8,) float32, 'prei' (history, H, W, 3)
+    float32 (if events); success/done: () bool; t: () int32 control steps since reset;
+    task: () int32; key: PRNG key; info: dict with 'nonfinite_action' () bool (sticky),
+    'failed' () bool, 'dvs' DVSState (if events), 'frame_t_us' () int32 last frame time.
+    """
+
+    data: mjx.Data
+    obs: dict
+    success: jax.Array
+    done: jax.Array
+    t: jax.Array
+    task: jax.Array
+    key: jax.Array
+    info: dict
+
+
+def _rot_zyx(yaw, pitch, roll):
+    cz, sz, cy, sy, cx, sx = jnp.cos(yaw), jnp.sin(yaw), jnp.cos(pitch), jnp.sin(pitch), jnp.cos(roll), jnp.sin(roll)
+    return jnp.array([
+        [cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],
+        [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
+        [-sy, cy * sx, cy * cx],
+    ])
+
+
+def _euler_zyx(r):
+    pitch = jnp.arcsin(jnp.clip(-r[2, 0], -1.0, 1.0))
+    roll = jnp.arctan2(r[2, 1], r[2, 2])
+    yaw = jnp.arctan2(r[1, 0], r[0, 0])
+    return yaw, pitch, roll
+
+
+def _axis_angle_mat(v):
+    """Rotation matrix of an axis-angle vector v (3,) (Rodrigues, safe at 0)."""
+    th2 = jnp.sum(v * v)
+    th = jnp.sqrt(th2 + 1e-24)
+    k = jnp.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    small = th2 < 1e-12
+    a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
+    b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / (th * th))
+    return jnp.eye(3) + a * k + b * (k @ k)
+
+
+def _wrap(a):
+    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
+
+
+def _strong(tree):
+    """Drop weak types so that the avals of reset's and step's states match exactly."""
+    return jax.tree.map(lambda x: jax.lax.convert_element_type(x, x.dtype) if hasattr(x, "dtype") else x, tree)
+
+
+class Env:
+    """A batched-able tabletop env over one scene and a tuple of tasks.
+
+    Args:
+      model: mujoco.MjModel from :func:`scene.build_scene`; info: its SceneInfo;
+      tasks: non-empty sequence of :class:`TaskSpec`; cfg: :class:`EnvConfig`.
+    """
+
+    def __init__(self, model: mujoco.MjModel, info: scene_lib.SceneInfo, tasks: Sequence[TaskSpec],
+                 cfg: EnvConfig = EnvConfig()):
+        if not isinstance(cfg, EnvConfig):
+            raise ValueError(f"cfg must be an EnvConfig, got {type(cfg).__name__}")
+        tasks = tuple(tasks)
+        if not tasks or not all(isinstance(t, TaskSpec) for t in tasks):
+            raise ValueError("tasks must be a non-empty sequence of TaskSpec")
+        if abs(model.opt.timestep - cfg.physics_dt) > 1e-9:
+            raise ValueError(f"model timestep {model.opt.timestep} != cfg.physics_dt {cfg.physics_dt}")
+        self.mj_model, self.info, self.tasks, self.cfg = model, info, tasks, cfg
+        self.mx = mjx.put_model(model)
+        self.rm = render_lib.make_render_model(model)
+        # the tasks' initial-state samplers start from qpos0 with the fingers open
+        self.qpos0 = jnp.asarray(model.qpos0, jnp.float32).at[jnp.asarray(info.finger_qpos_adr)].set(scene_lib.FINGER_OPEN)
+        ee_j = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"ee_{k}") for k in ("x", "y", "z", "yaw", "pitch", "roll")]
+        self._ee_lo = jnp.asarray(model.jnt_range[ee_j, 0], jnp.float32)
+        self._ee_hi = jnp.asarray(model.jnt_range[ee_j, 1], jnp.float32)
+        self._ee_q = jnp.asarray(info.ee_qpos_adr)
+        self._fing_q = jnp.asarray(info.finger_qpos_adr)
+        self._ee_a = jnp.asarray(info.ee_act)
+        self._fing_a = jnp.asarray(info.finger_act)
+        self._step_us = int(round(cfg.physics_dt * 1e6))
+        self._frame_steps = cfg.n_substeps // cfg.frames_per_step
+        self._reset_b = jax.jit(jax.vmap(self.reset))
+        self._step_b = jax.jit(jax.vmap(self.step))
+
+    # ------------------------------------------------------------ pieces
+    @property
+    def num_tasks(self) -> int:
+        return len(self.tasks)
+
+    def _render_obs(self, data, camera):
+        s = self.cfg.image_size
+        return render_lib.render(self.rm, data, camera, s, s, self.cfg.shadows)
+
+    def proprio(self, data) -> jax.Array:
+        """(8,) float32: TCP pos (3, m), yaw/pitch/roll (3, rad), finger openings (2, m)."""
+        return jnp.concatenate([
+            data.site_xpos[self.info.tcp_site], data.qpos[self._ee_q[3:]], data.qpos[self._fing_q],
+        ]).astype(jnp.float32)
+
+    def success(self, data, task) -> jax.Array:
+        """() bool: the success predicate of task index ``task`` (int32 scalar) on ``data``."""
+        branches = [lambda d, f=t.success_fn: jnp.asarray(f(self.info, d), bool).reshape(()) for t in self.tasks]
+        return jax.lax.switch(task, branches, data) if len(branches) > 1 else branches[0](data)
+
+    def initial_qpos(self, key, task) -> jax.Array:
+        """(nq,) float32 initial joint positions of task index ``task`` sampled from ``key``."""
+        nq = self.mj_model.nq
+        inits = [lambda k, f=t.init_fn: jnp.asarray(f(k, self.qpos0), jnp.float32).reshape(nq) for t in self.tasks]
+        return jax.lax.switch(task, inits, key) if len(inits) > 1 else inits[0](key)
+
+    def _obs(self, data, rgb, prei_hist):
+        obs = {"rgb": rgb, "proprio": self.proprio(data)}
+        if self.cfg.render_wrist:
+            obs["wrist"] = self._render_obs(data, "wrist")
+        if self.cfg.events:
+            obs["prei"] = prei_hist
+        return obs
+
+    # ------------------------------------------------------------ reset
+    def reset(self, key, task_index) -> State:
+        """Initial state of one env: task ``task_index`` (int32 scalar) sampled from ``key``."""
+        task = jnp.clip(jnp.asarray(task_index, jnp.int32), 0, self.num_tasks - 1)
+        k_init, k_dvs, k_next = jax.random.split(key, 3)
+        qpos = self.initial_qpos(k_init, task)
+        data = mjx.make_data(self.mx)
+        ctrl = jnp.zeros((self.mj_model.nu,), jnp.float32)
+        ctrl = ctrl.at[self._ee_a].set(qpos[self._ee_q]).at[self._fing_a].set(qpos[self._fing_q])
+        data = data.replace(qpos=qpos, qvel=jnp.zeros_like(data.qvel), ctrl=ctrl)
+        # kinematics only (what the renderer, proprio and predicates read): mjx.step runs the full forward
+        data = mjx.camlight(self.mx, mjx.kinematics(self.mx, data))
+        rgb = self._render_obs(data, "agentview")
+        info = {"nonfinite_action": jnp.array(False), "failed": jnp.array(False), "frame_t_us": jnp.int32(0)}
+        s = self.cfg.image_size
+        prei_hist = jnp.zeros((self.cfg.history, s, s, 3), jnp.float32)
+        if self.cfg.events:
+            info["dvs"] = init_sensor(k_dvs, rgb, jnp.int32(0), self.cfg.dvs)
+        success = self.success(data, task)
+        state = State(data=data, obs=self._obs(data, rgb, prei_hist), success=success, done=success,
+                      t=jnp.int32(0), task=task, key=k_next, info=info)
+        return _strong(state)
+
+    # ------------------------------------------------------------ action -> targets
+    def targets(self, data, action):
+        """New actuator targets (nu,) from the previous ones (data.ctrl) and a clipped 7-D action."""
+        cfg = self.cfg
+        a = jnp.clip(action, -1.0, 1.0)
+        prev = data.ctrl[self._ee_a]
+        q = data.qpos[self._ee_q]
+        pos = prev[:3] + a[:3] * cfg.pos_scale
+        pos = jnp.clip(pos, q[:3] - cfg.max_lead, q[:3] + cfg.max_lead)
+        r_new = _axis_angle_mat(a[3:6] * cfg.rot_scale) @ _rot_zyx(prev[3], prev[4], prev[5])
+        yaw, pitch, roll = _euler_zyx(r_new)
+        yaw = prev[3] + _wrap(yaw - prev[3])
+        roll = prev[5] + _wrap(roll - prev[5])
+        ang = jnp.stack([yaw, pitch, roll])
+        ang = jnp.clip(ang, q[3:] - cfg.max_lead_rot, q[3:] + cfg.max_lead_rot)
+        ee = jnp.clip(jnp.concatenate([pos, ang]), self._ee_lo, self._ee_hi)
+        g = (a[6] + 1.0) * 0.5
+        finger = scene_lib.FINGER_OPEN * (1.0 - g) + FINGER_CLOSED_TARGET * g
+        return data.ctrl.at[self._ee_a].set(ee).at[self._fing_a].set(finger)
+
+    # ------------------------------------------------------------ step
+    def step(self, state: State, action) -> State:
+        """One control step of one env; ``action`` (7,) float in [-1, 1] (see module doc)."""
+        action = jnp.asarray(action)
+        if action.shape != (ACTION_DIM,):
+            raise ValueError(f"action must have shape ({ACTION_DIM},) per env, got {action.shape}")
+        if not jnp.issubdtype(action.dtype, jnp.floating):
+            raise ValueError(f"action must be floating point, got {action.dtype}")
+        action = action.astype(jnp.float32)
+        finite = jnp.all(jnp.isfinite(action))
+        action = jnp.where(finite, action, 0.0)
+        cfg = self.cfg
+        data = state.data.replace(ctrl=self.targets(state.data, action))
+
+        def physics(d, _):
+            return mjx.step(self.mx, d), None
+
+        def frame(d, _):
+            d, _ = jax.lax.scan(physics, d, None, length=self._frame_steps)
+            return d, self._render_obs(d, "agentview")
+
+        data, frames = jax.lax.scan(frame, data, None, length=cfg.frames_per_step)
+        # time of the state shown by frame f (see module doc), µs since reset
+        t0 = state.t * (cfg.n_substeps * self._step_us)
+        offs = (jnp.arange(1, cfg.frames_per_step + 1, dtype=jnp.int32) * self._frame_steps - 1) * self._step_us
+        ts = t0 + offs
+        info = dict(state.info)
+        prei_hist = state.obs.get("prei")
+        if cfg.events:
+            prei, info["dvs"] = dvs_prei(frames, ts, cfg=cfg.dvs, prei_cfg=cfg.prei, state=state.info["dvs"])
+            prei_hist = jnp.concatenate([prei_hist[1:], prei[None]], 0)
+        bad_physics = ~jnp.all(jnp.isfinite(data.qpos))
+        info["nonfinite_action"] = state.info["nonfinite_action"] | ~finite
+        failed = state.info["failed"] | ~finite | bad_physics
+        info["failed"] = failed
+        info["frame_t_us"] = ts[-1]
+        success = self.success(data, state.task) & ~failed
+        t = state.t + 1
+        done = success | failed | (t >= cfg.horizon)
+        new = State(data=data, obs=self._obs(data, frames[-1], prei_hist), success=success, done=done, t=t,
+                    task=state.task, key=state.key, info=info)
+        new = jax.tree.map(lambda a, b: jnp.where(state.done, a, b), state, new)  # done states stay frozen
+        return _strong(new)
+
+    # ------------------------------------------------------------ host-side batched entry points
+    def reset_batch(self, keys, task_indices) -> State:
+        """Validated, jitted, vmapped reset: keys (B, 2) uint32 or (B,) typed keys; task_indices (B,) ints."""
+        keys = jnp.asarray(keys) if not isinstance(keys, jax.Array) else keys
+        tasks = np.asarray(task_indices)
+        if tasks.ndim != 1 or not np.issubdtype(tasks.dtype, np.integer):
+            raise ValueError(f"task_indices must be a 1-D int array, got shape {tasks.shape} dtype {tasks.dtype}")
+        if tasks.size and (tasks.min() < 0 or tasks.max() >= self.num_tasks):
+            raise ValueError(f"task indices must be in [0, {self.num_tasks}), got {tasks.min()}..{tasks.max()}")
+        if keys.shape[0] != tasks.shape[0]:
+            raise ValueError(f"need one key per env: {keys.shape[0]} keys for {tasks.shape[0]} tasks")
+        return self._reset_b(keys, jnp.asarray(tasks, jnp.int32))
+
+    def step_batch(self, state: State, actions) -> State:
+        """Validated, jitted, vmapped step: actions (B, 7) float for a batch of B states."""
+        actions = np.asarray(actions) if not isinstance(actions, jax.Array) else actions
+        b = state.t.shape
+        if len(b) != 1:
+            raise ValueError(f"step_batch expects a batched state with shape (B,), got t.shape {b}")
+        if actions.shape != (b[0], ACTION_DIM):
+            raise ValueError(f"actions must have shape ({b[0]}, {ACTION_DIM}), got {actions.shape}")
+        if not np.issubdtype(actions.dtype, np.floating):
+            raise ValueError(f"actions must be floating point, got {actions.dtype}")
+        return self._step_b(state, jnp.asarray(actions, jnp.float32))

@@ -1,0 +1,225 @@
+"""Env core: reset/step shapes and avals, a real-contact grasp, action mapping vs a float64
+reference, non-finite actions, frozen done states, event history, validation."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import struct
+from scipy.spatial.transform import Rotation
+
+from eventvla_jax.sim import env as env_lib
+from eventvla_jax.sim import scene
+
+from .conftest import LIFT_SUCCESS_Z, N_ENVS
+
+
+def _avals(tree):
+    return jax.tree.map(lambda x: (x.shape, x.dtype, getattr(x, "weak_type", False)), tree)
+
+
+def test_reset_observation(cube_env, reset_state):
+    st, cfg = reset_state, cube_env.cfg
+    s = cfg.image_size
+    assert st.obs["rgb"].shape == (N_ENVS, s, s, 3) and st.obs["rgb"].dtype == jnp.float32
+    assert st.obs["wrist"].shape == (N_ENVS, s, s, 3)
+    assert st.obs["prei"].shape == (N_ENVS, cfg.history, s, s, 3) and not np.any(np.asarray(st.obs["prei"]))
+    assert st.obs["proprio"].shape == (N_ENVS, env_lib.PROPRIO_DIM) and st.obs["proprio"].dtype == jnp.float32
+    info = cube_env.info
+    np.testing.assert_allclose(st.obs["proprio"][:, :3], st.data.site_xpos[:, info.tcp_site], atol=1e-6)
+    home_tcp = np.broadcast_to(np.array(scene.HOME_POS) - [0, 0, scene.TCP_OFFSET], (N_ENVS, 3))
+    np.testing.assert_allclose(st.obs["proprio"][:, :3], home_tcp, atol=1e-5)
+    np.testing.assert_allclose(st.obs["proprio"][:, 3:6], np.zeros((N_ENVS, 3)), atol=1e-6)
+    np.testing.assert_allclose(st.obs["proprio"][:, 6:], np.full((N_ENVS, 2), scene.FINGER_OPEN), atol=1e-6)
+    np.testing.assert_allclose(st.data.ctrl[:, info.finger_act], np.full((N_ENVS, 2), scene.FINGER_OPEN), rtol=1e-6)
+    adr = info.qpos_adr["cube"]
+    xy = np.asarray(st.data.qpos[:, adr:adr + 2])
+    assert len({tuple(r) for r in xy.round(6)}) == N_ENVS  # per-env jitter from the keys
+    assert not np.any(st.done) and not np.any(st.success) and np.all(st.t == 0)
+    assert np.all(st.info["dvs"].t_frame == 0)
+
+
+def scripted_lift(st, cube_adr, t):
+    """Above the cube, descend, close, lift; privileged (reads the cube pose). Returns (B, 7)."""
+    tcp = np.asarray(st.obs["proprio"][:, :3])
+    cube = np.asarray(st.data.qpos[:, cube_adr:cube_adr + 3]) + [0, 0, 0.02]  # centre
+    a = np.zeros((tcp.shape[0], 7), np.float32)
+    if t < 25:
+        a[:, :3] = (cube + [0, 0, 0.06] - tcp) / 0.01
+        a[:, 6] = -1
+    elif t < 40:
+        a[:, :3] = (cube - tcp) / 0.01
+        a[:, 6] = -1
+    elif t < 48:
+        a[:, 6] = 1
+    else:
+        a[:, 2] = 1.0
+        a[:, 6] = 1
+    return np.clip(a, -1, 1)
+
+
+def test_scripted_grasp_lifts_the_cube_by_contact(cube_env, reset_state):
+    info = cube_env.info
+    adr = info.qpos_adr["cube"]
+    st = reset_state
+    z0 = np.asarray(st.data.qpos[:, adr + 2])
+    prei_energy = []
+    for t in range(58):
+        st = cube_env.step_batch(st, scripted_lift(st, adr, t))
+        prei_energy.append(float(np.abs(np.asarray(st.obs["prei"][:, -1])).sum()))
+    hold = np.zeros((N_ENVS, 7), np.float32)
+    hold[:, 6] = 1
+    for _ in range(5):
+        st = cube_env.step_batch(st, hold)
+    cube = np.asarray(st.data.qpos[:, adr:adr + 3]) + [0, 0, 0.02]
+    tcp = np.asarray(st.obs["proprio"][:, :3])
+    fingers = np.asarray(st.obs["proprio"][:, 6:])
+    assert np.all(cube[:, 2] - 0.02 - z0 > 0.05), cube[:, 2]
+    assert np.all(np.linalg.norm(cube[:, :2] - tcp[:, :2], axis=-1) < 0.015)
+    assert np.all(np.abs(cube[:, 2] - tcp[:, 2]) < 0.03)
+    assert np.all((fingers.sum(-1) > 0.03) & (fingers.sum(-1) < 0.042)), fingers  # squeezing the 4 cm cube
+    assert not np.any(st.success) and not np.any(st.done)
+    assert min(prei_energy[:20]) > 0  # the moving gripper makes events every step
+    # lift further: success (cube bottom above LIFT_SUCCESS_Z) ends the episode and freezes it
+    up = hold.copy()
+    up[:, 2] = 1
+    for _ in range(8):
+        st = cube_env.step_batch(st, up)
+    assert np.all(st.success) and np.all(st.done)
+    assert np.all(np.asarray(st.data.qpos[:, adr + 2]) > LIFT_SUCCESS_Z)
+    frozen = cube_env.step_batch(st, -up)
+    np.testing.assert_array_equal(np.asarray(frozen.data.qpos), np.asarray(st.data.qpos))
+    np.testing.assert_array_equal(np.asarray(frozen.t), np.asarray(st.t))
+
+
+def test_step_keeps_avals_and_compiles_once(cube_env, reset_state):
+    a = np.zeros((N_ENVS, 7), np.float32)
+    s1 = cube_env.step_batch(reset_state, a)
+    s2 = cube_env.step_batch(s1, a)
+    assert _avals(s1) == _avals(reset_state) == _avals(s2)
+    assert cube_env._step_b._cache_size() == 1
+    # PREI history: one map per control step, shifted by one each step
+    np.testing.assert_array_equal(np.asarray(s2.obs["prei"][:, :-1]), np.asarray(s1.obs["prei"][:, 1:]))
+    np.testing.assert_array_equal(np.asarray(s2.info["dvs"].t_frame), np.asarray(s2.info["frame_t_us"]))
+    # frame times: the shown state is one physics step behind; 2 control steps = 100 ms
+    assert np.all(np.asarray(s2.info["frame_t_us"]) == 2 * 50_000 - 5_000)
+    assert np.all(s2.t == 2)
+
+
+def test_nonfinite_action_is_zeroed_flagged_and_fails(cube_env, reset_state):
+    a = np.zeros((N_ENVS, 7), np.float32)
+    a[0, 2] = np.nan
+    a[1, 4] = np.inf
+    s1 = cube_env.step_batch(reset_state, a)
+    assert np.all(np.isfinite(np.asarray(s1.data.qpos))) and np.all(np.isfinite(np.asarray(s1.data.ctrl)))
+    np.testing.assert_array_equal(np.asarray(s1.info["nonfinite_action"]), [True, True, False, False])
+    np.testing.assert_array_equal(np.asarray(s1.info["failed"]), [True, True, False, False])
+    np.testing.assert_array_equal(np.asarray(s1.done), [True, True, False, False])
+    assert not np.any(s1.success)
+    # the zeroed action of env 0 moved it exactly like the zero action of env 2 (same start pose)
+    ee = cube_env.info.ee_act
+    np.testing.assert_allclose(np.asarray(s1.data.ctrl[0, ee]), np.asarray(s1.data.ctrl[2, ee]), atol=1e-6)
+    s2 = cube_env.step_batch(s1, np.zeros((N_ENVS, 7), np.float32))
+    np.testing.assert_array_equal(np.asarray(s2.t), [1, 1, 2, 2])
+    np.testing.assert_array_equal(np.asarray(s2.data.qpos[:2]), np.asarray(s1.data.qpos[:2]))
+
+
+def test_action_to_targets_matches_reference(cube_env, reset_state):
+    """Δpos accumulation, world-frame axis-angle composition (scipy, float64), gripper map, clipping."""
+    cfg, info = cube_env.cfg, cube_env.info
+    rng = np.random.default_rng(0)
+    d0 = jax.tree.map(lambda x: x[0], reset_state.data)
+    f = jax.jit(cube_env.targets)
+    lo, hi = np.asarray(cube_env._ee_lo), np.asarray(cube_env._ee_hi)
+    for trial in range(20):
+        prev = np.concatenate([rng.uniform(-0.1, 0.1, 3), rng.uniform([-3.0, -1.0, -1.0], [3.0, 1.0, 1.0])]).astype(np.float32)
+        lead = trial % 2 == 1  # odd trials: the current pose lags the targets
+        q = prev + (rng.uniform(-0.05, 0.05, 6).astype(np.float32) if lead else 0)
+        a = rng.uniform(-1.3, 1.3, 7).astype(np.float32)
+        qpos = d0.qpos.at[info.ee_qpos_adr].set(q)
+        ctrl = d0.ctrl.at[info.ee_act].set(prev)
+        out = np.asarray(f(d0.replace(qpos=qpos, ctrl=ctrl), jnp.asarray(a)), np.float64)
+        ac = np.clip(a.astype(np.float64), -1, 1)
+        pos = np.clip(prev[:3] + ac[:3] * cfg.pos_scale, q[:3] - cfg.max_lead, q[:3] + cfg.max_lead)
+        r = Rotation.from_rotvec(ac[3:6] * cfg.rot_scale) * Rotation.from_euler("ZYX", prev[3:].astype(np.float64))
+        yaw, pitch, roll = r.as_euler("ZYX")
+        yaw = prev[3] + (yaw - prev[3] + np.pi) % (2 * np.pi) - np.pi
+        roll = prev[5] + (roll - prev[5] + np.pi) % (2 * np.pi) - np.pi
+        ang = np.clip([yaw, pitch, roll], q[3:] - cfg.max_lead_rot, q[3:] + cfg.max_lead_rot)
+        ref = np.clip(np.concatenate([pos, ang]), lo, hi)
+        np.testing.assert_allclose(out[info.ee_act], ref, atol=2e-5)
+        g = (ac[6] + 1) / 2
+        np.testing.assert_allclose(out[info.finger_act], scene.FINGER_OPEN * (1 - g) + env_lib.FINGER_CLOSED_TARGET * g, atol=1e-6)
+
+
+def test_multi_task_dispatch(cube_env):
+    """Task index selects the init sampler and the success predicate (lax.switch)."""
+    info = cube_env.info
+    adr = info.qpos_adr["cube"]
+    tasks = [
+        env_lib.TaskSpec("a", "put it left", lambda k, q: q.at[adr + 1].set(-0.2), lambda i, d: d.qpos[adr + 1] < -0.1),
+        env_lib.TaskSpec("b", "put it right", lambda k, q: q.at[adr + 1].set(0.2), lambda i, d: d.qpos[adr + 1] > 0.1),
+    ]
+    env2 = env_lib.Env(cube_env.mj_model, info, tasks, cube_env.cfg)
+    key = jax.random.PRNGKey(1)
+    init = jax.jit(jax.vmap(env2.initial_qpos, in_axes=(None, 0)))
+    q = np.asarray(init(key, jnp.array([0, 1, 0], jnp.int32)))
+    np.testing.assert_allclose(q[:, adr + 1], [-0.2, 0.2, -0.2])
+    succ = jax.jit(jax.vmap(lambda qp, t: env2.success(SimpleData(qp), t)))
+    np.testing.assert_array_equal(np.asarray(succ(jnp.asarray(q), jnp.array([0, 1, 1], jnp.int32))), [True, True, False])
+
+
+@struct.dataclass
+class SimpleData:
+    qpos: jax.Array
+
+
+def test_validation(cube_env, reset_state):
+    with pytest.raises(ValueError, match=r"actions must have shape \(4, 7\)"):
+        cube_env.step_batch(reset_state, np.zeros((N_ENVS, 6), np.float32))
+    with pytest.raises(ValueError, match=r"actions must have shape \(4, 7\)"):
+        cube_env.step_batch(reset_state, np.zeros((N_ENVS + 1, 7), np.float32))
+    with pytest.raises(ValueError, match="floating"):
+        cube_env.step_batch(reset_state, np.zeros((N_ENVS, 7), np.int32))
+    single = jax.tree.map(lambda x: x[0], reset_state)
+    with pytest.raises(ValueError, match="batched state"):
+        cube_env.step_batch(single, np.zeros((7,), np.float32))
+    with pytest.raises(ValueError, match=r"shape \(7,\) per env"):
+        jax.eval_shape(cube_env.step, single, jnp.zeros((6,)))
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    with pytest.raises(ValueError, match="task indices"):
+        cube_env.reset_batch(keys, np.array([0, 1]))
+    with pytest.raises(ValueError, match="one key per env"):
+        cube_env.reset_batch(keys, np.array([0, 0, 0]))
+    with pytest.raises(ValueError, match="1-D int"):
+        cube_env.reset_batch(keys, np.array([0.0, 0.0]))
+    m, info = cube_env.mj_model, cube_env.info
+    with pytest.raises(ValueError, match="non-empty"):
+        env_lib.Env(m, info, [], cube_env.cfg)
+    with pytest.raises(ValueError, match="physics_dt"):
+        env_lib.Env(m, info, cube_env.tasks, dataclasses.replace(cube_env.cfg, physics_dt=0.01))
+    for bad in ({"image_size": 8}, {"image_size": 64.0}, {"event_fps": 70.0}, {"event_fps": 300.0},
+                {"control_dt": 0.0475}, {"history": 0}, {"pos_scale": -1.0}, {"horizon": 0}):
+        with pytest.raises(ValueError):
+            env_lib.EnvConfig(**bad)
+    cfg = env_lib.EnvConfig(event_fps=200.0)
+    assert cfg.frames_per_step == 10 and cfg.n_substeps == 10
+
+
+@pytest.mark.parametrize("kw,keys", [
+    ({"events": False, "render_wrist": False}, {"rgb", "proprio"}),
+    ({"event_fps": 200.0, "history": 3, "image_size": 16}, {"rgb", "proprio", "wrist", "prei"}),
+])
+def test_config_variants_trace(cube_env, kw, keys):
+    """Other configs trace to the documented shapes (jax.eval_shape: no compile)."""
+    cfg = dataclasses.replace(cube_env.cfg, **kw)
+    env = env_lib.Env(cube_env.mj_model, cube_env.info, cube_env.tasks, cfg)
+    st = jax.eval_shape(env.reset, jax.random.PRNGKey(0), jnp.int32(0))
+    st2 = jax.eval_shape(env.step, st, jnp.zeros((7,), jnp.float32))
+    s = cfg.image_size
+    assert set(st.obs) == set(st2.obs) == keys
+    assert st2.obs["rgb"].shape == (s, s, 3)
+    if cfg.events:
+        assert st2.obs["prei"].shape == (cfg.history, s, s, 3)
+    assert _avals(st) == _avals(st2)
