@@ -1,0 +1,127 @@
+"""Training configuration and the optax optimiser of every training stage.
+
+The recipe of App. "Implementation Details" of the paper: AdamW, learning rate 5e-5, weight
+decay 0.01 (AdamW's default), learning rate multiplied by 0.1 after 50k steps, batch 64.
+Gradients are clipped to a global norm before the AdamW update.  An optional linear learning
+rate warm-up (``warmup_steps``, 0 = off, the paper uses none) is provided for short runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any
+
+import jax.numpy as jnp
+import optax
+
+# Fields that may differ between a checkpoint and the run that resumes from it: they change
+# how long / how often the run logs and saves, never the numbers it computes.
+RESUMABLE_FIELDS = ("num_steps", "save_every", "keep", "log_every", "eval_every")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Hyper-parameters of one training run (hashable, JSON round-trippable).
+
+    lr: peak learning rate; weight_decay: decoupled AdamW decay (on every trainable param);
+    decay_step / decay_factor: ``lr *= decay_factor`` from optimiser step ``decay_step`` on
+    (0 disables the decay); warmup_steps: linear warm-up from 0 to ``lr`` (0 = off);
+    clip_norm: global-norm gradient clipping (0 = off); b1, b2, eps: Adam moments;
+    batch_size: global batch (split over the ``data`` mesh axis, must be divisible by the
+    number of devices); num_steps: total optimiser steps of the run; seed: root of the
+    data / step randomness; save_every: checkpoint interval in steps (and at the end);
+    keep: checkpoints kept on disk; log_every: progress-line interval (metrics.jsonl gets
+    every step); eval_every: interval of the optional evaluation hook (0 = only at the end).
+    """
+
+    lr: float = 5e-5
+    weight_decay: float = 0.01
+    decay_step: int = 50_000
+    decay_factor: float = 0.1
+    warmup_steps: int = 0
+    clip_norm: float = 1.0
+    b1: float = 0.9
+    b2: float = 0.999
+    eps: float = 1e-8
+    batch_size: int = 64
+    num_steps: int = 140_000
+    seed: int = 0
+    save_every: int = 5_000
+    keep: int = 3
+    log_every: int = 50
+    eval_every: int = 0
+
+    def __post_init__(self):
+        def num(name, lo, *, strict, integer):
+            v = getattr(self, name)
+            ok_type = (isinstance(v, int) if integer else isinstance(v, (int, float))) and not isinstance(v, bool)
+            if not ok_type or (v <= lo if strict else v < lo):
+                kind = "int" if integer else "number"
+                rel = ">" if strict else ">="
+                raise ValueError(f"TrainConfig.{name} must be a {kind} {rel} {lo}, got {v!r}")
+
+        num("lr", 0, strict=True, integer=False)
+        num("weight_decay", 0, strict=False, integer=False)
+        num("decay_factor", 0, strict=True, integer=False)
+        num("clip_norm", 0, strict=False, integer=False)
+        num("eps", 0, strict=True, integer=False)
+        for name in ("decay_step", "warmup_steps", "seed", "eval_every"):
+            num(name, 0, strict=False, integer=True)
+        for name in ("batch_size", "num_steps", "save_every", "keep", "log_every"):
+            num(name, 0, strict=True, integer=True)
+        for name in ("b1", "b2"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v < 1.0:
+                raise ValueError(f"TrainConfig.{name} must be in [0, 1), got {v!r}")
+        if self.decay_step and self.warmup_steps > self.decay_step:
+            raise ValueError(f"TrainConfig.warmup_steps={self.warmup_steps} must be <= decay_step={self.decay_step}")
+
+    def replace(self, **overrides) -> "TrainConfig":
+        names = {f.name for f in dataclasses.fields(self)}
+        bad = sorted(set(overrides) - names)
+        if bad:
+            raise ValueError(f"unknown TrainConfig fields {bad}; valid fields are {sorted(names)}")
+        return dataclasses.replace(self, **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        bad = sorted(set(d) - names)
+        if bad:
+            raise ValueError(f"unknown TrainConfig fields {bad}; valid fields are {sorted(names)}")
+        return cls(**d)
+
+
+def lr_schedule(cfg: TrainConfig) -> optax.Schedule:
+    """Step (int32 optimiser count) -> learning rate (float32).
+
+    ``lr * min(1, (s + 1) / warmup_steps)`` during warm-up, then ``lr`` until
+    ``decay_step`` and ``lr * decay_factor`` from ``decay_step`` on.
+    """
+    lr, warm, dstep, dfac = float(cfg.lr), int(cfg.warmup_steps), int(cfg.decay_step), float(cfg.decay_factor)
+
+    def schedule(count):
+        count = jnp.asarray(count, jnp.int32)
+        value = jnp.full((), lr, jnp.float32)
+        if warm > 0:
+            value = value * jnp.minimum(1.0, (count + 1).astype(jnp.float32) / warm)
+        if dstep > 0:
+            value = jnp.where(count >= dstep, value * dfac, value)
+        return value
+
+    return schedule
+
+
+def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
+    """``clip_by_global_norm(clip_norm)`` (if > 0) followed by AdamW on :func:`lr_schedule`."""
+    adamw = optax.adamw(lr_schedule(cfg), b1=cfg.b1, b2=cfg.b2, eps=cfg.eps, weight_decay=cfg.weight_decay)
+    if cfg.clip_norm > 0:
+        return optax.chain(optax.clip_by_global_norm(cfg.clip_norm), adamw)
+    return adamw

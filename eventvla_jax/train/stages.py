@@ -1,0 +1,183 @@
+"""The three training stages of Event-VLA as functions (the ``experiments/`` scripts are thin CLIs).
+
+1. :func:`pretrain_rgb` -- the "pretrained VLA": the whole policy except the LoRA adapters
+   trained from scratch on the RGB pathway with the action loss only (``use_events=False``,
+   auxiliary terms off), i.e. ``trainable_filter("pretrain_rgb")``.
+2. :func:`distill_events` -- loads stage 1; the event encoder (+ W_e) is distilled from the
+   frozen stage-1 RGB patch encoder on paired RGB / PREI samples, 8:2 train / validation split,
+   validation metrics of App. A.2 (``trainable_filter("distill_events")``).
+3. :func:`train_eventvla` -- loads stage 1 (all parameters) and, if given, the stage-2 event
+   encoder; trains the LoRA adapters (rank ``policy.lora_rank``; 32 for ``small`` / ``base``)
+   and every new module (queries, event encoder, interface, heads) with the full Eq. 12
+   objective (``trainable_filter("train_eventvla")``); the backbone base weights stay frozen.
+
+Data: until the demo dataset exists, every stage trains on :func:`~eventvla_jax.model.synthetic_batch`
+batches (random images, events, tokens and targets; the batch of step ``s`` derives from
+``(seed, s)``).  The distillation "pairs" are indexed synthetic samples: pair ``i`` is
+``synthetic_batch(cfg, fold_in(pair_key, i), 1)``, so the 8:2 split is a split of indices.
+These runs exercise the machinery end to end; their losses say nothing about the task.
+
+All three stages use one :class:`~eventvla_jax.model.PolicyConfig` (the same parameter tree),
+saved in every checkpoint's meta and checked when a later stage loads an earlier one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Any, Optional
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from ..model import EventVLAPolicy, PolicyConfig, synthetic_batch, trainable_filter
+from .checkpoint import CheckpointError, load_params
+from .distill import make_distill_eval_fn, make_distill_loss_fn, train_val_split
+from .loop import TrainResult, train
+from .losses import compute_loss
+from .optim import TrainConfig
+
+STAGE_NAMES = ("pretrain_rgb", "distill_events", "train_eventvla")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    """A named experiment: the policy and one :class:`TrainConfig` per stage.
+
+    distill_pairs: number of paired RGB / PREI samples of stage 2 (split 8:2 into train /
+    validation); model_seed: seed of the policy initialisation.
+    """
+
+    name: str
+    policy: PolicyConfig
+    pretrain: TrainConfig
+    distill: TrainConfig
+    train: TrainConfig
+    distill_pairs: int = 512
+    model_seed: int = 0
+
+    def __post_init__(self):
+        if not isinstance(self.policy, PolicyConfig):
+            raise ValueError(f"ExperimentConfig.policy must be a PolicyConfig, got {type(self.policy).__name__}")
+        for f in ("pretrain", "distill", "train"):
+            if not isinstance(getattr(self, f), TrainConfig):
+                raise ValueError(f"ExperimentConfig.{f} must be a TrainConfig, got {type(getattr(self, f)).__name__}")
+        if self.distill_pairs < 2:
+            raise ValueError(f"ExperimentConfig.distill_pairs must be >= 2, got {self.distill_pairs}")
+
+    def stage(self, name: str) -> TrainConfig:
+        if name not in STAGE_NAMES:
+            raise ValueError(f"unknown stage {name!r}; expected one of {list(STAGE_NAMES)}")
+        return {"pretrain_rgb": self.pretrain, "distill_events": self.distill, "train_eventvla": self.train}[name]
+
+
+def _meta(exp: ExperimentConfig, stage: str, **extra) -> dict:
+    return {"experiment": exp.name, "stage": stage, "policy_config": exp.policy.to_dict(), "data": "synthetic",
+            **extra}
+
+
+def _check_policy(side: dict, exp: ExperimentConfig, directory: str) -> None:
+    saved = (side.get("meta") or {}).get("policy_config")
+    if saved != exp.policy.to_dict():
+        diff = sorted(k for k in set(saved or {}) | set(exp.policy.to_dict())
+                      if (saved or {}).get(k) != exp.policy.to_dict().get(k))
+        raise CheckpointError(f"checkpoint {directory}: policy config differs from the running one in {diff}")
+
+
+def _latest_ckpt_dir(run_dir: str) -> str:
+    return os.path.join(os.path.abspath(os.fspath(run_dir)), "checkpoints")
+
+
+def _with_steps(cfg: TrainConfig, steps: Optional[int]) -> TrainConfig:
+    return cfg if steps is None else cfg.replace(num_steps=int(steps))
+
+
+def _new_model(exp: ExperimentConfig) -> EventVLAPolicy:
+    return EventVLAPolicy(exp.policy, rngs=nnx.Rngs(exp.model_seed))
+
+
+def _batch_fn(cfg: PolicyConfig, batch_size: int):
+    make = jax.jit(lambda key: synthetic_batch(cfg, key, batch_size))
+    return lambda step, key: make(key)
+
+
+def _policy_loss(cfg: PolicyConfig, *, use_events: bool):
+    loss_cfg = cfg if use_events else cfg.replace(aux="none")
+    drop = cfg.dropout > 0
+
+    def loss_fn(model, batch, step, key):
+        return compute_loss(model, batch, step, loss_cfg, key=key if drop else None, use_events=use_events)
+
+    return loss_fn
+
+
+def pretrain_rgb(exp: ExperimentConfig, run_dir: str | os.PathLike, *, resume: bool = False,
+                 steps: Optional[int] = None, progress: bool = True) -> TrainResult:
+    """Stage 1 (RGB-only action pretraining) into ``run_dir``."""
+    cfg = _with_steps(exp.pretrain, steps)
+    model = _new_model(exp)
+    return train(model, _policy_loss(exp.policy, use_events=False), _batch_fn(exp.policy, cfg.batch_size), cfg,
+                 trainable_filter("pretrain_rgb"), run_dir, resume=resume, meta=_meta(exp, "pretrain_rgb"),
+                 with_key=True, progress=progress, name="pretrain_rgb")
+
+
+def _pair_batches(cfg: PolicyConfig, pair_key: jax.Array):
+    """``indices (B,) int32 -> Batch`` of those synthetic pairs (jitted)."""
+
+    @jax.jit
+    def pairs(indices):
+        one = jax.vmap(lambda i: synthetic_batch(cfg, jax.random.fold_in(pair_key, i), 1))(indices)
+        return jax.tree.map(lambda x: x[:, 0], one)
+
+    return pairs
+
+
+def distill_events(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_dir: str | os.PathLike, *,
+                   resume: bool = False, steps: Optional[int] = None, progress: bool = True) -> TrainResult:
+    """Stage 2: event-encoder distillation from the stage-1 RGB encoder in ``pretrain_dir``."""
+    if not exp.policy.has_events:
+        raise ValueError(f"experiment {exp.name!r} has fusion='none': there is no event encoder to distill")
+    cfg = _with_steps(exp.distill, steps)
+    model = _new_model(exp)
+    src = _latest_ckpt_dir(pretrain_dir)
+    side = load_params(src, model)
+    _check_policy(side, exp, src)
+    pair_key = jax.random.fold_in(jax.random.key(cfg.seed), 7)
+    train_idx, val_idx = train_val_split(exp.distill_pairs, cfg.seed)
+    pairs = _pair_batches(exp.policy, pair_key)
+    train_idx_dev = jnp.asarray(train_idx, jnp.int32)
+
+    def batches(step, key):
+        return pairs(jax.random.choice(key, train_idx_dev, (cfg.batch_size,)))
+
+    bs = cfg.batch_size
+    val_batches = [pairs(jnp.asarray(val_idx[i:i + bs], jnp.int32)) for i in range(0, len(val_idx), bs)]
+    eval_fn = make_distill_eval_fn(val_batches)
+    meta = _meta(exp, "distill_events", pretrain_checkpoint={"dir": src, "step": side["step"]},
+                 split={"pairs": exp.distill_pairs, "train": len(train_idx), "val": len(val_idx)})
+    return train(model, make_distill_loss_fn(), batches, cfg, trainable_filter("distill_events"), run_dir,
+                 resume=resume, meta=meta, eval_fn=eval_fn, progress=progress, name="distill_events")
+
+
+def train_eventvla(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_dir: str | os.PathLike,
+                   distill_dir: Optional[str | os.PathLike] = None, *, resume: bool = False,
+                   steps: Optional[int] = None, progress: bool = True) -> TrainResult:
+    """Stage 3: Event-VLA training from stage 1 (and the stage-2 event encoder if ``distill_dir``)."""
+    cfg = _with_steps(exp.train, steps)
+    model = _new_model(exp)
+    src1 = _latest_ckpt_dir(pretrain_dir)
+    side1 = load_params(src1, model)
+    _check_policy(side1, exp, src1)
+    loaded: dict[str, Any] = {"pretrain_checkpoint": {"dir": src1, "step": side1["step"]}}
+    if distill_dir is not None:
+        if not exp.policy.has_events:
+            raise ValueError(f"experiment {exp.name!r} has fusion='none': a distilled event encoder cannot be used")
+        src2 = _latest_ckpt_dir(distill_dir)
+        side2 = load_params(src2, model, nnx.All(nnx.Param, nnx.PathContains("event_encoder")))
+        _check_policy(side2, exp, src2)
+        loaded["distill_checkpoint"] = {"dir": src2, "step": side2["step"]}
+    return train(model, _policy_loss(exp.policy, use_events=True), _batch_fn(exp.policy, cfg.batch_size), cfg,
+                 trainable_filter("train_eventvla"), run_dir, resume=resume, meta=_meta(exp, "train_eventvla",
+                                                                                        **loaded),
+                 with_key=True, progress=progress, name="train_eventvla")

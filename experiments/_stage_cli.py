@@ -1,0 +1,37 @@
+"""Shared argparse front end of the three stage scripts (pretrain_rgb, distill_events, train_eventvla)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+import configs  # noqa: E402
+
+
+def default_dir(config: str, stage: str) -> str:
+    return os.path.join(ROOT, "runs", config, stage)
+
+
+def parser(description: str) -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--config", default="tiny", help=f"named config, one of {list(configs.names())}")
+    ap.add_argument("--run-dir", default=None, help="output directory (default: runs/<config>/<stage>)")
+    ap.add_argument("--resume", action="store_true", help="continue from the latest checkpoint of --run-dir")
+    ap.add_argument("--steps", type=int, default=None, help="override the config's num_steps")
+    ap.add_argument("--quiet", action="store_true", help="no progress line")
+    return ap
+
+
+def summary(stage: str, res) -> str:
+    last = res.history[-1] if res.history else {}
+    loss = f"{last['loss']:.5g}" if "loss" in last else "n/a"
+    ev = ""
+    if res.evals:
+        ev = " | val " + ", ".join(f"{k}={v:.4g}" for k, v in res.evals[-1].items()
+                                   if k not in ("kind", "step", "time"))
+    return f"{stage}: steps {res.start_step}->{res.end_step}, last loss {loss}{ev}"

@@ -1,0 +1,167 @@
+"""Policy speed: train-step throughput / MFU and per-interface inference latency.
+
+(a) Train step (the library's jitted, donated ``make_train_step``, stage
+    ``train_eventvla``: LoRA + new modules trainable) at batch ``--batch`` for the
+    given sizes, bf16 compute with f32 master weights: samples/s, and model
+    FLOP utilisation = XLA's FLOP count of the compiled step / time / the bf16
+    matmul ceiling measured in the same run (an 8192^3 matmul), also against
+    the vendor peak when the card is known.
+(b) Inference latency per interface (``fusion`` none / routed / unified /
+    adapter, and routed with ``queries`` no_common / no_event) at batch 1:
+    median of ``--calls`` jitted calls after warm-up, printed as the paper's
+    Table 3 with dLat relative to ``none``.
+
+    python experiments/bench_model.py                       # small + base (GPU)
+    python experiments/bench_model.py --sizes tiny --calls 20 --steps 3   # CPU smoke run
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+from flax import nnx  # noqa: E402
+
+from eventvla_jax.model import EventVLAPolicy, get_config, synthetic_batch, trainable_filter  # noqa: E402
+from eventvla_jax.train.losses import compute_loss  # noqa: E402
+from eventvla_jax.train.optim import TrainConfig, make_optimizer  # noqa: E402
+from eventvla_jax.train.step import init_train_state, make_mesh, make_train_step, shard_batch  # noqa: E402
+
+VENDOR_BF16_DENSE = {"H100": 989e12, "H200": 989e12}  # SXM dense bf16, FLOP/s
+
+
+def block(tree):
+    jax.tree.map(lambda x: x.block_until_ready() if hasattr(x, "block_until_ready") else x, tree)
+
+
+def matmul_ceiling(n=8192, repeats=10):
+    """Measured bf16 matmul rate (FLOP/s) on the default device."""
+    if jax.devices()[0].platform == "cpu":
+        n = 1024
+    a = jnp.ones((n, n), jnp.bfloat16)
+    f = jax.jit(lambda x, y: x @ y)
+    f(a, a).block_until_ready()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f(a, a).block_until_ready()
+        ts.append(time.perf_counter() - t0)
+    return 2 * n**3 / statistics.median(ts)
+
+
+def bench_train(size, batch_size, steps, dtype):
+    cfg = get_config(size, fusion="routed", dtype=dtype)
+    model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
+    tcfg = TrainConfig(batch_size=batch_size)
+    tx = make_optimizer(tcfg)
+    filt = trainable_filter("train_eventvla")
+    mesh = make_mesh()
+    graphdef, state = init_train_state(model, tx, filt, jax.random.key(0), mesh)
+
+    def loss_fn(m, b, s):
+        return compute_loss(m, b, s, cfg)
+
+    step = make_train_step(graphdef, loss_fn, tx, filt, mesh)
+    batch = shard_batch(jax.jit(synthetic_batch, static_argnums=(0, 2))(cfg, jax.random.key(1), batch_size), mesh)
+    t0 = time.perf_counter()
+    compiled = step.lower(state, batch).compile() if hasattr(step, "lower") else None
+    flops = None
+    if compiled is not None:
+        ca = compiled.cost_analysis()
+        ca = ca[0] if isinstance(ca, (list, tuple)) else ca
+        flops = float(ca.get("flops", 0.0)) if ca else None
+    state, m = step(state, batch)
+    block(m)
+    compile_s = time.perf_counter() - t0
+    for _ in range(2):
+        state, m = step(state, batch)
+    block(m)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        state, m = step(state, batch)
+    block(m)
+    dt = (time.perf_counter() - t0) / steps
+    n_params = sum(x.size for x in jax.tree.leaves(nnx.state(model, nnx.Param)))
+    return {"size": size, "dtype": dtype, "batch": batch_size, "params_M": n_params / 1e6, "step_ms": dt * 1e3,
+            "samples_s": batch_size / dt, "flops_step": flops, "compile_s": compile_s,
+            "loss": float(m["loss"]), "finite": bool(m["finite"])}
+
+
+def bench_latency(size, calls, dtype):
+    rows = []
+    variants = [("none", "full"), ("routed", "full"), ("unified", "full"), ("adapter", "full"),
+                ("routed", "no_common"), ("routed", "no_event")]
+    for fusion, queries in variants:
+        cfg = get_config(size, fusion=fusion, queries=queries, dtype=dtype)
+        model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
+        graphdef, params = nnx.split(model)
+        batch = jax.jit(synthetic_batch, static_argnums=(0, 2), static_argnames=("with_targets",))(
+            cfg, jax.random.key(2), 1, with_targets=False)
+        use_events = fusion != "none"
+
+        @jax.jit
+        def act(params, batch):
+            return nnx.merge(graphdef, params)(batch, use_events=use_events, deterministic=True).actions
+
+        for _ in range(5):
+            act(params, batch).block_until_ready()
+        ts = []
+        for _ in range(calls):
+            t0 = time.perf_counter()
+            act(params, batch).block_until_ready()
+            ts.append(time.perf_counter() - t0)
+        rows.append({"fusion": fusion, "queries": queries, "latency_ms": statistics.median(ts) * 1e3,
+                     "p90_ms": sorted(ts)[int(0.9 * (len(ts) - 1))] * 1e3})
+    base = rows[0]["latency_ms"]
+    for r in rows:
+        r["dlat_pct"] = 100 * (r["latency_ms"] / base - 1)
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", nargs="+", default=["small", "base"])
+    ap.add_argument("--latency-size", default=None, help="size for the Table 3 latency rows (default: last of --sizes)")
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--calls", type=int, default=200)
+    ap.add_argument("--dtype", default="bfloat16")
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args(argv)
+    dev = jax.devices()[0]
+    kind = dev.device_kind
+    ceiling = matmul_ceiling()
+    vendor = next((v for k, v in VENDOR_BF16_DENSE.items() if k in kind), None)
+    train_rows = [bench_train(s, a.batch, a.steps, a.dtype) for s in a.sizes]
+
+    print(f"\n## Train step — {kind}, jax {jax.__version__}, {a.dtype} compute / f32 master weights, stage train_eventvla\n")
+    print(f"bf16 matmul ceiling measured here: {ceiling / 1e12:.0f} TFLOP/s" + (f" (vendor dense peak {vendor / 1e12:.0f})" if vendor else ""))
+    print("\n| size | params | batch | step (ms) | samples/s | GFLOP/step (XLA) | MFU vs measured | MFU vs vendor | compile (s) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in train_rows:
+        f = r["flops_step"]
+        mfu = f"{100 * f / (r['step_ms'] / 1e3) / ceiling:.1f} %" if f else "—"
+        mfu_v = f"{100 * f / (r['step_ms'] / 1e3) / vendor:.1f} %" if (f and vendor) else "—"
+        print(f"| {r['size']} | {r['params_M']:.1f} M | {r['batch']} | {r['step_ms']:.2f} | {r['samples_s']:,.0f} | "
+              f"{(f or 0) / 1e9:,.1f} | {mfu} | {mfu_v} | {r['compile_s']:.1f} |")
+    sys.stdout.flush()
+    size = a.latency_size or a.sizes[-1]
+    lat_rows = bench_latency(size, a.calls, a.dtype)
+    print(f"\n## Inference latency (Table 3 analogue) — size {size}, batch 1, median of {a.calls} jitted calls\n")
+    print("| fusion | queries | latency (ms) | p90 (ms) | dLat vs none |")
+    print("|---|---|---|---|---|")
+    for r in lat_rows:
+        print(f"| {r['fusion']} | {r['queries']} | {r['latency_ms']:.3f} | {r['p90_ms']:.3f} | {r['dlat_pct']:+.1f} % |")
+    if a.json:
+        a.json.write_text(json.dumps({"device": kind, "ceiling": ceiling, "train": train_rows, "latency": lat_rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,26 @@
+"""Stage 1: pretrain the RGB VLA policy (action loss, no events, no LoRA).
+
+    python experiments/pretrain_rgb.py --config tiny [--run-dir runs/tiny/pretrain_rgb] [--resume] [--steps N]
+
+Trains on synthetic batches (``eventvla_jax.model.synthetic_batch``) until the demo dataset
+exists; see ``eventvla_jax.train.stages``.
+"""
+
+from __future__ import annotations
+
+from _stage_cli import configs, default_dir, parser, summary
+
+from eventvla_jax.train.stages import pretrain_rgb
+
+
+def main(argv=None):
+    a = parser(__doc__.splitlines()[0]).parse_args(argv)
+    exp = configs.get(a.config)
+    run_dir = a.run_dir or default_dir(a.config, "pretrain_rgb")
+    res = pretrain_rgb(exp, run_dir, resume=a.resume, steps=a.steps, progress=not a.quiet)
+    print(summary("pretrain_rgb", res))
+    print(f"checkpoints: {run_dir}/checkpoints  metrics: {run_dir}/metrics.jsonl")
+
+
+if __name__ == "__main__":
+    main()

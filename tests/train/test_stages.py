@@ -1,0 +1,76 @@
+"""Named configs and the three training stages on the real tiny policy."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+from flax import nnx
+
+import configs
+from eventvla_jax.model import trainable_filter
+from eventvla_jax.train.checkpoint import CheckpointError, load_params
+from eventvla_jax.train.loop import read_metrics
+from eventvla_jax.train.stages import ExperimentConfig, distill_events, pretrain_rgb, train_eventvla
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def test_config_registry():
+    assert {"tiny", "small", "base"} <= set(configs.names())
+    for name in ("tiny", "small", "base"):
+        exp = configs.get(name)
+        assert isinstance(exp, ExperimentConfig) and exp.name == name
+        assert exp.train.lr == (1e-3 if name == "tiny" else 5e-5)
+    assert configs.get("small").policy.lora_rank == 32 and configs.get("base").policy.lora_rank == 32
+    assert configs.get("small").train.decay_step == 50_000 and configs.get("small").train.batch_size == 64
+    assert configs.get("small").distill.batch_size == 32
+    with pytest.raises(ValueError, match=r"unknown config 'huge'; valid configs are \[.*'tiny'"):
+        configs.get("huge")
+    with pytest.raises(ValueError, match="unknown stage"):
+        configs.get("tiny").stage("stage4")
+
+
+@pytest.mark.slow
+def test_three_stages_in_sequence_on_tiny(tmp_path):
+    exp = configs.get("tiny")
+    d1, d2, d3 = (tmp_path / s for s in ("pretrain_rgb", "distill_events", "train_eventvla"))
+    r1 = pretrain_rgb(exp, d1, steps=2, progress=False)
+    assert r1.end_step == 2 and all(np.isfinite(h["loss"]) for h in r1.history)
+    r2 = distill_events(exp, d2, d1, steps=2, progress=False)
+    assert r2.end_step == 2 and {"mse_patch", "r1_rgb2event", "patch_acc5", "cka"} <= set(r2.evals[-1])
+    # stage 2 trained the event encoder only; the teacher (RGB encoder) is stage 1's
+    m1, m2 = r1.model, r2.model
+    assert np.array_equal(np.asarray(m1.backbone.vision.embed.proj.kernel[...]),
+                          np.asarray(m2.backbone.vision.embed.proj.kernel[...]))
+    assert not np.array_equal(np.asarray(m1.event_encoder.w_e.kernel[...]), np.asarray(m2.event_encoder.w_e.kernel[...]))
+    r3 = train_eventvla(exp, d3, d1, d2, steps=2, progress=False)
+    assert r3.end_step == 2 and {"l_act", "l_evt", "l_deriv"} <= set(r3.history[-1])
+    # stage 3 starts from stage 1's backbone and stage 2's encoder; the base weights stay frozen
+    m3 = r3.model
+    assert np.array_equal(np.asarray(m1.backbone.lm.blocks[0].attn.q.kernel[...]),
+                          np.asarray(m3.backbone.lm.blocks[0].attn.q.kernel[...]))
+    assert not np.array_equal(np.asarray(m3.backbone.lm.blocks[0].attn.q.lora_b[...]),
+                              np.zeros_like(np.asarray(m3.backbone.lm.blocks[0].attn.q.lora_b[...])))
+    # resume stage 3 through the CLI for one more step
+    proc = subprocess.run([sys.executable, "experiments/train_eventvla.py", "--config", "tiny", "--run-dir", str(d3),
+                           "--pretrain-dir", str(d1), "--distill-dir", str(d2), "--resume", "--steps", "3",
+                           "--quiet"], cwd=ROOT, env=dict(os.environ, JAX_PLATFORMS="cpu"), capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "steps 2->3" in proc.stdout
+    assert [r["step"] for r in read_metrics(d3)] == [0, 1, 2]
+    # a policy-config mismatch between stages is refused
+    other = exp.policy.replace(gate_bias_init=1.0)
+    model = type(r1.model)(other, rngs=nnx.Rngs(0))
+    side = load_params(d1 / "checkpoints", model)
+    assert side["meta"]["policy_config"] != other.to_dict()
+    bad = ExperimentConfig(name="tiny", policy=other, pretrain=exp.pretrain, distill=exp.distill, train=exp.train,
+                           distill_pairs=exp.distill_pairs)
+    with pytest.raises(CheckpointError, match="policy config differs .*gate_bias_init"):
+        distill_events(bad, tmp_path / "bad", d1, steps=1, progress=False)
+    assert jax.tree.leaves(nnx.state(r3.model, trainable_filter("train_eventvla")))
