@@ -23,10 +23,11 @@ and ``base`` (~100 M params).  Sizes are counted by :func:`eventvla_jax.model.pa
 from __future__ import annotations
 
 import dataclasses
-import json
 from typing import Any
 
 import jax.numpy as jnp
+
+from ..config_base import JsonConfig
 
 FUSIONS = ("routed", "none", "unified", "adapter")
 QUERIES = ("full", "no_common", "no_event")
@@ -52,7 +53,7 @@ def _dtype_name(name: str, value: Any) -> str:
 
 
 @dataclasses.dataclass(frozen=True)
-class PolicyConfig:
+class PolicyConfig(JsonConfig):
     """Hyper-parameters of :class:`EventVLAPolicy` and of its training losses.
 
     Shapes: images ``(B, image_size, image_size, 3)``; event history
@@ -206,31 +207,6 @@ class PolicyConfig:
     def context_len(self, text_len: int) -> int:
         """Length T of Z_lm = [Z_v; z_s; Z_l; Z_a0] for ``text_len`` language tokens."""
         return self.num_visual_tokens + 1 + text_len + self.chunk_len
-
-    def replace(self, **overrides) -> "PolicyConfig":
-        names = {f.name for f in dataclasses.fields(self)}
-        bad = sorted(set(overrides) - names)
-        if bad:
-            raise ValueError(f"unknown PolicyConfig fields {bad}; valid fields are {sorted(names)}")
-        return dataclasses.replace(self, **overrides)
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), sort_keys=True)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "PolicyConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        bad = sorted(set(d) - names)
-        if bad:
-            raise ValueError(f"unknown PolicyConfig fields {bad}")
-        return cls(**d)
-
-    @classmethod
-    def from_json(cls, s: str) -> "PolicyConfig":
-        return cls.from_dict(json.loads(s))
 
 
 _SIZES: dict[str, dict[str, Any]] = {

@@ -9,11 +9,11 @@ rate warm-up (``warmup_steps``, 0 = off, the paper uses none) is provided for sh
 from __future__ import annotations
 
 import dataclasses
-import json
-from typing import Any
 
 import jax.numpy as jnp
 import optax
+
+from ..config_base import JsonConfig
 
 # Fields that may differ between a checkpoint and the run that resumes from it: they change
 # how long / how often the run logs and saves, never the numbers it computes.
@@ -21,7 +21,7 @@ RESUMABLE_FIELDS = ("num_steps", "save_every", "keep", "log_every", "eval_every"
 
 
 @dataclasses.dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(JsonConfig):
     """Hyper-parameters of one training run (hashable, JSON round-trippable).
 
     lr: peak learning rate; weight_decay: decoupled AdamW decay (on every trainable param);
@@ -76,27 +76,6 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be in [0, 1), got {v!r}")
         if self.decay_step and self.warmup_steps > self.decay_step:
             raise ValueError(f"TrainConfig.warmup_steps={self.warmup_steps} must be <= decay_step={self.decay_step}")
-
-    def replace(self, **overrides) -> "TrainConfig":
-        names = {f.name for f in dataclasses.fields(self)}
-        bad = sorted(set(overrides) - names)
-        if bad:
-            raise ValueError(f"unknown TrainConfig fields {bad}; valid fields are {sorted(names)}")
-        return dataclasses.replace(self, **overrides)
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), sort_keys=True)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        bad = sorted(set(d) - names)
-        if bad:
-            raise ValueError(f"unknown TrainConfig fields {bad}; valid fields are {sorted(names)}")
-        return cls(**d)
 
 
 def lr_schedule(cfg: TrainConfig) -> optax.Schedule:
