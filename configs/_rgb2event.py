@@ -27,7 +27,7 @@ _CONFIGS = {
     "small": RGB2EventConfig(
         name="small",
         data=DataConfig(height=128, width=128, history=4, steps=40, n_train=48, n_heldout=8,
-                        dvs=DVSConfig(capacity=524_288)),
+                        dvs=DVSConfig(capacity=131_072)),
         model=UNetConfig(history=4, features=32, levels=4, groups=8),
         train=TrainConfig(lr=1e-3, weight_decay=1e-4, warmup_steps=500, decay_step=16_000, batch_size=32,
                           num_steps=20_000, save_every=2_000, keep=3, log_every=100),
@@ -35,7 +35,7 @@ _CONFIGS = {
     "base": RGB2EventConfig(
         name="base",
         data=DataConfig(height=128, width=128, history=4, steps=40, n_train=96, n_heldout=16,
-                        dvs=DVSConfig(capacity=524_288)),
+                        dvs=DVSConfig(capacity=131_072)),
         model=UNetConfig(history=4, features=48, levels=4, groups=8),
         train=TrainConfig(lr=1e-3, weight_decay=1e-4, warmup_steps=1_000, decay_step=40_000, batch_size=32,
                           num_steps=50_000, save_every=5_000, keep=3, log_every=100),
