@@ -227,12 +227,13 @@ def main(argv=None):
     ap.add_argument("--no-numpy", action="store_true", help="skip the NumPy/Tonic columns")
     ap.add_argument("--dvs-frames", type=int, default=40)
     ap.add_argument("--dvs-batches", type=int, nargs="+", default=[1, 64])
+    ap.add_argument("--no-dvs", action="store_true", help="skip the DVS emulator table")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
     counts = [int(c) for c in (a.events or ([1e5, 1e6] if a.quick else [1e5, 1e6, 1e7]))]
     res = a.res or (["128x128", "346x260"] if a.quick else list(RESOLUTIONS))
     rows, kind, peak, _ = bench_representations(counts, res, a.repeats, not a.no_numpy)
-    dvs_rows = bench_dvs([r for r in res if r != "640x480"], a.dvs_frames, a.repeats, a.dvs_batches)
+    dvs_rows = [] if a.no_dvs else bench_dvs([r for r in res if r != "640x480"], a.dvs_frames, a.repeats, a.dvs_batches)
     print_tables(rows, dvs_rows, kind, peak)
     if a.json:
         a.json.write_text(json.dumps({"device": kind, "jax": jax.__version__, "rows": rows, "dvs": dvs_rows}, indent=1))

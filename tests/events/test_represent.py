@@ -143,3 +143,14 @@ def test_bad_input_raises(call, match):
     s = stream_of(*random_events(0, 20))
     with pytest.raises(ValueError, match=match):
         call(s)
+
+
+@pytest.mark.parametrize("shape, density", [((1, 1), 1.0), ((3, 5), 0.2), ((40, 60), 0.01), ((40, 60), 0.9)])
+def test_nonzero_percentile_top_k_matches_numpy(shape, density):
+    rng = np.random.default_rng(int(density * 100))
+    counts = rng.integers(1, 50, shape) * (rng.random(shape) < density)
+    nz = counts[counts > 0]
+    for q in (0.5, 50.0, 90.0, 98.0, 99.9, 100.0):
+        want = np.percentile(nz, q) if nz.size else 0.0
+        got = float(nonzero_percentile(jnp.asarray(counts, jnp.float32), q))
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
