@@ -23,6 +23,7 @@ def parser(description: str) -> argparse.ArgumentParser:
     ap.add_argument("--run-dir", default=None, help="output directory (default: runs/<config>/<stage>)")
     ap.add_argument("--resume", action="store_true", help="continue from the latest checkpoint of --run-dir")
     ap.add_argument("--steps", type=int, default=None, help="override the config's num_steps")
+    ap.add_argument("--data", default=None, help="demo dataset folder (default: synthetic batches)")
     ap.add_argument("--quiet", action="store_true", help="no progress line")
     return ap
 

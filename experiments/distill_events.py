@@ -21,7 +21,7 @@ def main(argv=None):
     exp = configs.get(a.config)
     run_dir = a.run_dir or default_dir(a.config, "distill_events")
     pre = a.pretrain_dir or default_dir(a.config, "pretrain_rgb")
-    res = distill_events(exp, run_dir, pre, resume=a.resume, steps=a.steps, progress=not a.quiet)
+    res = distill_events(exp, run_dir, pre, resume=a.resume, steps=a.steps, progress=not a.quiet, data_dir=a.data)
     print(summary("distill_events", res))
     print(f"checkpoints: {run_dir}/checkpoints  metrics: {run_dir}/metrics.jsonl")
 

@@ -17,7 +17,7 @@ def main(argv=None):
     a = parser(__doc__.splitlines()[0]).parse_args(argv)
     exp = configs.get(a.config)
     run_dir = a.run_dir or default_dir(a.config, "pretrain_rgb")
-    res = pretrain_rgb(exp, run_dir, resume=a.resume, steps=a.steps, progress=not a.quiet)
+    res = pretrain_rgb(exp, run_dir, resume=a.resume, steps=a.steps, progress=not a.quiet, data_dir=a.data)
     print(summary("pretrain_rgb", res))
     print(f"checkpoints: {run_dir}/checkpoints  metrics: {run_dir}/metrics.jsonl")
 

@@ -25,7 +25,7 @@ def main(argv=None):
     run_dir = a.run_dir or default_dir(a.config, "train_eventvla")
     pre = a.pretrain_dir or default_dir(a.config, "pretrain_rgb")
     dist = None if a.no_distill else (a.distill_dir or default_dir(a.config, "distill_events"))
-    res = train_eventvla(exp, run_dir, pre, dist, resume=a.resume, steps=a.steps, progress=not a.quiet)
+    res = train_eventvla(exp, run_dir, pre, dist, resume=a.resume, steps=a.steps, progress=not a.quiet, data_dir=a.data)
     print(summary("train_eventvla", res))
     print(f"checkpoints: {run_dir}/checkpoints  metrics: {run_dir}/metrics.jsonl")
 

@@ -30,6 +30,7 @@ class DemoDataset:
                  tokenizer=None, max_text_len: int = 32, use_wrist: bool = False):
         if history < 1 or chunk < 1:
             raise ValueError(f"history and chunk must be >= 1, got {history}, {chunk}")
+        self.root = root
         paths = find_shards(root, list(suites) if suites is not None else None)
         if not paths:
             raise ValueError(f"{root}: no demo shards found" + (f" for suites {list(suites)}" if suites else ""))

@@ -11,11 +11,14 @@
    and every new module (queries, event encoder, interface, heads) with the full Eq. 12
    objective (``trainable_filter("train_eventvla")``); the backbone base weights stay frozen.
 
-Data: until the demo dataset exists, every stage trains on :func:`~eventvla_jax.model.synthetic_batch`
-batches (random images, events, tokens and targets; the batch of step ``s`` derives from
-``(seed, s)``).  The distillation "pairs" are indexed synthetic samples: pair ``i`` is
-``synthetic_batch(cfg, fold_in(pair_key, i), 1)``, so the 8:2 split is a split of indices.
-These runs exercise the machinery end to end; their losses say nothing about the task.
+Data: with ``data=<dataset folder>`` (written by the demo generator, read by
+:class:`~eventvla_jax.data.DemoDataset`) every stage trains on demo windows; the batch of step
+``s`` derives from ``(seed, s)``, the word tokenizer is built from the dataset's instructions
+and saved in every checkpoint's meta, and the distillation pairs are the dataset's anchors
+(RGB at t and its PREI history), split 8:2 by anchor index.  Without ``data`` every stage
+trains on :func:`~eventvla_jax.model.synthetic_batch` batches (random images, events, tokens
+and targets; pair ``i`` is ``synthetic_batch(cfg, fold_in(pair_key, i), 1)``): those runs
+exercise the machinery end to end, their losses say nothing about the task.
 
 All three stages use one :class:`~eventvla_jax.model.PolicyConfig` (the same parameter tree),
 saved in every checkpoint's meta and checked when a later stage loads an earlier one.
@@ -29,6 +32,7 @@ from typing import Any, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import nnx
 
 from ..model import EventVLAPolicy, PolicyConfig, synthetic_batch, trainable_filter
@@ -72,9 +76,29 @@ class ExperimentConfig:
         return {"pretrain_rgb": self.pretrain, "distill_events": self.distill, "train_eventvla": self.train}[name]
 
 
-def _meta(exp: ExperimentConfig, stage: str, **extra) -> dict:
-    return {"experiment": exp.name, "stage": stage, "policy_config": exp.policy.to_dict(), "data": "synthetic",
-            **extra}
+def _meta(exp: ExperimentConfig, stage: str, data=None, **extra) -> dict:
+    meta = {"experiment": exp.name, "stage": stage, "policy_config": exp.policy.to_dict(),
+            "data": "synthetic" if data is None else os.path.abspath(os.fspath(data.root)), **extra}
+    if data is not None:
+        meta["tokenizer"] = data.tokenizer.to_json()
+        meta["data_anchors"] = len(data)
+    return meta
+
+
+def open_dataset(cfg: PolicyConfig, data_dir) -> "DemoDataset":
+    """The demo dataset in ``data_dir`` shaped for ``cfg``; mismatches raise ValueError."""
+    from ..data import DemoDataset
+
+    ds = DemoDataset(data_dir, history=cfg.history_len, chunk=cfg.chunk_len, max_text_len=cfg.max_text_len,
+                     use_wrist=cfg.use_wrist)
+    if ds.image_size != cfg.image_size:
+        raise ValueError(f"dataset {data_dir} has {ds.image_size}px images but the policy expects {cfg.image_size}px")
+    if ds.tokenizer.vocab_size > cfg.vocab_size:
+        raise ValueError(f"dataset {data_dir} needs a vocabulary of {ds.tokenizer.vocab_size} words; the policy "
+                         f"config has vocab_size={cfg.vocab_size}")
+    if cfg.event_repr != "prei":
+        raise ValueError(f"demo datasets store PREI maps; event_repr={cfg.event_repr!r} needs its own dataset")
+    return ds
 
 
 def _check_policy(side: dict, exp: ExperimentConfig, directory: str) -> None:
@@ -97,7 +121,9 @@ def _new_model(exp: ExperimentConfig) -> EventVLAPolicy:
     return EventVLAPolicy(exp.policy, rngs=nnx.Rngs(exp.model_seed))
 
 
-def _batch_fn(cfg: PolicyConfig, batch_size: int):
+def _batch_fn(cfg: PolicyConfig, batch_size: int, data=None, seed: int = 0):
+    if data is not None:
+        return data.batch_fn(seed, batch_size)
     make = jax.jit(lambda key: synthetic_batch(cfg, key, batch_size))
     return lambda step, key: make(key)
 
@@ -113,12 +139,14 @@ def _policy_loss(cfg: PolicyConfig, *, use_events: bool):
 
 
 def pretrain_rgb(exp: ExperimentConfig, run_dir: str | os.PathLike, *, resume: bool = False,
-                 steps: Optional[int] = None, progress: bool = True) -> TrainResult:
-    """Stage 1 (RGB-only action pretraining) into ``run_dir``."""
+                 steps: Optional[int] = None, progress: bool = True, data_dir=None) -> TrainResult:
+    """Stage 1 (RGB-only action pretraining) into ``run_dir`` (on ``data_dir`` demos if given)."""
     cfg = _with_steps(exp.pretrain, steps)
+    data = None if data_dir is None else open_dataset(exp.policy, data_dir)
     model = _new_model(exp)
-    return train(model, _policy_loss(exp.policy, use_events=False), _batch_fn(exp.policy, cfg.batch_size), cfg,
-                 trainable_filter("pretrain_rgb"), run_dir, resume=resume, meta=_meta(exp, "pretrain_rgb"),
+    return train(model, _policy_loss(exp.policy, use_events=False),
+                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed), cfg,
+                 trainable_filter("pretrain_rgb"), run_dir, resume=resume, meta=_meta(exp, "pretrain_rgb", data),
                  with_key=True, progress=progress, name="pretrain_rgb")
 
 
@@ -134,7 +162,8 @@ def _pair_batches(cfg: PolicyConfig, pair_key: jax.Array):
 
 
 def distill_events(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_dir: str | os.PathLike, *,
-                   resume: bool = False, steps: Optional[int] = None, progress: bool = True) -> TrainResult:
+                   resume: bool = False, steps: Optional[int] = None, progress: bool = True,
+                   data_dir=None) -> TrainResult:
     """Stage 2: event-encoder distillation from the stage-1 RGB encoder in ``pretrain_dir``."""
     if not exp.policy.has_events:
         raise ValueError(f"experiment {exp.name!r} has fusion='none': there is no event encoder to distill")
@@ -143,9 +172,14 @@ def distill_events(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_d
     src = _latest_ckpt_dir(pretrain_dir)
     side = load_params(src, model)
     _check_policy(side, exp, src)
-    pair_key = jax.random.fold_in(jax.random.key(cfg.seed), 7)
-    train_idx, val_idx = train_val_split(exp.distill_pairs, cfg.seed)
-    pairs = _pair_batches(exp.policy, pair_key)
+    data = None if data_dir is None else open_dataset(exp.policy, data_dir)
+    n_pairs = exp.distill_pairs if data is None else len(data)
+    train_idx, val_idx = train_val_split(n_pairs, cfg.seed)
+    if data is None:
+        pairs = _pair_batches(exp.policy, jax.random.fold_in(jax.random.key(cfg.seed), 7))
+    else:
+        def pairs(indices):
+            return data.get(np.asarray(indices))
     train_idx_dev = jnp.asarray(train_idx, jnp.int32)
 
     def batches(step, key):
@@ -154,17 +188,18 @@ def distill_events(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_d
     bs = cfg.batch_size
     val_batches = [pairs(jnp.asarray(val_idx[i:i + bs], jnp.int32)) for i in range(0, len(val_idx), bs)]
     eval_fn = make_distill_eval_fn(val_batches)
-    meta = _meta(exp, "distill_events", pretrain_checkpoint={"dir": src, "step": side["step"]},
-                 split={"pairs": exp.distill_pairs, "train": len(train_idx), "val": len(val_idx)})
+    meta = _meta(exp, "distill_events", data, pretrain_checkpoint={"dir": src, "step": side["step"]},
+                 split={"pairs": n_pairs, "train": len(train_idx), "val": len(val_idx)})
     return train(model, make_distill_loss_fn(), batches, cfg, trainable_filter("distill_events"), run_dir,
                  resume=resume, meta=meta, eval_fn=eval_fn, progress=progress, name="distill_events")
 
 
 def train_eventvla(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_dir: str | os.PathLike,
                    distill_dir: Optional[str | os.PathLike] = None, *, resume: bool = False,
-                   steps: Optional[int] = None, progress: bool = True) -> TrainResult:
+                   steps: Optional[int] = None, progress: bool = True, data_dir=None) -> TrainResult:
     """Stage 3: Event-VLA training from stage 1 (and the stage-2 event encoder if ``distill_dir``)."""
     cfg = _with_steps(exp.train, steps)
+    data = None if data_dir is None else open_dataset(exp.policy, data_dir)
     model = _new_model(exp)
     src1 = _latest_ckpt_dir(pretrain_dir)
     side1 = load_params(src1, model)
@@ -177,7 +212,8 @@ def train_eventvla(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_d
         side2 = load_params(src2, model, nnx.All(nnx.Param, nnx.PathContains("event_encoder")))
         _check_policy(side2, exp, src2)
         loaded["distill_checkpoint"] = {"dir": src2, "step": side2["step"]}
-    return train(model, _policy_loss(exp.policy, use_events=True), _batch_fn(exp.policy, cfg.batch_size), cfg,
-                 trainable_filter("train_eventvla"), run_dir, resume=resume, meta=_meta(exp, "train_eventvla",
-                                                                                        **loaded),
+    return train(model, _policy_loss(exp.policy, use_events=True),
+                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed), cfg,
+                 trainable_filter("train_eventvla"), run_dir, resume=resume,
+                 meta=_meta(exp, "train_eventvla", data, **loaded),
                  with_key=True, progress=progress, name="train_eventvla")

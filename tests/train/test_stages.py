@@ -74,3 +74,33 @@ def test_three_stages_in_sequence_on_tiny(tmp_path):
     with pytest.raises(CheckpointError, match="policy config differs .*gate_bias_init"):
         distill_events(bad, tmp_path / "bad", d1, steps=1, progress=False)
     assert jax.tree.leaves(nnx.state(r3.model, trainable_filter("train_eventvla")))
+
+
+def _tiny_dataset(root, size):
+    from eventvla_jax.data import ShardWriter
+
+    rng = np.random.default_rng(0)
+    for task, instr in (("pick_bowl", "pick up the black bowl"), ("open_drawer", "open the top drawer")):
+        w = ShardWriter(root, "goal", task, instr, image_size=size)
+        for seed, n in enumerate((6, 4)):
+            w.add_episode({"agentview": rng.integers(0, 256, (n, size, size, 3), dtype=np.uint8),
+                           "prei": (rng.random((n, size, size, 3)) < 0.1).astype(np.float16),
+                           "proprio": rng.standard_normal((n, 8)).astype(np.float32),
+                           "action": rng.uniform(-1, 1, (n, 7)).astype(np.float32)}, seed)
+        w.close()
+
+
+def test_stages_on_a_demo_dataset(tmp_path):
+    exp = configs.get("tiny")
+    data = tmp_path / "demos"
+    _tiny_dataset(data, exp.policy.image_size)
+    r1 = pretrain_rgb(exp, tmp_path / "s1", steps=2, progress=False, data_dir=data)
+    assert r1.end_step == 2 and all(np.isfinite(h["loss"]) for h in r1.history)
+    side = load_params(tmp_path / "s1" / "checkpoints", r1.model)
+    assert side["meta"]["data"] == str(data) and "drawer" in side["meta"]["tokenizer"]
+    r2 = distill_events(exp, tmp_path / "s2", tmp_path / "s1", steps=1, progress=False, data_dir=data)
+    assert r2.end_step == 1 and "cka" in r2.evals[-1]
+    from eventvla_jax.train.stages import open_dataset
+
+    with pytest.raises(ValueError, match="px images"):
+        open_dataset(exp.policy.replace(image_size=64), data)
