@@ -1,0 +1,158 @@
+"""Env speed: control steps per second at several batch sizes, four pipelines side by side.
+
+(a) physics only — ``n_substeps`` ``mjx.step`` per control step, vmapped (the same model);
+(b) + agentview and wrist RGB (the env with events off);
+(c) + the event camera (frames at the sub-steps -> DVS emulator -> PREI history);
+(d) + degradation of the RGB observation at all four LIBERO-Cross levels.
+
+Every pipeline is one ``jit`` of a ``lax.scan`` over ``--steps`` control steps with random
+actions, vmapped over ``--envs`` environments; compile time is reported separately.
+
+    python experiments/bench_env.py --envs 256 1024 4096              # GPU
+    python experiments/bench_env.py --envs 4 --size 32 --steps 5      # CPU smoke run
+
+Scene: a suite's shared scene when ``--suite`` is given and the task registry exists,
+otherwise a small tabletop (gripper, table, bowl, plate, cube, cookie box) with a
+lift-the-cube task.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+from mujoco import mjx  # noqa: E402
+
+from eventvla_jax import degrade  # noqa: E402
+from eventvla_jax.sim import env as env_lib  # noqa: E402
+from eventvla_jax.sim import scene  # noqa: E402
+
+
+def default_env(cfg: env_lib.EnvConfig) -> env_lib.Env:
+    objects = ["cube", "black_bowl", "plate", "cookie_box"]
+    model, info = scene.build_scene(objects)
+    adr = info.qpos_adr["cube"]
+
+    def init_fn(key, qpos0):
+        return qpos0.at[adr:adr + 2].add(jax.random.uniform(key, (2,), minval=-0.02, maxval=0.02))
+
+    def success_fn(info_, data):
+        return data.qpos[adr + 2] > 0.1
+
+    return env_lib.Env(model, info, [env_lib.TaskSpec("lift_cube", "lift the cube", init_fn, success_fn)], cfg)
+
+
+def make_env(suite, cfg):
+    if suite:
+        from eventvla_jax.sim import tasks
+
+        return tasks.make_suite_env(suite, cfg)
+    return default_env(cfg)
+
+
+def physics_rollout(env, n_envs, steps):
+    """The env's own control loop without rendering, events or observations: reset, then per
+    control step the env's action -> actuator-target mapping and ``n_substeps`` ``mjx.step``
+    (same random actions as the other pipelines)."""
+    mx, n_sub = env.mx, env.cfg.n_substeps
+
+    def run(key):
+        k_reset, k_act, _ = jax.random.split(key, 3)
+        d = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs), jnp.zeros(n_envs, jnp.int32)).data
+        acts = jax.random.uniform(k_act, (steps, n_envs, env_lib.ACTION_DIM), minval=-1, maxval=1)
+
+        def one_env(d, acts):  # the env's structure: vmap outside, scans inside
+            def control(d, a):
+                d = d.replace(ctrl=env.targets(d, a))
+                return jax.lax.scan(lambda x, _: (mjx.step(mx, x), None), d, None, length=n_sub)[0], None
+
+            return jax.lax.scan(control, d, acts)[0].qpos
+
+        return jax.vmap(one_env, in_axes=(0, 1))(d, acts)
+
+    return jax.jit(run)
+
+
+def env_rollout(env, n_envs, steps, levels=None):
+    def run(key):
+        k_reset, k_act, k_deg = jax.random.split(key, 3)
+        st = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs), jnp.zeros(n_envs, jnp.int32))
+        acts = jax.random.uniform(k_act, (steps, n_envs, env_lib.ACTION_DIM), minval=-1, maxval=1)
+
+        def control(carry, inp):
+            st, acc = carry
+            a, k = inp
+            st = jax.vmap(env.step)(st, a)
+            if levels is not None:  # all four levels of every env's RGB observation
+                deg = jax.vmap(degrade.apply, in_axes=(None, 0, None))(st.obs["rgb"], levels, k)
+                acc = acc + deg.mean()
+            return (st, acc), None
+
+        keys = jax.random.split(k_deg, steps)
+        (st, acc), _ = jax.lax.scan(control, (st, jnp.float32(0)), (acts, keys))
+        return st.t, acc
+
+    return jax.jit(run)
+
+
+def timed(fn, key, repeats):
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(key))
+    compile_s = time.perf_counter() - t0
+    best = float("inf")
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(jax.random.fold_in(key, r + 1)))
+        best = min(best, time.perf_counter() - t0)
+    return compile_s, best
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--envs", type=int, nargs="+", default=[256, 1024, 4096])
+    ap.add_argument("--size", type=int, default=128, help="image size (agentview and wrist)")
+    ap.add_argument("--steps", type=int, default=20, help="control steps per timed rollout")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--suite", default=None)
+    ap.add_argument("--pipelines", nargs="+", default=["a", "b", "c", "d"], choices=["a", "b", "c", "d"])
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args(argv)
+    base = env_lib.EnvConfig(image_size=a.size, render_wrist=True, events=False)
+    envs = {"b": make_env(a.suite, base), "c": make_env(a.suite, dataclasses.replace(base, events=True))}
+    envs["a"], envs["d"] = envs["b"], envs["c"]
+    levels = degrade.stack_levels()
+    names = {"a": "physics only", "b": "+ RGB agentview & wrist", "c": "+ event camera & PREI",
+             "d": "+ degradation, 4 levels"}
+    rows = []
+    key = jax.random.PRNGKey(0)
+    for n in a.envs:
+        for p in a.pipelines:
+            if p == "a":
+                fn = physics_rollout(envs[p], n, a.steps)
+            else:
+                fn = env_rollout(envs[p], n, a.steps, levels if p == "d" else None)
+            c, t = timed(fn, key, a.repeats)
+            rows.append({"envs": n, "pipeline": p, "name": names[p], "compile_s": c, "steps_per_s": n * a.steps / t})
+            print(f"  done {n} envs ({p})", file=sys.stderr, flush=True)
+    dev = jax.devices()[0].device_kind
+    n_sub = envs["a"].cfg.n_substeps
+    print(f"\n## Env control steps/s — {dev}, jax {jax.__version__}, {a.size}x{a.size}, "
+          f"{n_sub} physics sub-steps / control step, {envs['c'].cfg.frames_per_step} event frames / step\n")
+    print("| envs | pipeline | control steps/s | physics steps/s | compile (s) |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['envs']} | ({r['pipeline']}) {r['name']} | {r['steps_per_s']:,.0f} | "
+              f"{r['steps_per_s'] * n_sub:,.0f} | {r['compile_s']:.1f} |")
+    if a.json:
+        a.json.write_text(json.dumps({"device": dev, "size": a.size, "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
