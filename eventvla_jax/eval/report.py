@@ -1,0 +1,231 @@
+"""Evaluation reports: the Table 1 / 2 layout with Wilson intervals (Markdown, JSON), a success-vs-level
+plot (PNG, needs the ``viz`` extra: matplotlib) and rollout videos (GIF via Pillow).
+
+Counts are given as ``counts[method][level][suite] = (successes, n)`` (ints).  Every cell shows the
+success rate in % with its Wilson 95 % interval, ``94.4 [92.0, 96.1]``.  The ``Avg.`` column pools
+the trials of the suites (equal to the paper's mean over suites when every suite has the same
+number of trials, as in the paper's 500 per suite); its interval is the Wilson interval of the
+pooled counts.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from typing import Mapping, Optional, Sequence
+
+import numpy as np
+
+from .. import degrade
+from .stats import Z95, pool, rate, wilson
+
+__all__ = ["LEVEL_DISPLAY", "SUITE_DISPLAY", "validate_counts", "table_rows", "markdown_table", "to_json",
+           "write_report", "plot_levels", "video_strip", "write_gif"]
+
+LEVEL_DISPLAY = {"clean": "Clean", "ll_mild": "LL-Mild", "ll_dark": "LL-Dark", "ll_severe": "LL-Severe"}
+SUITE_DISPLAY = {"spatial": "Spatial", "object": "Object", "goal": "Goal", "long": "Long"}
+
+Counts = Mapping[str, Mapping[str, Mapping[str, tuple]]]
+
+
+def _names(counts: Counts) -> tuple[list, list, list]:
+    methods = list(counts)
+    levels, suites = [], []
+    for m in methods:
+        for lv, per_suite in counts[m].items():
+            if lv not in levels:
+                levels.append(lv)
+            for s in per_suite:
+                if s not in suites:
+                    suites.append(s)
+    return methods, levels, suites
+
+
+def validate_counts(counts: Counts, levels: Optional[Sequence[str]] = None,
+                    suites: Optional[Sequence[str]] = None) -> tuple[list, list, list]:
+    """Check the nested counts (complete grid, whole non-negative numbers, successes <= n, n >= 1,
+    known level names); returns ``(methods, levels, suites)`` in the given order."""
+    if not isinstance(counts, Mapping) or not counts:
+        raise ValueError("counts must be a non-empty mapping method -> level -> suite -> (successes, n)")
+    methods, lv_found, su_found = _names(counts)
+    levels = lv_found if levels is None else list(levels)
+    suites = su_found if suites is None else list(suites)
+    for lv in levels:
+        degrade.get_level(lv)  # ValueError listing the valid names
+    for m in methods:
+        for lv in levels:
+            if lv not in counts[m]:
+                raise ValueError(f"counts[{m!r}] has no level {lv!r} (has {list(counts[m])})")
+            for s in suites:
+                if s not in counts[m][lv]:
+                    raise ValueError(f"counts[{m!r}][{lv!r}] has no suite {s!r} (has {list(counts[m][lv])})")
+                cell = counts[m][lv][s]
+                if not (isinstance(cell, (tuple, list)) and len(cell) == 2):
+                    raise ValueError(f"counts[{m!r}][{lv!r}][{s!r}] must be (successes, n), got {cell!r}")
+                k, n = cell
+                if not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in (k, n)):
+                    raise ValueError(f"counts[{m!r}][{lv!r}][{s!r}] must hold ints, got {cell!r}")
+                if n < 1 or k < 0 or k > n:
+                    raise ValueError(f"counts[{m!r}][{lv!r}][{s!r}] = {cell!r}: need 0 <= successes <= n and n >= 1")
+    return methods, levels, suites
+
+
+def _cell(k: int, n: int, z: float) -> dict:
+    lo, hi = wilson(k, n, z)
+    return {"successes": int(k), "n": int(n), "rate": float(rate(k, n)), "ci_lo": float(lo), "ci_hi": float(hi)}
+
+
+def table_rows(counts: Counts, levels=None, suites=None, z: float = Z95) -> list[dict]:
+    """One dict per (level, method): ``{"level", "method", "cells": {suite: cell}, "average": cell}``,
+    a cell being ``{"successes", "n", "rate", "ci_lo", "ci_hi"}`` (fractions)."""
+    methods, levels, suites = validate_counts(counts, levels, suites)
+    rows = []
+    for lv in levels:
+        for m in methods:
+            cells = {s: _cell(*counts[m][lv][s], z) for s in suites}
+            avg = _cell(*pool(counts[m][lv][s] for s in suites), z)
+            rows.append({"level": lv, "method": m, "cells": cells, "average": avg})
+    return rows
+
+
+def _fmt(cell: dict, digits: int) -> str:
+    p = lambda x: f"{100.0 * x:.{digits}f}"  # noqa: E731
+    return f"{p(cell['rate'])} [{p(cell['ci_lo'])}, {p(cell['ci_hi'])}]"
+
+
+def markdown_table(counts: Counts, levels=None, suites=None, *, digits: int = 1, z: float = Z95,
+                   title: Optional[str] = None) -> str:
+    """The Table 1/2 layout: ``| Level | Method | <suites> | Avg. |``, rates in % with Wilson intervals.
+
+    Per level, the best rate of each column is bold (ties all bold) when there are several methods."""
+    rows = table_rows(counts, levels, suites, z)
+    methods, levels, suites = validate_counts(counts, levels, suites)
+    cols = [SUITE_DISPLAY.get(s, s) for s in suites] + ["Avg."]
+    out = [] if title is None else [f"**{title}**", ""]
+    out.append("| Level | Method | " + " | ".join(cols) + " |")
+    out.append("|---|---|" + "---|" * len(cols))
+    for lv in levels:
+        lv_rows = [r for r in rows if r["level"] == lv]
+        best = {}
+        for s in suites + ["__avg__"]:
+            vals = [(r["average"] if s == "__avg__" else r["cells"][s])["rate"] for r in lv_rows]
+            best[s] = max(vals)
+        for r in lv_rows:
+            items = []
+            for s in suites + ["__avg__"]:
+                c = r["average"] if s == "__avg__" else r["cells"][s]
+                txt = _fmt(c, digits)
+                if len(lv_rows) > 1 and c["rate"] == best[s]:
+                    txt = f"**{txt}**"
+                items.append(txt)
+            out.append(f"| {LEVEL_DISPLAY.get(lv, lv)} | {r['method']} | " + " | ".join(items) + " |")
+    conf = 100.0 * (2.0 * _phi(z) - 1.0)
+    n_all = sorted({c["n"] for r in rows for c in r["cells"].values()})
+    out += ["", f"Success rate (%) [Wilson {conf:.0f} % interval]; trials per cell: "
+            + ", ".join(str(n) for n in n_all) + "; Avg. pools the suites' trials."]
+    return "\n".join(out) + "\n"
+
+
+def _phi(z: float) -> float:
+    return 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
+
+
+def to_json(counts: Counts, levels=None, suites=None, *, z: float = Z95, meta: Optional[dict] = None) -> dict:
+    """JSON-able dict: ``methods``, ``levels``, ``suites``, ``z``, ``rows`` (see :func:`table_rows`), ``meta``."""
+    methods, levels, suites = validate_counts(counts, levels, suites)
+    return {"methods": methods, "levels": levels, "suites": suites, "z": float(z),
+            "rows": table_rows(counts, levels, suites, z), "meta": dict(meta or {})}
+
+
+def write_report(out_dir: str | os.PathLike, counts: Counts, levels=None, suites=None, *, z: float = Z95,
+                 meta: Optional[dict] = None, plot: bool = True) -> dict:
+    """Write ``results.md``, ``results.json`` and (if matplotlib is there) ``success_vs_level.png``
+    into ``out_dir``; returns ``{"markdown": path, "json": path, "plot": path or None}``."""
+    os.makedirs(out_dir, exist_ok=True)
+    md = markdown_table(counts, levels, suites, z=z)
+    doc = to_json(counts, levels, suites, z=z, meta=meta)
+    p_md = os.path.join(out_dir, "results.md")
+    p_js = os.path.join(out_dir, "results.json")
+    with open(p_md, "w") as f:
+        f.write(md)
+    with open(p_js, "w") as f:
+        json.dump(doc, f, indent=1, sort_keys=True)
+    p_png = plot_levels(os.path.join(out_dir, "success_vs_level.png"), counts, levels, suites, z=z) if plot else None
+    return {"markdown": p_md, "json": p_js, "plot": p_png}
+
+
+def plot_levels(path: str | os.PathLike, counts: Counts, levels=None, suites=None, *, z: float = Z95) -> Optional[str]:
+    """PNG of the pooled success rate (%) vs level, one line per method, Wilson error bars.
+
+    Returns the path, or None (with a message on stdout) if matplotlib is not installed."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("plot skipped: matplotlib is not installed (pip install 'eventvla-jax[viz]')")
+        return None
+    rows = table_rows(counts, levels, suites, z)
+    methods, levels, _ = validate_counts(counts, levels, suites)
+    x = np.arange(len(levels))
+    fig, ax = plt.subplots(figsize=(5.0, 3.5), dpi=120)
+    for m in methods:
+        avg = [next(r["average"] for r in rows if r["level"] == lv and r["method"] == m) for lv in levels]
+        y = np.array([100 * c["rate"] for c in avg])
+        err = np.array([[100 * (c["rate"] - c["ci_lo"]) for c in avg], [100 * (c["ci_hi"] - c["rate"]) for c in avg]])
+        ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=m)
+    ax.set_xticks(x, [LEVEL_DISPLAY.get(lv, lv) for lv in levels])
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return os.fspath(path)
+
+
+def video_strip(frames: Mapping[str, np.ndarray], *, scale: int = 1) -> np.ndarray:
+    """``{'rgb', 'degraded', 'events'}`` each (F, H, W, C) float in [0, 1] -> (F, H*s, 3*W*s, 3) uint8,
+    panels side by side (RGB | degraded RGB | events). Event maps with 2 channels get a zero third
+    channel, 1 channel is shown as gray; values are clipped to [0, 1]."""
+    if not isinstance(scale, int) or scale < 1:
+        raise ValueError(f"scale must be an int >= 1, got {scale!r}")
+    panels = []
+    shape = None
+    for name in ("rgb", "degraded", "events"):
+        if name not in frames:
+            raise ValueError(f"frames must have keys 'rgb', 'degraded', 'events'; missing {name!r}")
+        a = np.asarray(frames[name], np.float32)
+        if a.ndim != 4 or a.shape[-1] not in (1, 2, 3):
+            raise ValueError(f"frames[{name!r}] must be (F, H, W, C) with C in 1..3, got {a.shape}")
+        if a.shape[-1] == 1:
+            a = np.repeat(a, 3, -1)
+        elif a.shape[-1] == 2:
+            a = np.concatenate([a, np.zeros_like(a[..., :1])], -1)
+        if shape is not None and a.shape != shape:
+            raise ValueError(f"frames[{name!r}] has shape {a.shape}, expected {shape} like the others")
+        shape = a.shape
+        panels.append(a)
+    strip = np.concatenate(panels, axis=2)
+    strip = np.nan_to_num(np.clip(strip, 0.0, 1.0))
+    if scale > 1:
+        strip = strip.repeat(scale, 1).repeat(scale, 2)
+    return np.round(strip * 255.0).astype(np.uint8)
+
+
+def write_gif(path: str | os.PathLike, frames: Mapping[str, np.ndarray], *, fps: float = 10.0,
+              scale: int = 2) -> str:
+    """Write a looping GIF of :func:`video_strip` frames (Pillow); returns the path."""
+    from PIL import Image
+
+    if not (fps > 0):
+        raise ValueError(f"fps must be > 0, got {fps!r}")
+    strip = video_strip(frames, scale=scale)
+    if strip.shape[0] == 0:
+        raise ValueError("no frames to write")
+    images = [Image.fromarray(f) for f in strip]
+    images[0].save(os.fspath(path), save_all=True, append_images=images[1:], duration=int(round(1000.0 / fps)),
+                   loop=0)
+    return os.fspath(path)

@@ -1,0 +1,109 @@
+"""Evaluation sweeps: N trials of every task of one env under several levels, in fixed-size batches.
+
+Episode keys depend only on ``(seed, task index, trial)`` -- ``fold_in(fold_in(PRNGKey(seed), task), trial)``
+-- and are shared by every level (paired design), so results do not depend on the batch size
+or order and reproduce exactly from the same checkpoint and seed.  Every batch has the same
+size ``E = batch_envs`` (the last one padded by repeating its first episode; padded episodes are
+not counted), so one compiled :class:`~eventvla_jax.eval.rollout.Rollout` serves the whole sweep.
+"""
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from typing import Optional, Sequence, TextIO
+
+import jax
+import numpy as np
+
+from .rollout import Rollout, as_levels
+
+__all__ = ["SuiteCounts", "trial_keys", "run_suite"]
+
+
+@dataclasses.dataclass
+class SuiteCounts:
+    """Per-level, per-task outcome of a sweep.
+
+    levels: level names; tasks: task indices evaluated; successes / trials / nonfinite:
+    (L, T) int64 counts; mean_steps: (L, T) float64 mean control steps per episode;
+    frames: the ``RolloutResult.frames`` of the first batch (None without video), host arrays.
+    """
+
+    levels: list
+    tasks: list
+    successes: np.ndarray
+    trials: np.ndarray
+    nonfinite: np.ndarray
+    mean_steps: np.ndarray
+    frames: Optional[dict] = None
+
+    def totals(self) -> dict:
+        """``{level: (successes, n)}`` pooled over the tasks."""
+        return {lv: (int(self.successes[i].sum()), int(self.trials[i].sum())) for i, lv in enumerate(self.levels)}
+
+
+def trial_keys(seed: int, tasks: Sequence[int], trials: int) -> tuple[np.ndarray, np.ndarray]:
+    """Episodes of a sweep: ``(task index (N,) int32, key (N, 2) uint32)`` for every task x trial."""
+    base = jax.random.PRNGKey(int(seed))
+    t_idx = np.repeat(np.asarray(tasks, np.int32), trials)
+    j_idx = np.tile(np.arange(trials, dtype=np.int32), len(tasks))
+    keys = jax.vmap(lambda t, j: jax.random.fold_in(jax.random.fold_in(base, t), j))(t_idx, j_idx)
+    return t_idx, np.asarray(keys)
+
+
+def _progress(out: Optional[TextIO], name: str, done: int, total: int, t0: float) -> None:
+    if out is None:
+        return
+    el = time.time() - t0
+    eta = el / done * (total - done) if done else float("nan")
+    out.write(f"\r{name}: {done}/{total} episodes, {el:6.1f} s elapsed, ETA {eta:6.1f} s")
+    if done == total:
+        out.write("\n")
+    out.flush()
+
+
+def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: int, batch_envs: int,
+              tasks: Optional[Sequence[int]] = None, name: str = "eval",
+              progress: Optional[TextIO] = sys.stderr) -> SuiteCounts:
+    """Run ``trials`` episodes of each task (default: all of ``ro.env``) under every level.
+
+    Validates names and sizes before anything runs; prints a progress line with an ETA to
+    ``progress`` (None: silent)."""
+    levels = list(levels)
+    lv = as_levels(levels)  # unknown names -> ValueError
+    ro.check_params(params)
+    if not isinstance(trials, int) or trials < 1:
+        raise ValueError(f"trials must be an int >= 1, got {trials!r}")
+    if not isinstance(batch_envs, int) or batch_envs < 1:
+        raise ValueError(f"batch_envs must be an int >= 1, got {batch_envs!r}")
+    tasks = list(range(ro.env.num_tasks)) if tasks is None else [int(t) for t in tasks]
+    if not tasks or min(tasks) < 0 or max(tasks) >= ro.env.num_tasks:
+        raise ValueError(f"tasks must be indices in [0, {ro.env.num_tasks}), got {tasks}")
+    t_idx, keys = trial_keys(seed, tasks, trials)
+    n, n_lv = len(t_idx), len(levels)
+    pos = {t: i for i, t in enumerate(tasks)}
+    succ = np.zeros((n_lv, len(tasks)), np.int64)
+    cnt = np.zeros_like(succ)
+    bad = np.zeros_like(succ)
+    steps = np.zeros((n_lv, len(tasks)), np.float64)
+    frames = None
+    t0 = time.time()
+    _progress(progress, name, 0, n, t0)
+    for start in range(0, n, batch_envs):
+        sel = np.arange(start, min(start + batch_envs, n))
+        real = len(sel)
+        sel = np.concatenate([sel, np.full(batch_envs - real, sel[0])])
+        kk = np.broadcast_to(keys[sel][None], (n_lv,) + keys[sel].shape)
+        res = jax.device_get(ro(params, kk, t_idx[sel], lv))
+        for e in range(real):
+            col = pos[int(t_idx[sel[e]])]
+            succ[:, col] += res.success[:, e]
+            bad[:, col] += res.nonfinite[:, e]
+            steps[:, col] += res.steps[:, e]
+            cnt[:, col] += 1
+        if frames is None and res.frames is not None:
+            frames = res.frames
+        _progress(progress, name, start + real, n, t0)
+    return SuiteCounts(levels=levels, tasks=tasks, successes=succ, trials=cnt, nonfinite=bad,
+                       mean_steps=steps / np.maximum(cnt, 1), frames=frames)

@@ -1,0 +1,96 @@
+"""Report: table layout and numbers, JSON, plot, GIF strip, bad inputs."""
+import json
+import os
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from eventvla_jax.eval import report, stats
+
+LEVELS = ["clean", "ll_severe"]
+SUITES = ["spatial", "long"]
+
+
+def _counts():
+    return {
+        "Ours": {"clean": {"spatial": (48, 50), "long": (45, 50)}, "ll_severe": {"spatial": (40, 50), "long": (30, 50)}},
+        "RGB": {"clean": {"spatial": (49, 50), "long": (40, 50)}, "ll_severe": {"spatial": (10, 50), "long": (0, 50)}},
+    }
+
+
+def test_markdown_layout_and_values():
+    md = report.markdown_table(_counts(), LEVELS, SUITES)
+    lines = md.strip().splitlines()
+    assert lines[0] == "| Level | Method | Spatial | Long | Avg. |"
+    assert lines[1] == "|---|---|---|---|---|"
+    rows = lines[2:6]
+    assert [r.split("|")[1].strip() for r in rows] == ["Clean", "Clean", "LL-Severe", "LL-Severe"]
+    assert [r.split("|")[2].strip() for r in rows] == ["Ours", "RGB", "Ours", "RGB"]
+    lo, hi = stats.wilson(48, 50)
+    cell = rows[0].split("|")[3].strip()
+    assert cell == f"{96.0:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"  # Ours clean spatial, not the best
+    assert rows[1].split("|")[3].strip().startswith("**98.0 [")  # RGB clean spatial is the best: bold
+    lo, hi = stats.wilson(93, 100)  # pooled average of Ours at clean
+    assert rows[0].split("|")[5].strip() == f"**93.0 [{100 * lo:.1f}, {100 * hi:.1f}]**"
+    assert rows[3].split("|")[4].strip() == f"0.0 [0.0, {100 * stats.wilson(0, 50)[1]:.1f}]"
+    assert "Wilson 95 % interval" in md and "trials per cell: 50" in md
+
+
+def test_json_and_files(tmp_path):
+    out = report.write_report(tmp_path / "run", _counts(), LEVELS, SUITES, meta={"seed": 3})
+    doc = json.loads(open(out["json"]).read())
+    assert doc["methods"] == ["Ours", "RGB"] and doc["levels"] == LEVELS and doc["suites"] == SUITES
+    assert doc["meta"] == {"seed": 3}
+    r = next(x for x in doc["rows"] if x["method"] == "RGB" and x["level"] == "ll_severe")
+    assert r["cells"]["spatial"]["successes"] == 10 and r["cells"]["spatial"]["n"] == 50
+    assert r["cells"]["spatial"]["rate"] == pytest.approx(0.2)
+    assert r["average"]["successes"] == 10 and r["average"]["n"] == 100
+    lo, hi = stats.wilson(10, 100)
+    assert (r["average"]["ci_lo"], r["average"]["ci_hi"]) == pytest.approx((float(lo), float(hi)))
+    assert open(out["markdown"]).read() == report.markdown_table(_counts(), LEVELS, SUITES)
+    img = Image.open(out["plot"])
+    assert img.format == "PNG" and img.size[0] > 100
+
+
+def test_video_strip_and_gif(tmp_path):
+    rng = np.random.default_rng(0)
+    f = {"rgb": rng.random((3, 8, 8, 3)), "degraded": rng.random((3, 8, 8, 3)) * 0.1,
+         "events": rng.random((3, 8, 8, 2)) * 1.5}
+    s = report.video_strip(f, scale=2)
+    assert s.shape == (3, 16, 48, 3) and s.dtype == np.uint8
+    np.testing.assert_array_equal(s[:, ::2, :16:2], np.round(f["rgb"] * 255).astype(np.uint8))
+    np.testing.assert_array_equal(s[:, ::2, 32::2, :2], np.round(np.clip(f["events"], 0, 1) * 255).astype(np.uint8))
+    assert np.all(s[:, :, 32:, 2] == 0)
+    p = report.write_gif(tmp_path / "v.gif", f, fps=5, scale=2)
+    g = Image.open(p)
+    assert g.format == "GIF" and g.n_frames == 3 and g.size == (48, 16)
+    with pytest.raises(ValueError, match="missing 'events'"):
+        report.video_strip({"rgb": f["rgb"], "degraded": f["rgb"]})
+    with pytest.raises(ValueError, match="expected"):
+        report.video_strip({**f, "degraded": f["rgb"][:, :4]})
+
+
+def test_bad_counts_raise():
+    c = _counts()
+    with pytest.raises(ValueError, match="unknown low-light level 'll_bright'"):
+        report.markdown_table(c, ["clean", "ll_bright"], SUITES)
+    with pytest.raises(ValueError, match="no suite 'goal'"):
+        report.markdown_table(c, LEVELS, ["spatial", "goal"])
+    bad = {"Ours": {"clean": {"spatial": (51, 50)}}}
+    with pytest.raises(ValueError, match="successes <= n"):
+        report.to_json(bad)
+    with pytest.raises(ValueError, match="must hold ints"):
+        report.to_json({"Ours": {"clean": {"spatial": (1.0, 5)}}})
+    with pytest.raises(ValueError, match="non-empty"):
+        report.to_json({})
+
+
+def test_plot_skipped_without_matplotlib(tmp_path, monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    assert report.plot_levels(tmp_path / "p.png", _counts()) is None
+    assert "plot skipped: matplotlib is not installed" in capsys.readouterr().out
+    out = report.write_report(tmp_path / "r", _counts())
+    assert out["plot"] is None and os.path.exists(out["markdown"]) and not os.path.exists(tmp_path / "p.png")
