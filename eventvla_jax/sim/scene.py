@@ -506,7 +506,7 @@ def _actuators_xml() -> str:
         out.append(f'<position name="act_{n}" joint="ee_{n}" kp="{kp}" forcerange="{-fr} {fr}" ctrlrange="-10 10"/>')
     for side in ("left", "right"):
         out.append(
-            f'<position name="act_finger_{side}" joint="finger_{side}" kp="150" forcerange="-25 25" ctrlrange="-0.01 {FINGER_OPEN}"/>'
+            f'<position name="act_finger_{side}" joint="finger_{side}" kp="800" forcerange="-25 25" ctrlrange="-0.01 {FINGER_OPEN}"/>'
         )
     return "<actuator>" + "".join(out) + "</actuator>"
 

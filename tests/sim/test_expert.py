@@ -1,0 +1,121 @@
+"""Scripted experts: the segment tables of all suites (host side), and closed-loop expert rollouts
+(vmapped expert + env in one jit, real contact physics) on a small scene with three tasks built from
+the suites' primitives: a carton into the basket, the black bowl onto the plate (wall grasp), the
+stove knob turned on."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from eventvla_jax.sim import env as env_lib
+from eventvla_jax.sim import expert as E
+from eventvla_jax.sim import predicates as P
+from eventvla_jax.sim import scene
+from eventvla_jax.sim import tasks as T
+from eventvla_jax.sim.scene import Placement
+
+STEPS = 190
+OBJS = ("flat_stove", "basket", "butter", "black_bowl", "plate")
+
+
+def _mini_tasks():
+    bk, bu, bo, pl = (T.Pose("basket", 0.0, 0.25, jitter=0.01, yaw_jitter=0.0), T.Pose("butter", -0.1, -0.05),
+                      T.Pose("black_bowl", -0.05, 0.05), T.Pose("plate", -0.12, -0.2))
+    return (
+        T.Task("test", "butter_in_basket", "put the butter in the basket", (bk, bu, pl),
+               (P.In("butter", "basket/inside"),), ("butter",), (("pick", "butter"), ("place", "butter", "basket/inside"))),
+        T.Task("test", "bowl_on_plate", "put the bowl on the plate", (bo, pl),
+               (P.On("black_bowl", "plate/top"),), ("black_bowl",), (("pick", "black_bowl"), ("place", "black_bowl", "plate/top"))),
+        T.Task("test", "turn_on_stove", "turn on the stove", (bk,), (P.TurnedOn(),), (), (("turn_on", "flat_stove/knob"),)),
+    )
+
+
+@pytest.fixture(scope="module")
+def mini():
+    layout = {"flat_stove": Placement(0.3, -0.3)}
+    for i, n in enumerate(OBJS[1:]):
+        layout[n] = Placement(T.PARK_X, -0.6 + 0.3 * i, dz=scene.FLOOR_Z)
+    m, info = scene.build_scene(list(OBJS), layout)
+    tasks = _mini_tasks()
+    cfg = env_lib.EnvConfig(image_size=16, render_wrist=False, events=False, horizon=STEPS)
+    env = env_lib.Env(m, info, [t.spec(info) for t in tasks], cfg)
+    ex = E.Expert(env, [t.plan for t in tasks])
+
+    def one(key, task):
+        st = env.reset(key, task)
+        es = ex.init(st)
+
+        def body(carry, _):
+            st, es, zmax = carry
+            a, es = ex.action(es, st)
+            st = env.step(st, a)
+            z = st.data.xpos[info.body_id["butter"], 2]
+            return (st, es, jnp.maximum(zmax, z)), (a, st.success)
+
+        (st, es, zmax), (acts, succ) = jax.lax.scan(body, (st, es, jnp.float32(-1.0)), None, length=STEPS)
+        return st, es, zmax, acts, succ
+
+    roll = jax.jit(jax.vmap(one))
+    tids = np.array([0, 1, 2, 0], np.int32)
+    keys = jax.random.split(jax.random.PRNGKey(3), len(tids))
+    out = jax.block_until_ready(roll(keys, jnp.asarray(tids)))
+    return env, ex, tids, out
+
+
+def test_expert_solves_pick_place_and_knob(mini):
+    env, ex, tids, (st, es, zmax, acts, succ) = mini
+    succ = np.asarray(succ)
+    first = [int(np.argmax(s)) if s.any() else -1 for s in succ]
+    assert np.all(succ.any(1)), first
+    assert np.all(np.asarray(st.success)) and np.all(np.asarray(st.done))  # success ends (freezes) the episode
+    # the carton was lifted clear of the basket's walls by a friction grasp (nothing is welded)
+    zmax = np.asarray(zmax)
+    assert np.all(zmax[tids == 0] > 0.1), zmax
+    acts = np.asarray(acts)
+    assert np.all(np.abs(acts) <= 1.0 + 1e-6) and np.all(np.isfinite(acts))
+    # no-op wait steps first: zero motion, gripper open
+    np.testing.assert_array_equal(acts[:, :T.WAIT_STEPS, :6], 0.0)
+    np.testing.assert_array_equal(acts[:, :T.WAIT_STEPS, 6], -1.0)
+    assert np.all(np.abs(acts[:, T.WAIT_STEPS:T.WAIT_STEPS + 5, :3]).max(-1) > 0.5)  # then it moves
+
+
+def test_expert_state_is_a_fixed_aval_pytree(mini):
+    env, ex, tids, (st, es, *_rest) = mini
+    single = jax.tree.map(lambda x: x[0], st)
+    es0 = ex.init(single)
+    a, es1 = jax.eval_shape(ex.action, es0, single)
+    assert a.shape == (7,) and a.dtype == jnp.float32
+    assert jax.tree.map(lambda x: (x.shape, x.dtype), es1) == jax.tree.map(lambda x: (x.shape, x.dtype), es0)
+    phases = np.asarray(es.phase)
+    lengths = np.asarray(ex.table["length"])[tids]
+    assert np.all(phases <= lengths - 1)
+
+
+def test_segment_tables_of_all_suites():
+    for s in T.SUITE_NAMES:
+        m, info = T.build_suite_scene(s)
+        plans = [t.plan for t in T.SUITES[s]]
+        tab = E.build_table(m, info, plans)
+        n_t, n_s = tab["body"].shape
+        assert n_t == 10 and tab["local"].shape == (10, n_s, 3)
+        L = np.asarray(tab["length"])
+        assert np.all(L >= 5) and np.all(L <= n_s)
+        body = np.asarray(tab["body"])
+        assert np.all((body >= -2) & (body < m.nbody))
+        grip = np.asarray(tab["grip"])
+        assert np.all(np.abs(grip) <= 1.0)
+        for i, t in enumerate(T.SUITES[s]):
+            picks = [st[1] for st in t.plan if st[0] == "pick"]
+            rec = set(np.asarray(tab["record"])[i][np.asarray(tab["record"])[i] >= 0].tolist())
+            assert rec == {info.body_id[p] for p in picks}, t.name
+            assert grip[i, L[i] - 1] == E.OPEN  # every plan ends holding still with an open gripper
+
+
+def test_expert_validation(mini):
+    env = mini[0]
+    with pytest.raises(ValueError, match="one plan per task"):
+        E.Expert(env, [(("pick", "butter"),)])
+    with pytest.raises(ValueError, match="unknown plan step"):
+        E.build_table(env.mj_model, env.info, [(("juggle", "butter"),)])
+    with pytest.raises(ValueError, match="only cabinet drawers"):
+        E.build_table(env.mj_model, env.info, [(("open", "flat_stove/knob"),)])
