@@ -475,16 +475,10 @@ def load_policy(ckpt_dir: Union[str, os.PathLike], expect: Optional[PolicyConfig
     it must be equal (else ValueError naming the differing fields).  A missing directory or
     checkpoint raises :class:`~eventvla_jax.train.checkpoint.CheckpointError` (a ValueError).
     """
-    from ..train.checkpoint import Checkpointer, CheckpointError, load_params
+    from ..train.checkpoint import CheckpointError, load_params, read_meta
 
     path = os.fspath(ckpt_dir)
-    if not os.path.isdir(path):
-        raise CheckpointError(f"checkpoint directory {os.path.abspath(path)} is missing")
-    ck = Checkpointer(path, read_only=True)
-    try:
-        side = ck.read_meta(step)
-    finally:
-        ck.close()
+    side = read_meta(path, step)
     saved = (side.get("meta") or {}).get("policy_config")
     if not isinstance(saved, dict):
         raise CheckpointError(f"checkpoint {os.path.abspath(path)}: no policy_config in its meta")

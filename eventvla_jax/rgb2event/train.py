@@ -27,7 +27,7 @@ import numpy as np
 from flax import nnx
 
 from ..events import DVSConfig, PREIConfig, dvs_prei, init_sensor
-from ..train.checkpoint import Checkpointer, CheckpointError, load_params
+from ..train.checkpoint import CheckpointError, load_params, read_meta
 from ..train.loop import TrainResult, train
 from ..train.optim import TrainConfig
 from .data import DataConfig, RGB2EventData, VideoSource, all_samples, build_dataset, sample_batch, split_ids
@@ -165,11 +165,7 @@ def load_simulator(run_dir: str | os.PathLike, cfg: Optional[RGB2EventConfig] = 
     The config is read from the checkpoint meta; if ``cfg`` is given it must match.
     Returns ``(model, cfg, side_car)``.  Raises :class:`CheckpointError`."""
     ckpt_dir = os.path.join(os.path.abspath(os.fspath(run_dir)), "checkpoints")
-    reader = Checkpointer(ckpt_dir, read_only=True)
-    try:
-        side = reader.read_meta(step)
-    finally:
-        reader.close()
+    side = read_meta(ckpt_dir, step)
     saved = (side.get("meta") or {}).get("rgb2event_config")
     if saved is None:
         raise CheckpointError(f"checkpoint {ckpt_dir}: not an RGB-to-event simulator run (no rgb2event_config)")

@@ -292,6 +292,19 @@ class Checkpointer:
         return int(step)
 
 
+def read_meta(directory: str | os.PathLike, step: Optional[int] = None) -> dict:
+    """The JSON side car of ``step`` (default: latest) of the checkpoints in ``directory``,
+    read without writing anything; a missing directory raises :class:`CheckpointError`."""
+    path = os.fspath(directory)
+    if not os.path.isdir(path):
+        raise CheckpointError(f"checkpoint directory {os.path.abspath(path)} is missing")
+    reader = Checkpointer(path, read_only=True)
+    try:
+        return reader.read_meta(step)
+    finally:
+        reader.close()
+
+
 def load_params(directory: str | os.PathLike, model: Any, filter: Any = None, step: Optional[int] = None) -> dict:
     """Load the model variables selected by ``filter`` (default ``nnx.Param``) from a saved
     train state into ``model`` in place, matching by module path; returns the side car.

@@ -47,3 +47,17 @@ def make_batch(key, batch_size: int = 8):
     x = jax.random.normal(kx, (batch_size, DIN))
     y = jnp.sin(x @ W_TRUE) + 0.01 * jax.random.normal(kn, (batch_size, DOUT))
     return {"x": x, "y": y}
+
+
+def snapshot(d):
+    """{relative path: sha256} of every file under ``d`` (to check nothing was written)."""
+    import hashlib
+    import os
+
+    out = {}
+    for root, _, files in os.walk(d):
+        for f in files:
+            p = os.path.join(root, f)
+            with open(p, "rb") as fh:
+                out[os.path.relpath(p, d)] = hashlib.sha256(fh.read()).hexdigest()
+    return out

@@ -4,7 +4,6 @@ none of which may write to the directory."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 
@@ -19,6 +18,7 @@ from eventvla_jax.train.optim import TrainConfig, make_optimizer
 from eventvla_jax.train.step import init_train_state, make_mesh, make_train_step, shard_batch
 
 from .standin import TRAINABLE, StandIn, loss_fn, make_batch
+from .standin import snapshot as _snapshot
 
 CFG = TrainConfig(lr=1e-2, batch_size=8, num_steps=10, save_every=2, keep=2)
 TX = make_optimizer(CFG)
@@ -54,14 +54,6 @@ def saved(tmp_path_factory, trained):
     return d, started
 
 
-def _snapshot(d):
-    out = {}
-    for root, _, files in os.walk(d):
-        for f in files:
-            p = os.path.join(root, f)
-            with open(p, "rb") as fh:
-                out[os.path.relpath(p, d)] = hashlib.sha256(fh.read()).hexdigest()
-    return out
 
 
 def _copy_tree(src, dst):

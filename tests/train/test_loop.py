@@ -3,7 +3,6 @@ metrics log, evaluation hook and iterable data."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import subprocess
@@ -21,19 +20,12 @@ from eventvla_jax.train.optim import TrainConfig
 
 from . import run_standin
 from .standin import TRAINABLE, StandIn, loss_fn, make_batch
+from .standin import snapshot as _snapshot
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 STEPS, SAVE_EVERY = 12, 3
 
 
-def _snapshot(d):
-    out = {}
-    for root, _, files in os.walk(d):
-        for f in files:
-            p = os.path.join(root, f)
-            with open(p, "rb") as fh:
-                out[os.path.relpath(p, d)] = hashlib.sha256(fh.read()).hexdigest()
-    return out
 
 
 @pytest.fixture(scope="module")
