@@ -13,6 +13,12 @@
 
     python experiments/bench_model.py                       # small + base (GPU)
     python experiments/bench_model.py --sizes tiny --calls 20 --steps 3   # CPU smoke run
+    python experiments/bench_model.py --breakdown --sizes small base    # where the step time goes
+
+FLOPs: the count of the *lowered* (pre-optimisation) HLO (``Lowered.cost_analysis``), i.e.
+every dot / convolution of the algorithm as written, forward + backward + optimiser.  The
+compiled executable's count is not used: on the GPU it leaves out the cuBLAS / cuDNN custom
+calls (it reported 0.4-0.5 TFLOP for a step that does 3-4 TFLOP of matmuls).
 """
 from __future__ import annotations
 
@@ -56,8 +62,35 @@ def matmul_ceiling(n=8192, repeats=10):
     return 2 * n**3 / statistics.median(ts)
 
 
-def bench_train(size, batch_size, steps, dtype):
-    cfg = get_config(size, fusion="routed", dtype=dtype)
+def lowered_flops(fn, *args) -> float | None:
+    """FLOPs of the lowered HLO of jitted ``fn(*args)`` (dots and convolutions as written)."""
+    try:
+        ca = fn.lower(*args).cost_analysis()
+    except Exception:  # noqa: BLE001 - a benchmark row without FLOPs beats no row
+        return None
+    ca = ca[0] if isinstance(ca, (list, tuple)) else ca
+    return float(ca.get("flops", 0.0)) if ca else None
+
+
+def time_call(fn, args, repeats, donate_first=False):
+    """Median seconds of ``fn(*args)`` after 2 warm-up calls; with ``donate_first`` the first
+    output replaces the first argument (a donated train state)."""
+    out = fn(*args)
+    block(out)
+    ts = []
+    for i in range(repeats + 2):
+        t0 = time.perf_counter()
+        out = fn(*args)
+        block(out)
+        if i >= 2:
+            ts.append(time.perf_counter() - t0)
+        if donate_first:
+            args = (out[0],) + tuple(args[1:])
+    return statistics.median(ts), args
+
+
+def bench_train(size, batch_size, steps, dtype, **overrides):
+    cfg = get_config(size, **{"fusion": "routed", "dtype": dtype, **overrides})
     model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
     tcfg = TrainConfig(batch_size=batch_size)
     tx = make_optimizer(tcfg)
@@ -71,12 +104,7 @@ def bench_train(size, batch_size, steps, dtype):
     step = make_train_step(graphdef, loss_fn, tx, filt, mesh)
     batch = shard_batch(jax.jit(synthetic_batch, static_argnums=(0, 2))(cfg, jax.random.key(1), batch_size), mesh)
     t0 = time.perf_counter()
-    compiled = step.lower(state, batch).compile() if hasattr(step, "lower") else None
-    flops = None
-    if compiled is not None:
-        ca = compiled.cost_analysis()
-        ca = ca[0] if isinstance(ca, (list, tuple)) else ca
-        flops = float(ca.get("flops", 0.0)) if ca else None
+    flops = lowered_flops(step, state, batch)
     state, m = step(state, batch)
     block(m)
     compile_s = time.perf_counter() - t0
@@ -90,8 +118,42 @@ def bench_train(size, batch_size, steps, dtype):
     dt = (time.perf_counter() - t0) / steps
     n_params = sum(x.size for x in jax.tree.leaves(nnx.state(model, nnx.Param)))
     return {"size": size, "dtype": dtype, "batch": batch_size, "params_M": n_params / 1e6, "step_ms": dt * 1e3,
+            "variant": ", ".join(f"{k}={v}" for k, v in overrides.items()) or "default",
             "samples_s": batch_size / dt, "flops_step": flops, "compile_s": compile_s,
             "loss": float(m["loss"]), "finite": bool(m["finite"])}
+
+
+def bench_breakdown(size, batch_size, repeats, dtype):
+    """Where the train step's time goes: whole steps of three variants (default, sub-pixel event
+    head, no event head), then the event head alone (forward + backward, both upsamplers)."""
+    rows = []
+    variants = [dict(), dict(event_head_upsample="subpixel"), dict(aux="none")]
+    for ov in variants:
+        r = bench_train(size, batch_size, repeats, dtype, **ov)
+        rows.append({"what": "train step " + r["variant"], "ms": r["step_ms"], "flops": r["flops_step"]})
+        print(f"  {size} {rows[-1]['what']}: {r['step_ms']:.2f} ms", flush=True)
+    for up in ("deconv", "subpixel"):
+        cfg = get_config(size, fusion="routed", dtype=dtype, event_head_upsample=up)
+        model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
+        graphdef, params = nnx.split(model)
+        batch = jax.jit(synthetic_batch, static_argnums=(0, 2))(cfg, jax.random.key(1), batch_size)
+        # the event head alone on the routed tokens of this batch (forward + backward)
+        feats = jax.jit(lambda p, b: nnx.merge(graphdef, p).features(b, use_events=True))(params, batch)
+        actions = jnp.zeros((batch_size, cfg.chunk_len, cfg.action_dim), jnp.float32)
+        head_def, head_params = nnx.split(model.event_head)
+
+        @jax.jit
+        def head_fb(hp, z_evt, actions, target):
+            def f(hp):
+                pred = nnx.merge(head_def, hp)(z_evt, actions)
+                return jnp.mean(jnp.abs(pred - target))
+            return jax.value_and_grad(f)(hp)
+
+        t, _ = time_call(head_fb, (head_params, feats.z_evt, actions, batch.future_prei), repeats)
+        rows.append({"what": f"event head alone, fwd + bwd ({up})", "ms": t * 1e3,
+                     "flops": lowered_flops(head_fb, head_params, feats.z_evt, actions, batch.future_prei)})
+        print(f"  {size} {rows[-1]['what']}: {t * 1e3:.2f} ms", flush=True)
+    return rows
 
 
 def bench_latency(size, calls, dtype):
@@ -134,16 +196,34 @@ def main(argv=None):
     ap.add_argument("--calls", type=int, default=200)
     ap.add_argument("--dtype", default="bfloat16")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--breakdown", action="store_true", help="time variants and pieces of the step instead")
     a = ap.parse_args(argv)
     dev = jax.devices()[0]
     kind = dev.device_kind
     ceiling = matmul_ceiling()
     vendor = next((v for k, v in VENDOR_BF16_DENSE.items() if k in kind), None)
+    if a.breakdown:
+        out = {}
+        for size in a.sizes:
+            rows = bench_breakdown(size, a.batch, a.steps, a.dtype)
+            out[size] = rows
+            print(f"\n## Train-step breakdown — {kind}, size {size}, batch {a.batch}, {a.dtype}\n")
+            print(f"bf16 matmul ceiling measured here: {ceiling / 1e12:.0f} TFLOP/s\n")
+            print("| what | ms | GFLOP (lowered HLO) | TFLOP/s | % of ceiling |")
+            print("|---|---|---|---|---|")
+            for r in rows:
+                f = r["flops"] or 0.0
+                print(f"| {r['what']} | {r['ms']:.2f} | {f / 1e9:,.1f} | {f / (r['ms'] / 1e3) / 1e12:.1f} | "
+                      f"{100 * f / (r['ms'] / 1e3) / ceiling:.1f} % |")
+            sys.stdout.flush()
+        if a.json:
+            a.json.write_text(json.dumps({"device": kind, "ceiling": ceiling, "breakdown": out}, indent=1))
+        return
     train_rows = [bench_train(s, a.batch, a.steps, a.dtype) for s in a.sizes]
 
     print(f"\n## Train step — {kind}, jax {jax.__version__}, {a.dtype} compute / f32 master weights, stage train_eventvla\n")
     print(f"bf16 matmul ceiling measured here: {ceiling / 1e12:.0f} TFLOP/s" + (f" (vendor dense peak {vendor / 1e12:.0f})" if vendor else ""))
-    print("\n| size | params | batch | step (ms) | samples/s | GFLOP/step (XLA) | MFU vs measured | MFU vs vendor | compile (s) |")
+    print("\n| size | params | batch | step (ms) | samples/s | GFLOP/step (lowered HLO) | MFU vs measured | MFU vs vendor | compile (s) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in train_rows:
         f = r["flops_step"]

@@ -34,6 +34,7 @@ QUERIES = ("full", "no_common", "no_event")
 EVENT_REPRS = ("prei", "time_surface", "count")
 AUX_MODES = ("full", "none", "no_mask")
 DTYPES = ("float32", "bfloat16", "float16")
+UPSAMPLERS = ("deconv", "subpixel")
 EVENT_CHANNELS = {"prei": 3, "time_surface": 2, "count": 2}
 
 
@@ -102,6 +103,7 @@ class PolicyConfig(JsonConfig):
     action_hidden: int = 512
     event_head_dim: int = 128  # channels of the first deconvolution stage
     event_head_stop_action_grad: bool = True
+    event_head_upsample: str = "deconv"  # x2 stages: "deconv" (ConvTranspose 4x4/2) or "subpixel" (conv 3x3 -> depth-to-space)
     # --- losses (Eq. 9-12) ---
     lambda_evt: float = 0.1
     lambda_deriv: float = 0.3
@@ -117,6 +119,7 @@ class PolicyConfig(JsonConfig):
         _choice("queries", self.queries, QUERIES)
         _choice("event_repr", self.event_repr, EVENT_REPRS)
         _choice("aux", self.aux, AUX_MODES)
+        _choice("event_head_upsample", self.event_head_upsample, UPSAMPLERS)
         object.__setattr__(self, "dtype", _dtype_name("dtype", self.dtype))
         object.__setattr__(self, "param_dtype", _dtype_name("param_dtype", self.param_dtype))
         positive = (

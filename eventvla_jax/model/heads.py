@@ -9,8 +9,12 @@ Event head (deconvolutional decoder) from ``Z_evt = [Z_fused; Q_c; Q_e]`` and th
 the agentview patch tokens of Z_fused form a ``(g, g, d)`` grid (g = image/patch), projected to
 ``event_head_dim`` channels; per chunk step k a conditioning vector
 ``Linear([mean Z_fused ; mean(Q_c, Q_e) ; a_k]) + e_k`` (e_k a learned step embedding) is added
-to every grid cell; then ``log2(patch)`` ConvTranspose(4x4, stride 2) + GELU stages (channels
-halved, min 16) and a 3x3 conv to 3 channels + sigmoid give ``(B, K, H, W, 3)`` in (0, 1).
+to every grid cell; then ``log2(patch)`` x2-upsampling + GELU stages (channels halved, min 16)
+and a 3x3 conv to 3 channels + sigmoid give ``(B, K, H, W, 3)`` in (0, 1).  An upsampling
+stage is (``event_head_upsample``) either a ConvTranspose(4x4, stride 2) (``deconv``) or a
+sub-pixel convolution (``subpixel``, Shi et al. 2016): a 3x3 conv to 4x the output channels
+at the input resolution followed by depth-to-space, the efficient form of a learned stride-2
+deconvolution (no multiplications by the zeros a transposed convolution inserts).
 The output bias starts at -2 (sparse PREI maps are mostly 0).  By default the predicted
 actions enter the event head through ``stop_gradient`` (``event_head_stop_action_grad``), so the
 auxiliary loss shapes the shared representation but not the action read-out directly.
@@ -61,6 +65,25 @@ class ActionHead(nnx.Module):
         return jnp.tanh(self.out(x).astype(jnp.float32))
 
 
+def depth_to_space(x: Array, r: int = 2) -> Array:
+    """``(N, h, w, r*r*c) -> (N, r*h, r*w, c)``: channel block ``(i, j)`` fills pixel ``(r*y + i, r*x + j)``."""
+    n, h, w, c = x.shape
+    c_out = c // (r * r)
+    x = x.reshape(n, h, w, r, r, c_out).transpose(0, 1, 3, 2, 4, 5)
+    return x.reshape(n, h * r, w * r, c_out)
+
+
+class SubpixelUp(nnx.Module):
+    """x2 upsampling ``(N, h, w, c_in) -> (N, 2h, 2w, c_out)``: 3x3 conv to ``4 c_out`` + depth-to-space."""
+
+    def __init__(self, c_in: int, c_out: int, *, dtype, param_dtype, rngs: nnx.Rngs):
+        self.conv = nnx.Conv(c_in, 4 * c_out, kernel_size=(3, 3), padding="SAME", dtype=dtype,
+                             param_dtype=param_dtype, rngs=rngs)
+
+    def __call__(self, x: Array) -> Array:
+        return depth_to_space(self.conv(x), 2)
+
+
 class EventHead(nnx.Module):
     """``Z_evt`` (:class:`Routed`) + actions ``(B, K, 7)`` -> future PREI ``(B, K, H, W, 3)`` in (0, 1)."""
 
@@ -80,8 +103,11 @@ class EventHead(nnx.Module):
         c = c0
         for _ in range(int(round(math.log2(cfg.patch_size)))):
             c_next = max(c // 2, 16)
-            ups.append(nnx.ConvTranspose(c, c_next, kernel_size=(4, 4), strides=(2, 2), padding="SAME", dtype=dt,
-                                         param_dtype=pdt, rngs=rngs))
+            if cfg.event_head_upsample == "subpixel":
+                ups.append(SubpixelUp(c, c_next, dtype=dt, param_dtype=pdt, rngs=rngs))
+            else:
+                ups.append(nnx.ConvTranspose(c, c_next, kernel_size=(4, 4), strides=(2, 2), padding="SAME", dtype=dt,
+                                             param_dtype=pdt, rngs=rngs))
             c = c_next
         self.ups = nnx.List(ups)
         self.out = nnx.Conv(c, 3, kernel_size=(3, 3), padding="SAME", dtype=dt, param_dtype=pdt,

@@ -18,8 +18,9 @@ VARIANTS = {
     "routed-full-prei-full": TINY,
     # the RGB-only model, without LoRA (compared bit-exactly with the LoRA'd routed model's RGB path)
     "none-nolora": get_config("tiny", fusion="none", lora_rank=0),
-    "unified-nocommon-ts-nomask": get_config("tiny", fusion="unified", queries="no_common",
-                                             event_repr="time_surface", aux="no_mask"),
+    "unified-nocommon-ts-nomask-subpixel": get_config("tiny", fusion="unified", queries="no_common",
+                                                      event_repr="time_surface", aux="no_mask",
+                                                      event_head_upsample="subpixel"),
     "adapter-noevent-count-full-wrist": get_config("tiny", fusion="adapter", queries="no_event", event_repr="count",
                                                    use_wrist=True),
     "routed-noevent-ts-none": get_config("tiny", queries="no_event", event_repr="time_surface", aux="none"),

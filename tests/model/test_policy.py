@@ -67,6 +67,25 @@ def test_variant_forward(name):
     assert (model.queries.event is None) == (cfg.queries == "no_event")
 
 
+def test_depth_to_space_matches_numpy():
+    from eventvla_jax.model.heads import depth_to_space
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(2, 3, 4, 4 * 5)).astype(np.float32)
+    ref = np.zeros((2, 6, 8, 5))
+    for y in range(3):
+        for xx in range(4):
+            for i in range(2):
+                for j in range(2):
+                    ref[:, 2 * y + i, 2 * xx + j, :] = x[:, y, xx, (2 * i + j) * 5:(2 * i + j + 1) * 5]
+    np.testing.assert_array_equal(np.asarray(depth_to_space(jnp.asarray(x), 2)), ref)
+
+
+def test_event_head_upsample_choice_is_validated():
+    with pytest.raises(ValueError, match="event_head_upsample"):
+        get_config("tiny", event_head_upsample="bilinear")
+
+
 def test_synthetic_batch_is_valid():
     cfg = VARIANTS["adapter-noevent-count-full-wrist"]
     batch = jax.jit(synthetic_batch, static_argnums=(0, 2))(cfg, jax.random.key(0), 3)
@@ -151,7 +170,7 @@ def test_event_tokens_never_enter_backbone_for_routed():
 
 
 def test_event_tokens_do_enter_backbone_for_unified():
-    cfg = VARIANTS["unified-nocommon-ts-nomask"]
+    cfg = VARIANTS["unified-nocommon-ts-nomask-subpixel"]
     model, batch = model_for(cfg), batch_for(cfg)
     f1, f2 = features(model, batch, True), features(model, _other_events(cfg, batch), True)
     assert np.max(np.abs(np.asarray(f1.z_lm) - np.asarray(f2.z_lm))) > 1e-4
