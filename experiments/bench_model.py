@@ -15,10 +15,11 @@
     python experiments/bench_model.py --sizes tiny --calls 20 --steps 3   # CPU smoke run
     python experiments/bench_model.py --breakdown --sizes small base    # where the step time goes
 
-FLOPs: the count of the *lowered* (pre-optimisation) HLO (``Lowered.cost_analysis``), i.e.
-every dot / convolution of the algorithm as written, forward + backward + optimiser.  The
-compiled executable's count is not used: on the GPU it leaves out the cuBLAS / cuDNN custom
-calls (it reported 0.4-0.5 TFLOP for a step that does 3-4 TFLOP of matmuls).
+FLOPs: model FLOPs from the analytic count of :mod:`eventvla_jax.model.flops` (every matmul,
+attention product and convolution; 3 x forward for a train step, the usual MFU convention;
+it matches XLA's CPU count of the lowered forward within 1 %).  XLA's count of the compiled
+GPU executable is not used: it leaves out the cuBLAS / cuDNN custom calls (it reported
+0.4-0.5 TFLOP for a base step of ~4.7 TFLOP), and the lowered-HLO count is empty on the GPU.
 """
 from __future__ import annotations
 
@@ -36,6 +37,7 @@ import jax.numpy as jnp  # noqa: E402
 from flax import nnx  # noqa: E402
 
 from eventvla_jax.model import EventVLAPolicy, get_config, synthetic_batch, trainable_filter  # noqa: E402
+from eventvla_jax.model.flops import forward_flops, train_flops  # noqa: E402
 from eventvla_jax.train.losses import compute_loss  # noqa: E402
 from eventvla_jax.train.optim import TrainConfig, make_optimizer  # noqa: E402
 from eventvla_jax.train.step import init_train_state, make_mesh, make_train_step, shard_batch  # noqa: E402
@@ -60,16 +62,6 @@ def matmul_ceiling(n=8192, repeats=10):
         f(a, a).block_until_ready()
         ts.append(time.perf_counter() - t0)
     return 2 * n**3 / statistics.median(ts)
-
-
-def lowered_flops(fn, *args) -> float | None:
-    """FLOPs of the lowered HLO of jitted ``fn(*args)`` (dots and convolutions as written)."""
-    try:
-        ca = fn.lower(*args).cost_analysis()
-    except Exception:  # noqa: BLE001 - a benchmark row without FLOPs beats no row
-        return None
-    ca = ca[0] if isinstance(ca, (list, tuple)) else ca
-    return float(ca.get("flops", 0.0)) if ca else None
 
 
 def time_call(fn, args, repeats, donate_first=False):
@@ -104,7 +96,7 @@ def bench_train(size, batch_size, steps, dtype, **overrides):
     step = make_train_step(graphdef, loss_fn, tx, filt, mesh)
     batch = shard_batch(jax.jit(synthetic_batch, static_argnums=(0, 2))(cfg, jax.random.key(1), batch_size), mesh)
     t0 = time.perf_counter()
-    flops = lowered_flops(step, state, batch)
+    flops = float(train_flops(cfg, batch_size))
     state, m = step(state, batch)
     block(m)
     compile_s = time.perf_counter() - t0
@@ -124,16 +116,17 @@ def bench_train(size, batch_size, steps, dtype, **overrides):
 
 
 def bench_breakdown(size, batch_size, repeats, dtype):
-    """Where the train step's time goes: whole steps of three variants (default, sub-pixel event
-    head, no event head), then the event head alone (forward + backward, both upsamplers)."""
+    """Where the train step's time goes: whole steps of three variants (the size's default, the
+    ConvTranspose event head, no event head), then the event head alone (forward + backward) with
+    each upsampler."""
     rows = []
-    variants = [dict(), dict(event_head_upsample="subpixel"), dict(aux="none")]
+    variants = [dict(), dict(event_head_upsample="deconv", event_head_final_scale=1), dict(aux="none")]
     for ov in variants:
         r = bench_train(size, batch_size, repeats, dtype, **ov)
         rows.append({"what": "train step " + r["variant"], "ms": r["step_ms"], "flops": r["flops_step"]})
         print(f"  {size} {rows[-1]['what']}: {r['step_ms']:.2f} ms", flush=True)
-    for up in ("deconv", "subpixel"):
-        cfg = get_config(size, fusion="routed", dtype=dtype, event_head_upsample=up)
+    for up, fs in (("deconv", 1), ("subpixel", 1), ("subpixel", 4)):
+        cfg = get_config(size, fusion="routed", dtype=dtype, event_head_upsample=up, event_head_final_scale=fs)
         model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
         graphdef, params = nnx.split(model)
         batch = jax.jit(synthetic_batch, static_argnums=(0, 2))(cfg, jax.random.key(1), batch_size)
@@ -150,8 +143,8 @@ def bench_breakdown(size, batch_size, repeats, dtype):
             return jax.value_and_grad(f)(hp)
 
         t, _ = time_call(head_fb, (head_params, feats.z_evt, actions, batch.future_prei), repeats)
-        rows.append({"what": f"event head alone, fwd + bwd ({up})", "ms": t * 1e3,
-                     "flops": lowered_flops(head_fb, head_params, feats.z_evt, actions, batch.future_prei)})
+        rows.append({"what": f"event head alone, fwd + bwd ({up}, final scale {fs})", "ms": t * 1e3,
+                     "flops": 3.0 * forward_flops(cfg, batch_size)["event_head"]})
         print(f"  {size} {rows[-1]['what']}: {t * 1e3:.2f} ms", flush=True)
     return rows
 

@@ -17,7 +17,10 @@ field                     values (default first)
 ========================  ==========================================================
 
 Named sizes (:func:`get_config`): ``tiny`` (CPU, minutes), ``small`` (~25 M params)
-and ``base`` (~100 M params).  Sizes are counted by :func:`eventvla_jax.model.param_count`.
+and ``base`` (~100 M params).  Their event heads use sub-pixel upsampling with a 4x4 sub-pixel
+output (``event_head_upsample="subpixel"``, ``event_head_final_scale=4``): on an H100 the
+ConvTranspose decoder at full resolution took 42 % of the base train step
+(``experiments/bench_model.py --breakdown``, BENCHMARKS.md); ``deconv`` / 1 remain available.  Sizes are counted by :func:`eventvla_jax.model.param_count`.
 """
 
 from __future__ import annotations
@@ -104,6 +107,7 @@ class PolicyConfig(JsonConfig):
     event_head_dim: int = 128  # channels of the first deconvolution stage
     event_head_stop_action_grad: bool = True
     event_head_upsample: str = "deconv"  # x2 stages: "deconv" (ConvTranspose 4x4/2) or "subpixel" (conv 3x3 -> depth-to-space)
+    event_head_final_scale: int = 1  # output conv predicts s*s*3 channels at 1/s resolution + depth-to-space
     # --- losses (Eq. 9-12) ---
     lambda_evt: float = 0.1
     lambda_deriv: float = 0.3
@@ -144,6 +148,10 @@ class PolicyConfig(JsonConfig):
                                               (self.event_width, self.event_heads, "event_heads")):
             if w % h:
                 raise ValueError(f"{name}={h} must divide the width {w}")
+        fs = self.event_head_final_scale
+        if isinstance(fs, bool) or not isinstance(fs, int) or fs < 1 or fs & (fs - 1) or fs > self.patch_size:
+            raise ValueError(f"event_head_final_scale must be a power of two in [1, patch_size={self.patch_size}], "
+                             f"got {fs!r}")
         if self.vocab_size < 2:
             raise ValueError(f"vocab_size must be >= 2 (<pad>, <unk>), got {self.vocab_size}")
         if not 0.0 <= self.dropout < 1.0:
@@ -218,21 +226,21 @@ _SIZES: dict[str, dict[str, Any]] = {
                 image_size=32, patch_size=8, vocab_size=128, max_text_len=16, width=64, num_layers=2,
                 vision_layers=1, num_heads=4, n_common=2, n_action=2, n_event=2, lora_rank=4, lora_alpha=8.0,
                 event_width=64, event_layers=1, event_heads=4, fusion_heads=4, adapter_dim=32, action_hidden=128,
-                event_head_dim=32, aux_warmup_steps=100,
+                event_head_dim=32, aux_warmup_steps=100, event_head_upsample="subpixel", event_head_final_scale=4,
         ),
         # ~25 M parameters (fusion="routed", LoRA rank 32 included).
         "small": dict(
                 image_size=128, patch_size=16, vocab_size=512, max_text_len=32, width=384, num_layers=6,
                 vision_layers=4, num_heads=6, n_common=4, n_action=4, n_event=4, lora_rank=32, lora_alpha=32.0,
                 event_width=256, event_layers=3, event_heads=4, fusion_heads=6, adapter_dim=96, action_hidden=512,
-                event_head_dim=128,
+                event_head_dim=128, event_head_upsample="subpixel", event_head_final_scale=4,
         ),
         # ~100 M parameters.
         "base": dict(
                 image_size=128, patch_size=16, vocab_size=512, max_text_len=32, width=768, num_layers=8,
                 vision_layers=4, num_heads=12, n_common=8, n_action=8, n_event=8, lora_rank=32, lora_alpha=32.0,
                 event_width=384, event_layers=4, event_heads=6, fusion_heads=12, adapter_dim=192, action_hidden=1024,
-                event_head_dim=256,
+                event_head_dim=256, event_head_upsample="subpixel", event_head_final_scale=4,
         ),
 }
 

@@ -14,7 +14,11 @@ and a 3x3 conv to 3 channels + sigmoid give ``(B, K, H, W, 3)`` in (0, 1).  An u
 stage is (``event_head_upsample``) either a ConvTranspose(4x4, stride 2) (``deconv``) or a
 sub-pixel convolution (``subpixel``, Shi et al. 2016): a 3x3 conv to 4x the output channels
 at the input resolution followed by depth-to-space, the efficient form of a learned stride-2
-deconvolution (no multiplications by the zeros a transposed convolution inserts).
+deconvolution (no multiplications by the zeros a transposed convolution inserts).  With
+``event_head_final_scale = s > 1`` the last ``log2 s`` stages are replaced by the output conv
+predicting ``s*s*3`` channels per cell at ``1/s`` of the resolution, spread out by
+depth-to-space (an ``s x s`` sub-pixel output): the full-resolution, few-channel stages that
+dominate the head's time on the GPU are skipped.
 The output bias starts at -2 (sparse PREI maps are mostly 0).  By default the predicted
 actions enter the event head through ``stop_gradient`` (``event_head_stop_action_grad``), so the
 auxiliary loss shapes the shared representation but not the action read-out directly.
@@ -101,7 +105,9 @@ class EventHead(nnx.Module):
         self.in_norm = nnx.LayerNorm(c0, epsilon=1e-6, dtype=dt, param_dtype=pdt, rngs=rngs)
         ups = []
         c = c0
-        for _ in range(int(round(math.log2(cfg.patch_size)))):
+        self.final_scale = cfg.event_head_final_scale
+        n_stages = int(round(math.log2(cfg.patch_size))) - int(round(math.log2(self.final_scale)))
+        for _ in range(n_stages):
             c_next = max(c // 2, 16)
             if cfg.event_head_upsample == "subpixel":
                 ups.append(SubpixelUp(c, c_next, dtype=dt, param_dtype=pdt, rngs=rngs))
@@ -110,8 +116,9 @@ class EventHead(nnx.Module):
                                              param_dtype=pdt, rngs=rngs))
             c = c_next
         self.ups = nnx.List(ups)
-        self.out = nnx.Conv(c, 3, kernel_size=(3, 3), padding="SAME", dtype=dt, param_dtype=pdt,
-                            bias_init=nnx.initializers.constant(-2.0), rngs=rngs)
+        # the output conv predicts final_scale^2 x 3 channels per cell, spread out by depth-to-space
+        self.out = nnx.Conv(c, 3 * self.final_scale ** 2, kernel_size=(3, 3), padding="SAME", dtype=dt,
+                            param_dtype=pdt, bias_init=nnx.initializers.constant(-2.0), rngs=rngs)
 
     def __call__(self, z_evt: Routed, actions: Array) -> Array:
         b = z_evt.tokens.shape[0]
@@ -128,5 +135,8 @@ class EventHead(nnx.Module):
         x = self.in_norm(x.reshape((b * k, g, g, -1)))
         for up in self.ups:
             x = jax.nn.gelu(up(x))
-        x = jax.nn.sigmoid(self.out(x).astype(jnp.float32))
+        x = self.out(x)
+        if self.final_scale > 1:
+            x = depth_to_space(x, self.final_scale)
+        x = jax.nn.sigmoid(x.astype(jnp.float32))
         return x.reshape((b, k) + x.shape[1:])

@@ -20,9 +20,10 @@ VARIANTS = {
     "none-nolora": get_config("tiny", fusion="none", lora_rank=0),
     "unified-nocommon-ts-nomask-subpixel": get_config("tiny", fusion="unified", queries="no_common",
                                                       event_repr="time_surface", aux="no_mask",
-                                                      event_head_upsample="subpixel"),
-    "adapter-noevent-count-full-wrist": get_config("tiny", fusion="adapter", queries="no_event", event_repr="count",
-                                                   use_wrist=True),
+                                                      event_head_upsample="subpixel", event_head_final_scale=1),
+    "adapter-noevent-count-full-wrist-deconv": get_config("tiny", fusion="adapter", queries="no_event",
+                                                          event_repr="count", use_wrist=True,
+                                                          event_head_upsample="deconv", event_head_final_scale=1),
     "routed-noevent-ts-none": get_config("tiny", queries="no_event", event_repr="time_surface", aux="none"),
 }
 

@@ -87,7 +87,7 @@ def test_event_head_upsample_choice_is_validated():
 
 
 def test_synthetic_batch_is_valid():
-    cfg = VARIANTS["adapter-noevent-count-full-wrist"]
+    cfg = VARIANTS["adapter-noevent-count-full-wrist-deconv"]
     batch = jax.jit(synthetic_batch, static_argnums=(0, 2))(cfg, jax.random.key(0), 3)
     batch.validate(cfg, training=True)
     assert batch.wrist.shape == batch.rgb.shape and batch.events.shape[-1] == 2
@@ -294,7 +294,7 @@ def test_batch_validate_rejects(field, make, msg):
 
 
 def test_batch_validate_wrist_and_text_length():
-    cfg = VARIANTS["adapter-noevent-count-full-wrist"]
+    cfg = VARIANTS["adapter-noevent-count-full-wrist-deconv"]
     batch = batch_for(cfg).validate(cfg, training=True)
     with pytest.raises(ValueError, match="wrist"):
         batch.replace(wrist=None).validate(cfg)
