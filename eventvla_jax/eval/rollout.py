@@ -186,6 +186,9 @@ def _check_compat(env: Env, pcfg: PolicyConfig, cfg: RolloutConfig, event_source
     if pcfg.proprio_dim != PROPRIO_DIM or pcfg.action_dim != ACTION_DIM:
         raise ValueError(f"policy proprio_dim/action_dim must be {PROPRIO_DIM}/{ACTION_DIM} for this env, got "
                          f"{pcfg.proprio_dim}/{pcfg.action_dim}")
+    if getattr(ecfg, "low_light_on", False):
+        raise ValueError(f"the env degrades its own RGB (EnvConfig.low_light={ecfg.low_light!r}); the rollout "
+                         "applies each level itself, so pass an env with low_light=None")
     if pcfg.use_wrist and not ecfg.render_wrist:
         raise ValueError("policy uses the wrist camera (use_wrist=True) but the env does not render it "
                          "(EnvConfig.render_wrist=False)")

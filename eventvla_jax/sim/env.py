@@ -37,6 +37,16 @@ the (yaw, pitch, roll) joint angles relative to the pointing-down pose (3, rad;
 continuous, unlike the axis-angle of a pointing-down gripper which sits at the
 pi singularity), finger openings (2, m, 0 closed to 0.04 open).
 
+Low light (``EnvConfig.low_light``, a :data:`degrade.LEVEL_NAMES` level; None or
+``'clean'`` = off, the default, which leaves every observation exactly as without the
+option): ``obs['rgb']`` (and ``obs['wrist']``) become ``degrade.apply`` of the clean
+render, which stays available as ``obs['rgb_clean']`` (``obs['wrist_clean']``).  The
+degradation keys of the observation at control step ``t`` are
+:func:`low_light_keys` ``(state.key, t)`` (``t = 0`` at reset; the state's key is fixed
+for the episode), so an episode's degraded frames are a function of its reset key.
+With ``low_light_events=True`` the event camera is in the dark too; see
+:func:`dark_event_model` (a separate sensor: it never sees the RGB camera's noise/blur).
+
 Non-finite actions are replaced by zeros inside ``jit`` (a NaN never reaches
 the physics), ``info['nonfinite_action']`` is set and the episode ends as a
 failure.  Episodes end (``done``) on success, failure or the horizon; a done
@@ -46,7 +56,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable, Sequence
+from typing import Callable, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -57,6 +67,7 @@ from mujoco import mjx
 
 from . import render as render_lib
 from . import scene as scene_lib
+from .. import degrade
 from ..events.dvs import DVSConfig, init_sensor, dvs_prei  # the module, not events.dvs (the function)
 from ..events.represent import PREIConfig
 
@@ -100,8 +111,17 @@ class EnvConfig:
     max_lead_rot: float = 0.3
     dvs: DVSConfig = DVSConfig()
     prei: PREIConfig = PREIConfig()
+    low_light: Optional[str] = None
+    low_light_events: bool = False
 
     def __post_init__(self):
+        if self.low_light is not None and self.low_light not in degrade.LEVEL_NAMES:
+            raise ValueError(f"low_light must be None or one of {list(degrade.LEVEL_NAMES)}, got {self.low_light!r}")
+        if not isinstance(self.low_light_events, bool):
+            raise ValueError(f"low_light_events must be a bool, got {self.low_light_events!r}")
+        if self.low_light_events and not self.low_light_on:
+            raise ValueError("low_light_events=True puts the event camera in the dark of the low_light level, but "
+                             f"low_light is {self.low_light!r}; choose one of {list(degrade.LEVEL_NAMES[1:])}")
         if not (isinstance(self.image_size, int) and 16 <= self.image_size <= 256):
             raise ValueError(f"image_size must be an int in [16, 256], got {self.image_size!r}")
         for n in ("control_dt", "physics_dt", "event_fps", "pos_scale", "rot_scale", "max_lead", "max_lead_rot"):
@@ -130,6 +150,44 @@ class EnvConfig:
     def frames_per_step(self) -> int:
         return int(round(self.control_dt * self.event_fps))
 
+    @property
+    def low_light_on(self) -> bool:
+        """True when the RGB observations are degraded (a level other than None / 'clean')."""
+        return self.low_light is not None and self.low_light != "clean"
+
+
+def low_light_keys(key, t):
+    """(k_rgb, k_wrist): the ``degrade.apply`` keys of the observation at control step ``t``
+    (int32 scalar; 0 at reset) of an episode whose ``State.key`` is ``key``:
+    ``jax.random.split(jax.random.fold_in(key, t))``."""
+    k = jax.random.split(jax.random.fold_in(key, t))
+    return k[0], k[1]
+
+
+def dark_event_model(level: str, dvs: DVSConfig) -> Tuple[float, DVSConfig]:
+    """Event camera under low-light ``level``: ``(gain, dvs_cfg)``.
+
+    A simple model of the same scene lit less (the DVS is its own sensor, behind its own lens):
+
+    * the irradiance it sees is scaled by ``gain = r18`` of the level (the relative luminance at
+      18 % gray, ``2 ** -dEV``, :func:`degrade.summary`): the frames fed to the emulator are
+      ``gain * clean``.  A log sensor is blind to a uniform gain except where it stops being
+      logarithmic, which the emulator already models: near its dark offset (``log_eps``) log
+      contrast is compressed, and the photoreceptor bandwidth falls with intensity
+      (``lowpass``: cutoff ``f_c ~ Y + o``, so dim edges lag and smear);
+    * photon shot noise: the background-activity (shot-noise) rate rises as the photocurrent
+      falls; here ``shot_noise_rate_hz / gain`` (the rate is inversely proportional to the
+      light, on top of the emulator's own darker-is-noisier luma factor).  Leak events come from
+      junction leakage, not light: unchanged.
+
+    ``'clean'`` gives ``(1.0, dvs)`` unchanged.  ``dvs`` is the sensor's normal-light config.
+    """
+    s = degrade.summary(level)  # ValueError on unknown names
+    gain = 2.0 ** (-s["ev_reduction"])
+    if gain >= 1.0:
+        return 1.0, dvs
+    return gain, dataclasses.replace(dvs, shot_noise_rate_hz=dvs.shot_noise_rate_hz / gain)
+
 
 @struct.dataclass
 class State:
@@ -137,7 +195,8 @@ class State:
 
     data: mjx.Data; obs: dict with 'rgb' (H, W, 3) float32 [0, 1] agentview,
     'wrist' (H, W, 3) (if rendered), 'proprio' (8,) float32, 'prei' (history, H, W, 3)
-    float32 (if events); success/done: () bool; t: () int32 control steps since reset;
+    float32 (if events), and with ``cfg.low_light`` on, 'rgb' / 'wrist' degraded and the
+    clean renders in 'rgb_clean' / 'wrist_clean'; success/done: () bool; t: () int32 control steps since reset;
     task: () int32; key: PRNG key; info: dict with 'nonfinite_action' () bool (sticky),
     'failed' () bool, 'dvs' DVSState (if events), 'frame_t_us' () int32 last frame time.
     """
@@ -219,6 +278,10 @@ class Env:
         self._fing_a = jnp.asarray(info.finger_act)
         self._step_us = int(round(cfg.physics_dt * 1e6))
         self._frame_steps = cfg.n_substeps // cfg.frames_per_step
+        # event camera: normal light, or in the dark of cfg.low_light (dark_event_model)
+        self._event_gain, self._dvs_cfg = 1.0, cfg.dvs
+        if cfg.low_light_events:
+            self._event_gain, self._dvs_cfg = dark_event_model(cfg.low_light, cfg.dvs)
         self._reset_b = jax.jit(jax.vmap(self.reset))
         self._step_b = jax.jit(jax.vmap(self.step))
 
@@ -248,13 +311,24 @@ class Env:
         inits = [lambda k, f=t.init_fn: jnp.asarray(f(k, self.qpos0), jnp.float32).reshape(nq) for t in self.tasks]
         return jax.lax.switch(task, inits, key) if len(inits) > 1 else inits[0](key)
 
-    def _obs(self, data, rgb, prei_hist):
+    def _obs(self, data, rgb, prei_hist, key, t):
         obs = {"rgb": rgb, "proprio": self.proprio(data)}
         if self.cfg.render_wrist:
             obs["wrist"] = self._render_obs(data, "wrist")
         if self.cfg.events:
             obs["prei"] = prei_hist
+        if self.cfg.low_light_on:
+            k_rgb, k_wrist = low_light_keys(key, t)
+            obs["rgb_clean"] = rgb
+            obs["rgb"] = degrade.apply(rgb, self.cfg.low_light, k_rgb)
+            if self.cfg.render_wrist:
+                obs["wrist_clean"] = obs["wrist"]
+                obs["wrist"] = degrade.apply(obs["wrist"], self.cfg.low_light, k_wrist)
         return obs
+
+    def _event_frames(self, frames):
+        """The frames the event camera sees: the clean renders, dimmed by the dark model's gain."""
+        return frames if self._event_gain == 1.0 else frames * jnp.float32(self._event_gain)
 
     # ------------------------------------------------------------ reset
     def reset(self, key, task_index) -> State:
@@ -273,10 +347,10 @@ class Env:
         s = self.cfg.image_size
         prei_hist = jnp.zeros((self.cfg.history, s, s, 3), jnp.float32)
         if self.cfg.events:
-            info["dvs"] = init_sensor(k_dvs, rgb, jnp.int32(0), self.cfg.dvs)
+            info["dvs"] = init_sensor(k_dvs, self._event_frames(rgb), jnp.int32(0), self._dvs_cfg)
         success = self.success(data, task)
-        state = State(data=data, obs=self._obs(data, rgb, prei_hist), success=success, done=success,
-                      t=jnp.int32(0), task=task, key=k_next, info=info)
+        state = State(data=data, obs=self._obs(data, rgb, prei_hist, k_next, jnp.int32(0)), success=success,
+                      done=success, t=jnp.int32(0), task=task, key=k_next, info=info)
         return _strong(state)
 
     # ------------------------------------------------------------ action -> targets
@@ -328,7 +402,8 @@ class Env:
         info = dict(state.info)
         prei_hist = state.obs.get("prei")
         if cfg.events:
-            prei, info["dvs"] = dvs_prei(frames, ts, cfg=cfg.dvs, prei_cfg=cfg.prei, state=state.info["dvs"])
+            prei, info["dvs"] = dvs_prei(self._event_frames(frames), ts, cfg=self._dvs_cfg, prei_cfg=cfg.prei,
+                                         state=state.info["dvs"])
             prei_hist = jnp.concatenate([prei_hist[1:], prei[None]], 0)
         bad_physics = ~jnp.all(jnp.isfinite(data.qpos))
         info["nonfinite_action"] = state.info["nonfinite_action"] | ~finite
@@ -338,8 +413,8 @@ class Env:
         success = self.success(data, state.task) & ~failed
         t = state.t + 1
         done = success | failed | (t >= cfg.horizon)
-        new = State(data=data, obs=self._obs(data, frames[-1], prei_hist), success=success, done=done, t=t,
-                    task=state.task, key=state.key, info=info)
+        new = State(data=data, obs=self._obs(data, frames[-1], prei_hist, state.key, t), success=success, done=done,
+                    t=t, task=state.task, key=state.key, info=info)
         new = jax.tree.map(lambda a, b: jnp.where(state.done, a, b), state, new)  # done states stay frozen
         return _strong(new)
 

@@ -223,3 +223,89 @@ def test_config_variants_trace(cube_env, kw, keys):
     if cfg.events:
         assert st2.obs["prei"].shape == (cfg.history, s, s, 3)
     assert _avals(st) == _avals(st2)
+
+
+# ----------------------------------------------------------------------------- low-light option (issue #3)
+LL_LEVEL = "ll_severe"
+
+
+@pytest.fixture(scope="module")
+def low_light_run(cube_env):
+    """A 16 px cube env with RGB and event camera in LL-Severe: reset + 2 zero-action steps (one jit each)."""
+    cfg = dataclasses.replace(cube_env.cfg, image_size=16, history=2, low_light=LL_LEVEL, low_light_events=True)
+    env = env_lib.Env(cube_env.mj_model, cube_env.info, cube_env.tasks, cfg)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    st0 = reset(jax.random.PRNGKey(7), jnp.int32(0))
+    a = jnp.zeros((7,), jnp.float32).at[2].set(1.0)  # rise: the scene changes, so do the events
+    st1 = step(st0, a)
+    st2 = step(st1, a)
+    return env, [st0, st1, st2], reset
+
+
+def _luma64(img):
+    return np.asarray(img, np.float64) @ np.array([0.299, 0.587, 0.114])
+
+
+def test_low_light_obs_is_degrade_apply_of_the_clean_obs(low_light_run):
+    from eventvla_jax import degrade
+
+    env, states, reset = low_light_run
+    assert set(states[0].obs) == {"rgb", "rgb_clean", "wrist", "wrist_clean", "prei", "proprio"}
+    leaves = [[(x.shape, x.dtype) for x in jax.tree.leaves(st)] for st in states]
+    assert leaves[0] == leaves[1] == leaves[2]  # reset and step states have the same avals (scan carries)
+    for t, st in enumerate(states):
+        assert int(st.t) == t
+        k_rgb, k_wrist = env_lib.low_light_keys(st.key, jnp.int32(t))
+        for name, k in (("rgb", k_rgb), ("wrist", k_wrist)):
+            clean = np.asarray(st.obs[f"{name}_clean"])
+            assert clean.std() > 0.05  # a real render, not a dark frame
+            ref = np.asarray(degrade.apply(clean, LL_LEVEL, k))
+            np.testing.assert_allclose(np.asarray(st.obs[name]), ref, atol=2e-6)
+            assert np.asarray(st.obs[name]).mean() < 0.5 * clean.mean()  # LL-Severe is dark
+    # per step fresh keys: the noise differs between steps even where the clean frame is the same
+    assert not np.allclose(np.asarray(states[1].obs["rgb"]), np.asarray(states[2].obs["rgb"]))
+    # deterministic: the same reset key gives the same degraded frames
+    again = reset(jax.random.PRNGKey(7), jnp.int32(0))
+    np.testing.assert_array_equal(np.asarray(again.obs["rgb"]), np.asarray(states[0].obs["rgb"]))
+
+
+def test_dark_event_camera_sees_the_dimmed_scene(low_light_run, cube_env):
+    from eventvla_jax import degrade
+
+    env, states, _ = low_light_run
+    lv = degrade.LEVELS[LL_LEVEL]
+    gain = float(lv.exposure) * 0.18 ** (float(lv.gamma) - 1.0)  # r18, paper App. B
+    g, dcfg = env_lib.dark_event_model(LL_LEVEL, cube_env.cfg.dvs)
+    assert abs(g - gain) < 1e-12 and 0.03 < g < 0.04
+    assert dcfg.shot_noise_rate_hz == pytest.approx(cube_env.cfg.dvs.shot_noise_rate_hz / gain, rel=1e-12)
+    assert dcfg.leak_rate_hz == cube_env.cfg.dvs.leak_rate_hz and env._dvs_cfg == dcfg
+    assert env_lib.dark_event_model("clean", cube_env.cfg.dvs) == (1.0, cube_env.cfg.dvs)
+    # the sensor was primed with the dimmed clean frame: lp = log(luma(gain * rgb) + eps), float64 reference
+    st0 = states[0]
+    ref = np.log(gain * _luma64(st0.obs["rgb_clean"]) + cube_env.cfg.dvs.log_eps)
+    np.testing.assert_allclose(np.asarray(st0.info["dvs"].lp_log), ref, atol=2e-5)
+    assert np.asarray(states[2].obs["prei"]).shape == (2, 16, 16, 3)
+
+
+def test_low_light_config_validation(cube_env):
+    with pytest.raises(ValueError, match="low_light must be None or one of"):
+        env_lib.EnvConfig(low_light="pitch_black")
+    with pytest.raises(ValueError, match="low_light_events=True"):
+        env_lib.EnvConfig(low_light_events=True)
+    with pytest.raises(ValueError, match="low_light_events=True"):
+        env_lib.EnvConfig(low_light="clean", low_light_events=True)
+    with pytest.raises(ValueError, match="must be a bool"):
+        env_lib.EnvConfig(low_light="ll_dark", low_light_events=1)
+    with pytest.raises(ValueError, match="unknown low-light level"):
+        env_lib.dark_event_model("pitch_black", cube_env.cfg.dvs)
+    assert not env_lib.EnvConfig().low_light_on and not env_lib.EnvConfig(low_light="clean").low_light_on
+    # 'clean' (like None) changes nothing: same observation keys and avals as the default env
+    base = jax.eval_shape(cube_env.reset, jax.random.PRNGKey(0), jnp.int32(0))
+    for lv in ("clean", "ll_mild"):
+        env = env_lib.Env(cube_env.mj_model, cube_env.info, cube_env.tasks, dataclasses.replace(cube_env.cfg, low_light=lv))
+        st = jax.eval_shape(env.reset, jax.random.PRNGKey(0), jnp.int32(0))
+        if lv == "clean":
+            assert set(st.obs) == set(base.obs)
+            assert [(x.shape, x.dtype) for x in jax.tree.leaves(st)] == [(x.shape, x.dtype) for x in jax.tree.leaves(base)]
+        else:
+            assert set(st.obs) == set(base.obs) | {"rgb_clean", "wrist_clean"}

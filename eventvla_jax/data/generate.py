@@ -1,0 +1,495 @@
+"""Expert demonstrations generated on device, written as :mod:`.demos` shards.
+
+:func:`generate_demos` runs a suite's scripted expert (:func:`sim.expert.make_expert`) in the
+suite env (:func:`sim.tasks.make_suite_env`): one ``jit`` of ``vmap`` over ``batch_envs``
+episodes of ``lax.scan`` over the suite horizon (:func:`sim.tasks.suite_horizon`, the
+``WAIT_STEPS`` no-op steps included).  Per control step ``t`` it records the observation the
+policy sees *before* acting and the action taken:
+
+* ``agentview`` / ``wrist`` (if the env renders it): the clean RGB (``obs['rgb_clean']`` when
+  the env's ``low_light`` option degrades ``obs['rgb']``), as uint8 ``round(255 x)`` on device;
+* ``prei``: the newest map of the env's PREI history ``obs['prei'][-1]`` (events of the
+  control step that led to ``t``), float16 (the loader rebuilds the history window);
+* ``proprio`` (8,) float32 and ``action`` (7,) float32 in [-1, 1];
+
+plus the success flag after the step.  The whole episode is one device program; the batch's
+records go to the host in one transfer.
+
+Kept rows (:func:`keep_mask`, computed on device): an episode is kept only if the task's
+success predicate held at some step; with ``T`` the first step after which it held, rows
+``WAIT_STEPS <= t <= T`` are kept except no-op steps.  **No-op rule** (after OpenVLA's
+LIBERO regeneration, which drops actions with ``||a[:6]|| < 1e-4`` and an unchanged gripper
+command): step ``t`` is a no-op when
+
+1. ``||a_t[:6]||_2 < NOOP_ACTION_EPS`` (no commanded motion, normalised units),
+2. ``|a_t[6] - a_{t-1}[6]| < NOOP_GRIPPER_EPS`` (gripper command unchanged; before the first
+   step the command is open, -1, as during the wait steps), and
+3. ``max |proprio_{t+1} - proprio_t| < NOOP_MOTION_EPS`` (m / rad: the robot did not move).
+
+Condition 3 is ours: LIBERO's OSC controller holds the pose on a zero action, but this env's
+targets accumulate and may lead the pose (``max_lead``), and the fingers take several steps
+to close, so a zero action can still move the robot; such "waiting" steps are kept.  An
+episode with no row left is dropped.
+
+Seeds: attempt ``a`` of task ``name`` gets the episode seed :func:`episode_seed` ``(seed,
+suite, name, a)`` (a 31-bit hash) and the reset key ``jax.random.PRNGKey(episode_seed)``;
+the shards store that seed, so ``env.reset(PRNGKey(s), task_index)`` replays an episode.
+A task gets at most ``max_attempts * demos_per_task`` attempts (attempt indices
+``0 .. max_attempts * demos_per_task - 1``).  Batches mix tasks: each pending task first gets
+as many slots as it still needs, spare slots then go round-robin to pending tasks as extra
+attempts (at most its need again per batch); successes beyond a task's need are discarded.
+
+On disk: after every batch each task with new episodes gets one new shard
+(``demos.shard_dir(out_dir, suite, task, i)``, ``i`` = next free index), written atomically
+by :class:`.demos.ShardWriter`, so the host holds at most one batch.  Resuming reads what
+exists: a shard folder counts only if :func:`.demos.open_shard` accepts it (the writer's
+rename makes a complete folder appear at once; a folder that fails the check is deleted and
+redone); ``.tmp-PID`` folders of dead processes are deleted.  A task whose shards hold
+``demos_per_task`` episodes is skipped; a partial task continues after the highest attempt
+index stored.  Existing shards made with another image size, wrist setting, control rate,
+instruction or ``seed`` raise ValueError (two generators must not share a task folder).
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import math
+import os
+import re
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Optional, Sequence, TextIO
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .demos import SCHEMA, DemoFormatError, ShardWriter, open_shard
+from ..sim import expert as expert_lib
+from ..sim import tasks as tasks_lib
+from ..sim.env import EnvConfig
+
+__all__ = ["generate_demos", "episode_seed", "keep_mask", "rollout_batch", "DemoGenerationError",
+           "NOOP_ACTION_EPS", "NOOP_GRIPPER_EPS", "NOOP_MOTION_EPS"]
+
+NOOP_ACTION_EPS = 1e-4  # L2 norm of the motion part a[:6] (normalised action units)
+NOOP_GRIPPER_EPS = 1e-4  # change of the gripper command a[6]
+NOOP_MOTION_EPS = 1e-4  # largest proprio change over the step (m, rad)
+GRIPPER_OPEN = -1.0  # gripper command of the wait steps (and before the first step)
+
+_SHARD_RE = re.compile(r"^shard_(\d{5})$")
+_TMP_RE = re.compile(r"^shard_\d{5}\.tmp-(\d+)$")
+
+
+class DemoGenerationError(RuntimeError):
+    """A task could not collect its demos within its attempt budget (names the task(s))."""
+
+
+# ----------------------------------------------------------------------------- pure pieces
+
+
+def episode_seed(seed: int, suite: str, task: str, attempt: int) -> int:
+    """Deterministic episode seed in [0, 2**31) of attempt ``attempt`` of ``suite``/``task``."""
+    msg = f"eventvla-demos/{suite}/{task}/{int(seed)}/{int(attempt)}".encode()
+    return int.from_bytes(hashlib.blake2b(msg, digest_size=8).digest(), "little") & 0x7FFFFFFF
+
+
+def keep_mask(action, proprio, proprio_next, success, wait_steps: int = tasks_lib.WAIT_STEPS):
+    """Rows of one recorded episode that go into a demo (see the module doc).
+
+    action (T, 7), proprio (T, 8), proprio_next (T, 8) (proprio after step t), success (T,) bool
+    (after step t) -> ``(keep (T,) bool, ok () bool)``; ``ok``: the task succeeded and at least
+    one row is kept.  Pure ``jnp`` (vmap it for batches).
+    """
+    action = jnp.asarray(action, jnp.float32)
+    n = action.shape[0]
+    t = jnp.arange(n)
+    prev_grip = jnp.concatenate([jnp.full((1,), GRIPPER_OPEN, jnp.float32), action[:-1, 6]])
+    still = jnp.linalg.norm(action[:, :6], axis=-1) < NOOP_ACTION_EPS
+    same_grip = jnp.abs(action[:, 6] - prev_grip) < NOOP_GRIPPER_EPS
+    unmoved = jnp.max(jnp.abs(jnp.asarray(proprio_next) - jnp.asarray(proprio)), axis=-1) < NOOP_MOTION_EPS
+    noop = still & same_grip & unmoved
+    success = jnp.asarray(success, bool)
+    solved = jnp.any(success)
+    first = jnp.argmax(success)
+    keep = solved & (t >= wait_steps) & (t <= first) & ~noop
+    return keep, jnp.any(keep)
+
+
+def _to_u8(x):
+    return jnp.round(jnp.clip(x, 0.0, 1.0) * 255.0).astype(jnp.uint8)
+
+
+class _Collector:
+    """The suite env + expert and the jitted batch program ``(seeds (B,), tasks (B,)) -> records``.
+
+    One ``jit``: ``vmap``-ed reset, then ``lax.scan`` over the horizon whose body runs the
+    ``vmap``-ed expert and env step; once every episode of the batch is done (done states are
+    frozen by ``Env.step``) a ``lax.cond`` on that scalar skips the physics, so the records are
+    the same as without skipping."""
+
+    def __init__(self, suite: str, cfg: EnvConfig):
+        self.env = tasks_lib.make_suite_env(suite, cfg)
+        self.expert = expert_lib.make_expert(self.env, suite)
+        self.steps = tasks_lib.suite_horizon(suite)
+        self.with_wrist = bool(cfg.render_wrist)
+        self.fn = jax.jit(self._batch)
+
+    def _batch(self, seeds, task_ids):
+        env, ex = self.env, self.expert
+        st = jax.vmap(env.reset)(jax.vmap(jax.random.PRNGKey)(seeds), task_ids)
+        es = jax.vmap(ex.init)(st)
+        act, step = jax.vmap(ex.action), jax.vmap(env.step)
+
+        def body(carry, _):
+            st, es = carry
+            a, es = act(es, st)
+            nxt = jax.lax.cond(jnp.all(st.done), lambda s, _a: s, step, st, a)
+            obs = st.obs
+            rec = {"agentview": _to_u8(obs.get("rgb_clean", obs["rgb"])),
+                   "prei": obs["prei"][:, -1].astype(jnp.float16),
+                   "proprio": obs["proprio"], "action": jnp.clip(a, -1.0, 1.0),
+                   "proprio_next": nxt.obs["proprio"], "success": nxt.success}
+            if self.with_wrist:
+                rec["wrist"] = _to_u8(obs.get("wrist_clean", obs["wrist"]))
+            return (nxt, es), rec
+
+        _, rec = jax.lax.scan(body, (st, es), None, length=self.steps)  # leaves (T, B, ...)
+        rec["keep"], rec["ok"] = jax.vmap(keep_mask, in_axes=1)(rec["action"], rec["proprio"],
+                                                               rec.pop("proprio_next"), rec["success"])
+        return rec
+
+    def __call__(self, seeds, task_ids) -> dict:
+        """Host arrays, batch first (see :func:`rollout_batch`); one device-to-host transfer."""
+        seeds = jnp.asarray(np.asarray(seeds, np.int64).astype(np.int32))
+        out = jax.device_get(self.fn(seeds, jnp.asarray(np.asarray(task_ids, np.int32))))
+        return {k: (v if k in ("keep", "ok") else np.swapaxes(v, 0, 1)) for k, v in out.items()}
+
+
+@functools.lru_cache(maxsize=4)
+def _collector(suite: str, cfg: EnvConfig) -> _Collector:
+    return _Collector(suite, cfg)
+
+
+def rollout_batch(suite: str, env_cfg: EnvConfig, seeds: Sequence[int], task_ids: Sequence[int]) -> dict:
+    """Run one batch of expert episodes (the program :func:`generate_demos` runs) -> host arrays.
+
+    seeds (B,) episode seeds in [0, 2**31); task_ids (B,) task indices of ``suite``.  Returns
+    ``agentview`` (B, T, H, W, 3) uint8, ``wrist`` likewise (if rendered), ``prei`` (B, T, H, W, 3)
+    float16, ``proprio`` (B, T, 8), ``action`` (B, T, 7) float32, ``success`` (B, T) bool (after
+    each step), ``keep`` (B, T) bool and ``ok`` (B,) bool (:func:`keep_mask`); T the suite horizon.
+    The compiled program is cached per ``(suite, env_cfg)`` (one compile per batch size).
+    """
+    names = _task_names(suite)
+    s, ti = np.asarray(seeds), np.asarray(task_ids)
+    if s.ndim != 1 or ti.shape != s.shape or s.size == 0:
+        raise ValueError(f"seeds and task_ids must be equal-length non-empty 1-D arrays, got {s.shape}, {ti.shape}")
+    if not (np.issubdtype(s.dtype, np.integer) and np.issubdtype(ti.dtype, np.integer)):
+        raise ValueError(f"seeds and task_ids must be integers, got {s.dtype}, {ti.dtype}")
+    if s.min() < 0 or s.max() >= 2 ** 31:
+        raise ValueError(f"seeds must lie in [0, 2**31), got {s.min()}..{s.max()}")
+    if ti.min() < 0 or ti.max() >= len(names):
+        raise ValueError(f"task_ids must lie in [0, {len(names)}), got {ti.min()}..{ti.max()}")
+    return _collector(suite, _check_cfg(env_cfg))(s, ti)
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _task_names(suite: str) -> list:
+    return [t.name for t in tasks_lib.get_suite(suite)]  # ValueError listing the suites
+
+
+def _check_cfg(env_cfg) -> EnvConfig:
+    cfg = EnvConfig() if env_cfg is None else env_cfg
+    if not isinstance(cfg, EnvConfig):
+        raise ValueError(f"env_cfg must be an EnvConfig or None, got {type(cfg).__name__}")
+    if not cfg.events:
+        raise ValueError("env_cfg.events must be True: demo shards store the PREI of every step "
+                         "(the event pathway trains on it)")
+    return cfg
+
+
+def _check_int(name, v, lo):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+        raise ValueError(f"{name} must be an int >= {lo}, got {v!r}")
+    return int(v)
+
+
+# ----------------------------------------------------------------------------- resumption
+
+
+@dataclasses.dataclass
+class _Task:
+    name: str
+    index: int  # position in the suite (the env's task index)
+    instruction: str
+    on_disk: int = 0  # episodes in complete shards
+    next_attempt: int = 0
+    next_shard: int = 0
+    budget: int = 0  # attempt indices 0 .. budget-1
+    need: int = 0
+    tried: int = 0  # attempts run by this call
+    kept: int = 0  # episodes written by this call
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return False  # our own leftover from an interrupted earlier call
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    except OSError:
+        return False
+    return True
+
+
+def _check_schema(d: Path) -> None:
+    """A readable meta.json of another format version is not "incomplete": never delete it."""
+    try:
+        schema = json.loads((d / "meta.json").read_text()).get("schema")
+    except (OSError, ValueError, AttributeError):
+        return
+    if schema != SCHEMA:
+        raise ValueError(f"{d}: shard of format {schema!r}, this code writes {SCHEMA!r}; use another out_dir or "
+                         "convert / delete the old shards")
+
+
+def _scan_task(root: Path, suite: str, task: _Task, cfg: EnvConfig, seed: int, attempts: dict, log) -> None:
+    """Fill ``task.on_disk / next_attempt / next_shard`` from the complete shards on disk (see the module doc)."""
+    folder = root / suite / task.name
+    if not folder.is_dir():
+        return
+    used = []
+    for d in sorted(folder.iterdir()):
+        m_tmp = _TMP_RE.match(d.name)
+        if m_tmp:
+            if d.is_dir() and not _pid_alive(int(m_tmp.group(1))):
+                log(f"removing the unfinished shard {d}")
+                shutil.rmtree(d)
+            continue
+        m = _SHARD_RE.match(d.name)
+        if not m or not d.is_dir():
+            continue
+        try:
+            sh = open_shard(d)
+            meta = sh.meta
+            seeds = [int(x) for x in sh.episodes[:, 2]]
+        except (DemoFormatError, KeyError, TypeError, ValueError) as e:
+            _check_schema(d)
+            log(f"removing the incomplete shard {d} ({e}); it is redone")
+            shutil.rmtree(d)
+            continue
+        want = {"suite": suite, "task": task.name, "instruction": task.instruction, "image_size": cfg.image_size}
+        for k, v in want.items():
+            if meta.get(k) != v:
+                raise ValueError(f"{d}: existing shard has {k}={meta.get(k)!r} but this run makes {v!r}; use another "
+                                 "out_dir or delete the old shards")
+        if ("wrist" in meta.get("fields", [])) != cfg.render_wrist:
+            raise ValueError(f"{d}: existing shard {'has' if not cfg.render_wrist else 'lacks'} wrist images but this "
+                             f"run has render_wrist={cfg.render_wrist}; use another out_dir or delete the old shards")
+        if not math.isclose(float(meta.get("control_hz", -1)), 1.0 / cfg.control_dt, rel_tol=1e-6):
+            raise ValueError(f"{d}: existing shard has control_hz={meta.get('control_hz')!r}, this run "
+                             f"{1.0 / cfg.control_dt:g}; use another out_dir or delete the old shards")
+        unknown = [s for s in seeds if s not in attempts]
+        if unknown:
+            raise ValueError(f"{d}: episode seeds {unknown[:3]} are not those of seed={seed} for task {task.name!r} "
+                             f"(made with another seed?); use another out_dir or the same seed")
+        used += [attempts[s] for s in seeds]
+        task.on_disk += len(seeds)
+        task.next_shard = max(task.next_shard, int(m.group(1)) + 1)
+    if used:
+        task.next_attempt = max(used) + 1
+
+
+# ----------------------------------------------------------------------------- progress
+
+
+class _Progress:
+    def __init__(self, stream: Optional[TextIO], total: int, width: int = 30):
+        self.stream, self.total, self.width, self.t0 = stream, max(total, 0), width, time.time()
+
+    def log(self, msg: str) -> None:
+        if self.stream is not None:
+            self.stream.write(msg + "\n")
+            self.stream.flush()
+
+    def update(self, done: int, batches: int) -> None:
+        if self.stream is None:
+            return
+        el = time.time() - self.t0
+        frac = done / self.total if self.total else 1.0
+        bar = "#" * int(round(frac * self.width))
+        rate = done / el if el > 0 else 0.0
+        eta = "?" if rate <= 0 else _hms((self.total - done) / rate)
+        self.stream.write(f"\r[{bar:<{self.width}}] {done}/{self.total} demos  {batches} batches  "
+                          f"{rate:.2f} demos/s  elapsed {_hms(el)}  ETA {eta}   ")
+        self.stream.flush()
+
+    def end(self) -> None:
+        if self.stream is not None:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _hms(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+# ----------------------------------------------------------------------------- scheduling
+
+
+def _plan_batch(pending: Sequence[_Task], slots: int) -> list:
+    """(task, attempt) pairs for one batch: needs first, then spare slots round-robin (see the module doc)."""
+    plan, free = [], slots
+    nxt = {t.name: t.next_attempt for t in pending}
+    for t in pending:
+        n = min(t.need, t.budget - nxt[t.name], free)
+        plan += [(t, nxt[t.name] + i) for i in range(n)]
+        nxt[t.name] += n
+        free -= n
+    extra = {t.name: 0 for t in pending}
+    while free > 0:
+        progressed = False
+        for t in pending:
+            if free > 0 and extra[t.name] < t.need and nxt[t.name] < t.budget:
+                plan.append((t, nxt[t.name]))
+                nxt[t.name] += 1
+                extra[t.name] += 1
+                free -= 1
+                progressed = True
+        if not progressed:
+            break
+    plan.sort(key=lambda p: (p[0].index, p[1]))
+    return plan
+
+
+def _dir_bytes(path: Path) -> int:
+    return sum(f.stat().st_size for f in Path(path).iterdir() if f.is_file())
+
+
+# ----------------------------------------------------------------------------- entry point
+
+
+def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[Sequence[str]] = None,
+                   env_cfg: Optional[EnvConfig] = None, seed: int = 0, batch_envs: int = 64,
+                   max_attempts: int = 4, progress: Optional[TextIO] = sys.stderr) -> dict:
+    """Generate ``demos_per_task`` successful expert demos per task of ``suite`` into ``out_dir``.
+
+    suite: 'spatial' | 'object' | 'goal' | 'long'; out_dir: dataset root (shards go to
+    ``out_dir/suite/task/shard_XXXXX``); tasks: task names of the suite (None = all 10);
+    env_cfg: env settings (default ``EnvConfig()``: 128 px, wrist view, events; ``events`` must be
+    on; the horizon is the suite's); seed: base seed of the episode seeds; batch_envs: episodes
+    per device program; max_attempts: attempts per demo allowed per task; progress: stream of
+    the progress bar (None = silent).  See the module doc for what is recorded, the no-op rule,
+    seeds, batching and resumption.
+
+    Returns ``{'demos', 'steps', 'bytes', 'seconds', 'demos_per_s', 'skipped_tasks', 'per_task'}``:
+    demos / steps / bytes written by this call, its wall time (compile included), the tasks
+    already complete on disk, and per task ``{'kept': demos written, 'tried': attempts run}`` by
+    this call.  Raises ValueError on bad arguments or incompatible existing shards (before
+    anything runs) and :class:`DemoGenerationError` naming the tasks that ran out of attempts
+    (after the other tasks are done; what was kept stays on disk).
+    """
+    t_start = time.time()
+    names = _task_names(suite)
+    demos_per_task = _check_int("demos_per_task", demos_per_task, 1)
+    batch_envs = _check_int("batch_envs", batch_envs, 1)
+    max_attempts = _check_int("max_attempts", max_attempts, 1)
+    seed = _check_int("seed", seed, 0)
+    cfg = _check_cfg(env_cfg)
+    if tasks is None:
+        chosen = list(names)
+    else:
+        if isinstance(tasks, str) or not all(isinstance(t, str) for t in tasks):
+            raise ValueError(f"tasks must be a sequence of task names (or None), got {tasks!r}")
+        chosen = list(tasks)
+        unknown = [t for t in chosen if t not in names]
+        if unknown:
+            raise ValueError(f"unknown tasks {unknown} for suite {suite!r}; valid: {names}")
+        if len(set(chosen)) != len(chosen) or not chosen:
+            raise ValueError(f"tasks must be non-empty and without repeats, got {chosen}")
+    if progress is not None and not callable(getattr(progress, "write", None)):
+        raise ValueError(f"progress must be a text stream (with .write) or None, got {type(progress).__name__}")
+    root = Path(out_dir)
+    if root.exists() and not root.is_dir():
+        raise ValueError(f"out_dir {root} exists and is not a folder")
+
+    specs = {t.name: t for t in tasks_lib.get_suite(suite)}
+    budget = max_attempts * demos_per_task
+    states = []
+    prog = _Progress(progress, 0)
+    for name in chosen:
+        t = _Task(name, names.index(name), specs[name].instruction, budget=budget)
+        attempts = {episode_seed(seed, suite, name, a): a for a in range(budget + 4096)}  # stored runs may have had a larger budget
+        _scan_task(root, suite, t, cfg, seed, attempts, prog.log)
+        t.need = max(demos_per_task - t.on_disk, 0)
+        states.append(t)
+    skipped = [t.name for t in states if t.need == 0]
+    if skipped:
+        prog.log(f"{suite}: {len(skipped)} task(s) already complete in {root}: {', '.join(skipped)}")
+    total = sum(t.need for t in states)
+    prog.total = total
+    n_demos = n_steps = n_bytes = batches = 0
+    fields = ["agentview", "prei", "proprio", "action"] + (["wrist"] if cfg.render_wrist else [])
+
+    pending = [t for t in states if t.need > 0]
+    if pending:
+        prog.update(0, 0)
+        collector = _collector(suite, cfg)
+    while True:
+        pending = [t for t in states if t.need > 0 and t.next_attempt < t.budget]
+        if not pending:
+            break
+        plan = _plan_batch(pending, batch_envs)
+        seeds = [episode_seed(seed, suite, t.name, a) for t, a in plan]
+        ids = [t.index for t, _ in plan]
+        pad = batch_envs - len(plan)
+        rec = collector(np.asarray(seeds + [seeds[0]] * pad, np.int64), np.asarray(ids + [ids[0]] * pad, np.int32))
+        batches += 1
+        writers = {}
+        for j, (t, a) in enumerate(plan):
+            t.tried += 1
+            t.next_attempt = max(t.next_attempt, a + 1)
+            if not rec["ok"][j] or t.need == 0:
+                continue
+            rows = np.nonzero(rec["keep"][j])[0]
+            if t.name not in writers:
+                writers[t.name] = ShardWriter(root, suite, t.name, t.instruction, cfg.image_size, index=t.next_shard,
+                                              with_wrist=cfg.render_wrist, control_hz=1.0 / cfg.control_dt)
+            writers[t.name].add_episode({k: rec[k][j, rows] for k in fields}, seed=seeds[j])
+            t.need -= 1
+            n_steps += len(rows)
+        del rec
+        for t in states:
+            w = writers.get(t.name)
+            if w is None:
+                continue
+            path = w.close()
+            n_bytes += _dir_bytes(path)
+            t.next_shard += 1
+            t.kept += len(w)
+            n_demos += len(w)
+        prog.update(n_demos, batches)
+    if total:
+        prog.end()
+    failed = [t for t in states if t.need > 0]
+    if failed:
+        lines = [f"{t.name!r}: {demos_per_task - t.need} of {demos_per_task} demos after {t.next_attempt} attempts"
+                 for t in failed]
+        raise DemoGenerationError(
+            f"suite {suite!r}: the expert could not collect enough demos within max_attempts={max_attempts} x "
+            f"demos_per_task={demos_per_task} attempts for task(s) " + "; ".join(lines)
+            + f". The kept demos are on disk in {root}; raise max_attempts (a rerun resumes) or fix the expert.")
+    seconds = time.time() - t_start
+    return {"demos": n_demos, "steps": n_steps, "bytes": n_bytes, "seconds": seconds,
+            "demos_per_s": n_demos / seconds if seconds > 0 else 0.0, "skipped_tasks": skipped,
+            "per_task": {t.name: {"kept": t.kept, "tried": t.tried} for t in states}}
