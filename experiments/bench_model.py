@@ -189,6 +189,7 @@ def main(argv=None):
     ap.add_argument("--calls", type=int, default=200)
     ap.add_argument("--dtype", default="bfloat16")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--no-latency", action="store_true", help="train-step table only")
     ap.add_argument("--breakdown", action="store_true", help="time variants and pieces of the step instead")
     a = ap.parse_args(argv)
     dev = jax.devices()[0]
@@ -225,6 +226,10 @@ def main(argv=None):
         print(f"| {r['size']} | {r['params_M']:.1f} M | {r['batch']} | {r['step_ms']:.2f} | {r['samples_s']:,.0f} | "
               f"{(f or 0) / 1e9:,.1f} | {mfu} | {mfu_v} | {r['compile_s']:.1f} |")
     sys.stdout.flush()
+    if a.no_latency:
+        if a.json:
+            a.json.write_text(json.dumps({"device": kind, "ceiling": ceiling, "train": train_rows}, indent=1))
+        return
     size = a.latency_size or a.sizes[-1]
     lat_rows = bench_latency(size, a.calls, a.dtype)
     print(f"\n## Inference latency (Table 3 analogue) — size {size}, batch 1, median of {a.calls} jitted calls\n")
