@@ -1,0 +1,110 @@
+"""Wall time of the closed-loop evaluation sweep (issue: the ``paper`` protocol in one GPU run).
+
+Runs the evaluation protocol of ``eval_cross.py`` -- every task of every suite, ``--trials``
+rollouts per task, every level -- for ONE policy, with the library's jitted rollout
+(``eval.rollout.make_rollout``: one ``lax.scan`` per episode, vmapped over environments and
+levels) and ``eval.sweep.run_suite``, and prints per suite: episodes, compile time, run time,
+episodes/s and control steps/s.  Default: 4 suites x 10 tasks x 50 rollouts x 4 levels = 8,000
+episodes.
+
+The policy is the ``--config`` size with random weights unless ``--checkpoint`` is given.
+An untrained policy succeeds at nothing, so every episode runs to the suite's horizon (and
+``skip_done`` never shortens a batch): the figure is the sweep's worst case.
+
+    python experiments/bench_sweep.py --config small                          # GPU, 8,000 episodes
+    python experiments/bench_sweep.py --config tiny --suites object --trials 1 \\
+        --levels clean ll_severe --max-steps 12 --batch 10                   # CPU smoke run
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+from flax import nnx  # noqa: E402
+
+from eventvla_jax import degrade  # noqa: E402
+from eventvla_jax.eval import rollout as rollout_lib  # noqa: E402
+from eventvla_jax.eval.sweep import run_suite  # noqa: E402
+from eventvla_jax.model import EventVLAPolicy, WordTokenizer, get_config  # noqa: E402
+from eventvla_jax.sim.env import EnvConfig  # noqa: E402
+
+SUITES = ("spatial", "object", "goal", "long")
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="small", help="policy size (tiny / small / base) for random weights")
+    ap.add_argument("--checkpoint", default=None, help="evaluate this checkpoint instead of random weights")
+    ap.add_argument("--suites", nargs="+", default=list(SUITES))
+    ap.add_argument("--levels", nargs="+", default=list(degrade.LEVEL_NAMES))
+    ap.add_argument("--trials", type=int, default=50)
+    ap.add_argument("--batch", type=int, default=None, help="envs per call per level (default: a whole suite)")
+    ap.add_argument("--max-steps", type=int, default=None, help="control steps per episode (default: the horizon)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    # ------------------------------------------------------------ validation before anything runs
+    rollout_lib.check_suites(a.suites)
+    for lv in a.levels:
+        degrade.get_level(lv)
+    if a.trials < 1 or (a.batch is not None and a.batch < 1):
+        raise SystemExit("--trials and --batch must be >= 1")
+    if a.checkpoint:
+        model, side = rollout_lib.load_policy(a.checkpoint)
+        tok_json = (side.get("meta") or {}).get("tokenizer")
+    else:
+        cfg = get_config(a.config)
+        model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
+        tok_json = None
+    pcfg = model.cfg
+    graphdef, params = nnx.split(model)
+    env_cfg = EnvConfig(image_size=pcfg.image_size, history=pcfg.history_len, render_wrist=pcfg.use_wrist,
+                        events=pcfg.has_events)
+    rows, t_all = [], time.perf_counter()
+    for suite in a.suites:
+        env = rollout_lib.suite_env(suite, env_cfg)
+        tok = WordTokenizer.from_json(tok_json) if tok_json else WordTokenizer.from_instructions(
+            sorted(t.instruction for t in env.tasks))
+        ro = rollout_lib.make_rollout(env, model, rollout_lib.RolloutConfig(max_steps=a.max_steps), tokenizer=tok)
+        n_ep = env.num_tasks * a.trials
+        batch = a.batch or n_ep
+        # compile (and one warm-up batch) on a single chunk, then time the whole suite
+        t0 = time.perf_counter()
+        run_suite(ro, params, a.levels, trials=1, seed=a.seed + 1, batch_envs=batch, tasks=[0], progress=None)
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        counts = run_suite(ro, params, a.levels, trials=a.trials, seed=a.seed, batch_envs=batch, name=suite)
+        run_s = time.perf_counter() - t0
+        episodes = n_ep * len(a.levels)
+        steps = float((counts.mean_steps * counts.trials).sum())
+        rows.append({"suite": suite, "episodes": episodes, "envs_per_call": batch * len(a.levels),
+                     "compile_s": compile_s, "run_s": run_s, "episodes_s": episodes / run_s,
+                     "control_steps_s": steps / run_s, "successes": int(counts.successes.sum())})
+        print(f"  {suite}: {episodes} episodes in {run_s:.1f} s (+ {compile_s:.1f} s compile and warm-up)", flush=True)
+    total = time.perf_counter() - t_all
+    dev = jax.devices()[0].device_kind
+    print(f"\n## Evaluation sweep — {dev}, jax {jax.__version__}, policy {pcfg.image_size}px "
+          f"{'checkpoint ' + a.checkpoint if a.checkpoint else a.config + ' (random weights)'}\n")
+    print("| suite | episodes | envs / call | compile + warm-up (s) | run (s) | episodes / s | control steps / s |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['suite']} | {r['episodes']:,} | {r['envs_per_call']:,} | {r['compile_s']:.1f} | {r['run_s']:.1f} | "
+              f"{r['episodes_s']:,.1f} | {r['control_steps_s']:,.0f} |")
+    eps = sum(r["episodes"] for r in rows)
+    run = sum(r["run_s"] for r in rows)
+    print(f"| **all** | {eps:,} | | {sum(r['compile_s'] for r in rows):.1f} | {run:.1f} | {eps / run:,.1f} | |")
+    print(f"\nwall time of the whole script (compiles included): {total:.1f} s")
+    out = {"device": dev, "rows": rows, "wall_s": total}
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1))
+    return out
+
+
+if __name__ == "__main__":
+    main()
