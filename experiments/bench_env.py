@@ -90,6 +90,9 @@ def env_rollout(env, n_envs, steps, levels=None):
             st, acc = carry
             a, k = inp
             st = jax.vmap(env.step)(st, a)
+            # fold every observation into the output: otherwise XLA drops the unused loop-carried
+            # renders / event maps as dead code and (b), (c) would time physics only
+            acc = acc + sum(jnp.mean(v) for v in jax.tree.leaves(st.obs))
             if levels is not None:  # all four levels of every env's RGB observation
                 deg = jax.vmap(degrade.apply, in_axes=(None, 0, None))(st.obs["rgb"], levels, k)
                 acc = acc + deg.mean()
