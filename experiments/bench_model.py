@@ -217,7 +217,7 @@ def main(argv=None):
 
     print(f"\n## Train step — {kind}, jax {jax.__version__}, {a.dtype} compute / f32 master weights, stage train_eventvla\n")
     print(f"bf16 matmul ceiling measured here: {ceiling / 1e12:.0f} TFLOP/s" + (f" (vendor dense peak {vendor / 1e12:.0f})" if vendor else ""))
-    print("\n| size | params | batch | step (ms) | samples/s | GFLOP/step (lowered HLO) | MFU vs measured | MFU vs vendor | compile (s) |")
+    print("\n| size | params | batch | step (ms) | samples/s | GFLOP/step (model) | MFU vs measured | MFU vs vendor | compile (s) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in train_rows:
         f = r["flops_step"]

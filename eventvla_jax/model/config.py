@@ -17,10 +17,13 @@ field                     values (default first)
 ========================  ==========================================================
 
 Named sizes (:func:`get_config`): ``tiny`` (CPU, minutes), ``small`` (~25 M params)
-and ``base`` (~100 M params).  Their event heads use sub-pixel upsampling with a 4x4 sub-pixel
-output (``event_head_upsample="subpixel"``, ``event_head_final_scale=4``): on an H100 the
-ConvTranspose decoder at full resolution took 42 % of the base train step
-(``experiments/bench_model.py --breakdown``, BENCHMARKS.md); ``deconv`` / 1 remain available.  Sizes are counted by :func:`eventvla_jax.model.param_count`.
+and ``base`` (~100 M params).  Their event heads use sub-pixel upsampling
+(``event_head_upsample="subpixel"``): on an H100 the ConvTranspose decoder at full resolution
+took 42 % of the base train step (``experiments/bench_model.py --breakdown``, BENCHMARKS.md).
+``tiny`` and ``small`` also use a 4x4 sub-pixel output (``event_head_final_scale=4``: small's
+step 28.8 -> 18.1 ms); ``base`` keeps x2 stages to full resolution (``1``), the fastest base
+step measured (33.3 ms vs 56.0 ms with the 4x4 output, an unexplained cuDNN case to profile).
+``deconv`` remains available.  Sizes are counted by :func:`eventvla_jax.model.param_count`.
 """
 
 from __future__ import annotations
@@ -240,7 +243,7 @@ _SIZES: dict[str, dict[str, Any]] = {
                 image_size=128, patch_size=16, vocab_size=512, max_text_len=32, width=768, num_layers=8,
                 vision_layers=4, num_heads=12, n_common=8, n_action=8, n_event=8, lora_rank=32, lora_alpha=32.0,
                 event_width=384, event_layers=4, event_heads=6, fusion_heads=12, adapter_dim=192, action_hidden=1024,
-                event_head_dim=256, event_head_upsample="subpixel", event_head_final_scale=4,
+                event_head_dim=256, event_head_upsample="subpixel", event_head_final_scale=1,
         ),
 }
 
