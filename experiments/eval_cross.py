@@ -3,7 +3,7 @@
     python experiments/eval_cross.py --run tiny \\
         --method "Ours=runs/tiny/train_eventvla" --method "Ours w/o event=runs/tiny/train_eventvla:no_events" \\
         --method "RGB only=runs/tiny/pretrain_rgb" [--suites spatial object goal long] \\
-        [--levels clean ll_mild ll_dark ll_severe] [--trials 50] [--seed 0] [--batch 50] [--videos]
+        [--levels clean ll_mild ll_dark ll_severe] [--trials 50] [--seed 0] [--batch 50] [--max-steps N] [--videos]
 
 A method is ``NAME=DIR`` (a run dir holding ``checkpoints/`` or the checkpoints dir itself;
 latest step), ``:no_events`` runs it with the event pathway off.  Everything is validated
@@ -15,6 +15,10 @@ the same checkpoints and seed reproduce the results exactly.
 
 Tokenizer: the checkpoint's ``meta.tokenizer`` if saved, else a word vocabulary built from the
 instructions of all evaluated suites (recorded in results.json).
+
+Library use (``experiments/run_all.py``): :func:`evaluate` takes the same settings as keyword
+arguments (tasks optionally per suite, an expected policy config per method) and returns the
+counts, the metadata and the written paths.
 """
 from __future__ import annotations
 
@@ -22,14 +26,25 @@ import argparse
 import os
 import re
 import sys
-from typing import Callable, Optional
+from typing import Callable, Mapping, NamedTuple, Optional, Sequence, TextIO, Union
 
 from eventvla_jax import degrade
 from eventvla_jax.eval import report, rollout, sweep
-from eventvla_jax.model import WordTokenizer
+from eventvla_jax.model import PolicyConfig, WordTokenizer
 from eventvla_jax.sim.env import EnvConfig
 
 DEFAULT_SUITES = ("spatial", "object", "goal", "long")
+
+
+class MethodSpec(NamedTuple):
+    """One evaluated method: table ``name``, checkpoint ``path`` (run dir or its ``checkpoints``),
+    ``use_events`` (False = event pathway off), ``expect`` (None, or the PolicyConfig the
+    checkpoint must hold: another variant / config raises ValueError before anything runs)."""
+
+    name: str
+    path: str
+    use_events: bool = True
+    expect: Optional[PolicyConfig] = None
 
 
 def parse_method(spec: str) -> tuple[str, str, bool]:
@@ -66,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--batch", type=int, default=50, help="envs per compiled batch (per level)")
     ap.add_argument("--replan", type=int, default=None, help="replan every N steps (default: chunk length K)")
     ap.add_argument("--wait-steps", type=int, default=10)
+    ap.add_argument("--max-steps", type=int, default=None,
+                    help="control steps per episode incl. the wait steps (default: the suite horizon)")
     ap.add_argument("--videos", action="store_true", help="write a GIF per method x suite x level")
     ap.add_argument("--video-every", type=int, default=2)
     ap.add_argument("--out", default="results")
@@ -73,35 +90,60 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv=None, env_factory: Optional[Callable] = None) -> dict:
-    """Run the evaluation; returns the written paths. ``env_factory(suite, EnvConfig) -> Env``
-    replaces the suite registry (tests use a tiny env)."""
-    a = build_parser().parse_args(argv)
+def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike], suites: Sequence[str],
+             levels: Sequence[str], trials: int, seed: int = 0, batch: int = 50,
+             tasks: Union[None, Sequence[str], Mapping[str, Sequence[str]]] = None, replan: Optional[int] = None,
+             wait_steps: int = 10, max_steps: Optional[int] = None, videos: bool = False, video_every: int = 2,
+             env_factory: Optional[Callable] = None, progress: Optional[TextIO] = sys.stderr,
+             extra_meta: Optional[dict] = None) -> dict:
+    """Evaluate ``methods`` on every (suite, task, level), ``trials`` episodes each; write the report.
+
+    tasks: None (every task of each suite), task names applied to every suite, or a mapping
+    ``suite -> task names`` (suites not in it: every task).  ``env_factory(suite, EnvConfig) -> Env``
+    replaces the suite registry (tests use a tiny env).  Every name, checkpoint and policy / env
+    combination is checked before any rollout runs.  Returns ``{"counts":
+    {method: {level: {suite: (successes, n)}}}, "meta": dict, "markdown", "json", "plot": paths,
+    "videos": [paths]}``.
+    """
+    suites, levels = list(suites), list(levels)
     # ---------------------------------------------------------------- validation, nothing runs yet
-    for lv in a.levels:
+    for lv in levels:
         degrade.get_level(lv)
     if env_factory is None:
-        rollout.check_suites(a.suites)
+        rollout.check_suites(suites)
         env_factory = rollout.suite_env
-    for name, v, lo in (("--trials", a.trials, 1), ("--batch", a.batch, 1), ("--wait-steps", a.wait_steps, 0),
-                        ("--video-every", a.video_every, 1)):
-        if v < lo:
+    for name, v, lo in (("--trials", trials, 1), ("--batch", batch, 1), ("--wait-steps", wait_steps, 0),
+                        ("--video-every", video_every, 1)):
+        if not isinstance(v, int) or isinstance(v, bool) or v < lo:
             raise ValueError(f"{name} must be >= {lo}, got {v}")
-    methods = [parse_method(m) for m in a.method]
-    names = [m[0] for m in methods]
+    if not methods:
+        raise ValueError("no method to evaluate")
+    for m in methods:
+        if not isinstance(m, MethodSpec):
+            raise ValueError(f"methods must be MethodSpec entries, got {type(m).__name__}")
+    names = [m.name for m in methods]
     if len(set(names)) != len(names):
         raise ValueError(f"method names must be unique, got {names}")
+    if isinstance(tasks, Mapping):
+        bad = sorted(set(tasks) - set(suites))
+        if bad:
+            raise ValueError(f"tasks are given for suites {bad} that are not evaluated (suites: {suites})")
+        suite_tasks = {s: (list(tasks[s]) if s in tasks else None) for s in suites}
+    else:
+        suite_tasks = {s: (None if tasks is None else list(tasks)) for s in suites}
     policies = {}
-    for name, path, use_events in methods:
-        model, side = rollout.load_policy(_ckpt_dir(path))  # missing / unreadable -> CheckpointError
-        policies[name] = (model, side, use_events, _ckpt_dir(path))
+    for m in methods:
+        # missing / unreadable -> CheckpointError; another config than m.expect -> ValueError
+        model, side = rollout.load_policy(_ckpt_dir(m.path), expect=m.expect)
+        policies[m.name] = (model, side, m.use_events, _ckpt_dir(m.path))
+
     def env_cfg(model, use_events):
         pc = model.cfg
         return EnvConfig(image_size=pc.image_size, history=pc.history_len, render_wrist=pc.use_wrist,
                          events=bool(use_events and pc.has_events))
 
     envs = {}
-    for suite in a.suites:
+    for suite in suites:
         for model, _, use_events, _ in policies.values():
             ecfg = env_cfg(model, use_events)
             if (suite, ecfg) not in envs:
@@ -110,12 +152,13 @@ def main(argv=None, env_factory: Optional[Callable] = None) -> dict:
     default_tok = WordTokenizer.from_instructions(sorted({t.instruction for e in envs.values() for t in e.tasks}))
     used_default = False
     compiled, rollouts = {}, {}
-    cfg_rollout = dict(replan=a.replan, wait_steps=a.wait_steps, video_every=a.video_every if a.videos else 0)
-    for suite in a.suites:
+    cfg_rollout = dict(replan=replan, wait_steps=wait_steps, max_steps=max_steps,
+                       video_every=video_every if videos else 0)
+    for suite in suites:
         for name, (model, side, use_events, _) in policies.items():
             ecfg = env_cfg(model, use_events)
             env = envs[(suite, ecfg)]
-            task_idx = rollout.task_indices(env, a.tasks)  # unknown task names -> ValueError
+            task_idx = rollout.task_indices(env, suite_tasks[suite])  # unknown task names -> ValueError
             tok_json = (side.get("meta") or {}).get("tokenizer")
             tok = WordTokenizer.from_json(tok_json) if tok_json else default_tok
             used_default |= not tok_json
@@ -127,37 +170,57 @@ def main(argv=None, env_factory: Optional[Callable] = None) -> dict:
     # ---------------------------------------------------------------- run
     from flax import nnx
 
-    out_dir = os.path.join(a.out, a.run)
-    counts = {name: {lv: {} for lv in a.levels} for name in names}
-    videos = []
-    for suite in a.suites:
+    out_dir = os.fspath(out_dir)
+    counts = {name: {lv: {} for lv in levels} for name in names}
+    video_paths = []
+    for suite in suites:
         for name in names:
             ro, task_idx = rollouts[(suite, name)]
             model = policies[name][0]
-            res = sweep.run_suite(ro, nnx.state(model), a.levels, trials=a.trials, seed=a.seed, batch_envs=a.batch,
-                                  tasks=task_idx, name=f"{name} / {suite}", progress=None if a.quiet else sys.stderr)
+            res = sweep.run_suite(ro, nnx.state(model), levels, trials=trials, seed=seed, batch_envs=batch,
+                                  tasks=task_idx, name=f"{name} / {suite}", progress=progress)
             for lv, cell in res.totals().items():
                 counts[name][lv][suite] = cell
-            if a.videos and res.frames is not None:
+            if videos and res.frames is not None:
                 os.makedirs(os.path.join(out_dir, "videos"), exist_ok=True)
-                for i, lv in enumerate(a.levels):
+                for i, lv in enumerate(levels):
                     fr = {k: res.frames[k][i] for k in ("rgb", "degraded", "events")}
                     p = os.path.join(out_dir, "videos", f"{_slug(name)}_{suite}_{lv}.gif")
-                    videos.append(report.write_gif(p, fr, fps=20.0 / a.video_every))
+                    video_paths.append(report.write_gif(p, fr, fps=20.0 / video_every))
     meta = {
-        "seed": a.seed, "trials_per_task": a.trials, "batch": a.batch, "suites": a.suites, "levels": a.levels,
-        "tasks": a.tasks, "replan": a.replan, "wait_steps": a.wait_steps, "argv": list(argv or sys.argv[1:]),
+        "seed": seed, "trials_per_task": trials, "batch": batch, "suites": suites, "levels": levels,
+        "tasks": tasks if not isinstance(tasks, Mapping) else {s: list(v) for s, v in tasks.items()},
+        "replan": replan, "wait_steps": wait_steps, "max_steps": max_steps,
         "methods": {n: {"checkpoint": d, "step": int(side["step"]), "use_events": ue,
                         "policy_config": m.cfg.to_dict(), "tokenizer_from_checkpoint": bool(
                             (side.get("meta") or {}).get("tokenizer"))}
                     for n, (m, side, ue, d) in policies.items()},
+        **dict(extra_meta or {}),
     }
     if used_default:
         meta["default_tokenizer"] = default_tok.to_json()
-    paths = report.write_report(out_dir, counts, a.levels, a.suites, meta=meta)
-    paths["videos"] = videos
+    paths = report.write_report(out_dir, counts, levels, suites, meta=meta)
+    paths["videos"] = video_paths
+    paths["counts"] = counts
+    paths["meta"] = meta
+    return paths
+
+
+def main(argv=None, env_factory: Optional[Callable] = None) -> dict:
+    """Run the evaluation; returns the written paths. ``env_factory(suite, EnvConfig) -> Env``
+    replaces the suite registry (tests use a tiny env)."""
+    a = build_parser().parse_args(argv)
+    for lv in a.levels:  # the level names first (cheapest, and before any method is parsed)
+        degrade.get_level(lv)
+    if env_factory is None:
+        rollout.check_suites(a.suites)
+    methods = [MethodSpec(*parse_method(m)) for m in a.method]
+    paths = evaluate(methods, out_dir=os.path.join(a.out, a.run), suites=a.suites, levels=a.levels, trials=a.trials,
+                     seed=a.seed, batch=a.batch, tasks=a.tasks, replan=a.replan, wait_steps=a.wait_steps,
+                     max_steps=a.max_steps, videos=a.videos, video_every=a.video_every, env_factory=env_factory,
+                     progress=None if a.quiet else sys.stderr, extra_meta={"argv": list(argv or sys.argv[1:])})
     if not a.quiet:
-        print(report.markdown_table(counts, a.levels, a.suites))
+        print(report.markdown_table(paths["counts"], a.levels, a.suites))
         print(f"wrote {paths['markdown']}, {paths['json']}" + (f", {paths['plot']}" if paths["plot"] else ""))
     return paths
 

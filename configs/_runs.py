@@ -1,0 +1,213 @@
+"""Named run configs of the main job (``experiments/run_all.py --config <name>``): ``get_run("tiny")``.
+
+A :class:`RunConfig` names an experiment config (``configs.get``: policy + the three stages'
+training settings) and says what the end-to-end job does with it: which suites / tasks get
+demos and evaluation, how many demos per task, which methods (policy variants) are fine-tuned,
+which of them are evaluated with the event pathway on and off, how many rollouts per task under
+which low-light levels, and the batch sizes.  The leading underscore keeps this module out of
+``configs.names()`` (that registry holds the experiment configs).
+
+* ``tiny``  -- CPU, minutes: the ``tiny`` experiment (32x32 images), 2 object tasks, 3 demos per
+  task, Event-VLA and the RGB-only baseline, 2 rollouts per task of at most 60 control steps
+  under Clean and LL-Severe.  Its numbers exercise the machinery, they say nothing about the
+  method (a few dozen training steps on 6 demos).
+* ``small`` -- one GPU: the ``small`` experiment (~25 M parameters, 128x128), all 40 tasks,
+  50 demos and 50 rollouts per task, the four levels, the Table 3 interface rows.
+* ``paper`` -- the ``base`` experiment (~100 M parameters), all 40 tasks, 50 demos and
+  50 rollouts per task, the four levels, every Table 3 row that this code base can train
+  (the time-surface row needs its own dataset: demo shards store PREI maps).
+
+Methods (:data:`METHODS`): each is the experiment's policy config with a few fields replaced
+(one Table 3 / Table 10 row).  ``eventvla`` is the experiment's own policy (query routing);
+every method is fine-tuned by stage 3 (``train_eventvla``) from the same stage-1 checkpoint and
+(if it has an event encoder) the same stage-2 event encoder.  An evaluation entry is a method
+name, optionally with ``:no_events`` (the trained model with its event pathway off at inference,
+"Ours w/o event").
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Mapping, Optional
+
+from eventvla_jax import degrade
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """A fine-tuned policy variant: ``label`` in the tables, ``overrides`` of the experiment's
+    PolicyConfig (field -> value; empty = the experiment's own policy), ``row`` its Table 3 group."""
+
+    label: str
+    overrides: Mapping[str, object]
+    row: str
+
+
+METHODS: Mapping[str, Method] = {
+    "eventvla": Method("Ours", {}, "Interface: query routing (ours)"),
+    "rgb_only": Method("RGB only", {"fusion": "none", "aux": "none"}, "Repr.: no event"),
+    "unified": Method("Unified enc.", {"fusion": "unified"}, "Interface: unified encoding"),
+    "adapter": Method("RGB/event adapter", {"fusion": "adapter"}, "Interface: RGB/event adapter"),
+    "no_common": Method("w/o common queries", {"queries": "no_common"}, "Query: w/o common"),
+    "no_event_queries": Method("w/o event queries", {"queries": "no_event"}, "Query: w/o event"),
+    "reg_none": Method("Reg. none", {"aux": "none"}, "Reg.: none"),
+    "reg_no_mask": Method("Reg. w/o mask", {"aux": "no_mask"}, "Reg.: w/o mask"),
+}
+NO_EVENTS = ":no_events"
+
+
+def eval_label(entry: str) -> str:
+    """Display name of an evaluation entry (``eventvla:no_events`` -> ``Ours w/o event``)."""
+    name, no_ev = split_eval(entry)
+    return METHODS[name].label + (" w/o event" if no_ev else "")
+
+
+def split_eval(entry: str) -> tuple[str, bool]:
+    """``"m"`` -> ``("m", False)``; ``"m:no_events"`` -> ``("m", True)``."""
+    if entry.endswith(NO_EVENTS):
+        return entry[: -len(NO_EVENTS)], True
+    return entry, False
+
+
+def _positive(owner: str, name: str, v, lo: int = 1, allow_none: bool = False) -> None:
+    if allow_none and v is None:
+        return
+    if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+        raise ValueError(f"{owner}.{name} must be an int >= {lo}{' or None' if allow_none else ''}, got {v!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """What ``run_all`` does (see the module docstring).
+
+    experiment: name of an experiment config (``configs.get``); suites: suite names;
+    tasks: None (every task of every suite) or ``{suite: (task names,)}`` (suites missing from
+    the mapping get every task); demos_per_task, demo_seed, demo_batch: demo generation;
+    image_size: env image size in px (must equal the policy's); methods: names of
+    :data:`METHODS` to fine-tune (``eventvla`` first is customary); evals: evaluation entries
+    (``method`` or ``method:no_events``; default: every method, with ``eventvla:no_events``
+    right after ``eventvla`` when it is trained); trials: rollouts per task and level; levels: low-light level names
+    (``degrade.LEVEL_NAMES``); seed: evaluation seed (episodes depend only on seed, task, trial);
+    eval_batch: envs per compiled rollout batch (per level); max_steps: control steps per
+    episode including the wait steps (None = the suite horizon); wait_steps: no-op steps first;
+    videos: write a GIF per method x suite x level; latency_iters / latency_warmup: timed /
+    warm-up calls of the policy for the ΔLat column (batch 1).
+    """
+
+    name: str
+    experiment: str
+    suites: tuple = ("spatial", "object", "goal", "long")
+    tasks: Optional[Mapping[str, tuple]] = None
+    demos_per_task: int = 50
+    demo_seed: int = 0
+    demo_batch: int = 64
+    image_size: int = 128
+    methods: tuple = ("eventvla", "rgb_only")
+    evals: Optional[tuple] = None
+    trials: int = 50
+    levels: tuple = tuple(degrade.LEVEL_NAMES)
+    seed: int = 0
+    eval_batch: int = 50
+    max_steps: Optional[int] = None
+    wait_steps: int = 10
+    videos: bool = False
+    latency_iters: int = 200
+    latency_warmup: int = 10
+
+    def __post_init__(self):
+        own = "RunConfig"
+        if not isinstance(self.name, str) or not self.name or "/" in self.name:
+            raise ValueError(f"{own}.name must be a non-empty str without '/', got {self.name!r}")
+        if not isinstance(self.experiment, str) or not self.experiment:
+            raise ValueError(f"{own}.experiment must be an experiment config name, got {self.experiment!r}")
+        for f in ("suites", "methods", "levels"):
+            v = getattr(self, f)
+            if isinstance(v, str) or not isinstance(v, (tuple, list)) or not v:
+                raise ValueError(f"{own}.{f} must be a non-empty tuple of names, got {v!r}")
+            if len(set(v)) != len(v):
+                raise ValueError(f"{own}.{f} has duplicates: {list(v)}")
+            object.__setattr__(self, f, tuple(v))
+        bad = [m for m in self.methods if m not in METHODS]
+        if bad:
+            raise ValueError(f"unknown methods {bad}; valid methods are {list(METHODS)}")
+        for lv in self.levels:
+            degrade.get_level(lv)  # ValueError listing the valid names
+        evals = self.evals
+        if evals is None:
+            evals = tuple(e for m in self.methods for e in ((m, m + NO_EVENTS) if m == "eventvla" else (m,)))
+        if isinstance(evals, str) or not isinstance(evals, (tuple, list)) or not evals:
+            raise ValueError(f"{own}.evals must be a non-empty tuple of evaluation entries, got {evals!r}")
+        for e in evals:
+            m, no_ev = split_eval(e) if isinstance(e, str) else (None, False)
+            if m not in self.methods:
+                raise ValueError(f"evaluation entry {e!r} must be a trained method (one of {list(self.methods)}), "
+                                 f"optionally with {NO_EVENTS!r}")
+            if no_ev and METHODS[m].overrides.get("fusion") == "none":
+                raise ValueError(f"evaluation entry {e!r}: method {m!r} has no event pathway to switch off")
+        if len(set(evals)) != len(evals):
+            raise ValueError(f"{own}.evals has duplicates: {list(evals)}")
+        object.__setattr__(self, "evals", tuple(evals))
+        if self.tasks is not None:
+            if not isinstance(self.tasks, Mapping):
+                raise ValueError(f"{own}.tasks must be None or a mapping suite -> task names, got {self.tasks!r}")
+            norm = {}
+            for s, names in self.tasks.items():
+                if s not in self.suites:
+                    raise ValueError(f"{own}.tasks names suite {s!r}, which is not in suites {list(self.suites)}")
+                if isinstance(names, str) or not isinstance(names, (tuple, list)) or not names:
+                    raise ValueError(f"{own}.tasks[{s!r}] must be a non-empty tuple of task names, got {names!r}")
+                if len(set(names)) != len(names):
+                    raise ValueError(f"{own}.tasks[{s!r}] has duplicates: {list(names)}")
+                norm[s] = tuple(names)
+            object.__setattr__(self, "tasks", norm)
+        for f in ("demos_per_task", "demo_batch", "trials", "eval_batch", "latency_iters"):
+            _positive(own, f, getattr(self, f))
+        for f in ("demo_seed", "seed", "wait_steps", "latency_warmup"):
+            _positive(own, f, getattr(self, f), lo=0)
+        _positive(own, "max_steps", self.max_steps, allow_none=True)
+        _positive(own, "image_size", self.image_size, lo=16)
+        if self.max_steps is not None and self.max_steps <= self.wait_steps:
+            raise ValueError(f"{own}.max_steps={self.max_steps} must exceed wait_steps={self.wait_steps}")
+        if not isinstance(self.videos, bool):
+            raise ValueError(f"{own}.videos must be a bool, got {self.videos!r}")
+
+    def task_names(self, suite: str) -> Optional[tuple]:
+        """Task names of ``suite`` in this run (None = every task of the suite)."""
+        return None if self.tasks is None else self.tasks.get(suite)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["tasks"] = None if self.tasks is None else {s: list(v) for s, v in self.tasks.items()}
+        return d
+
+
+_TABLE3 = ("eventvla", "rgb_only", "unified", "adapter", "no_common", "no_event_queries", "reg_none", "reg_no_mask")
+
+_RUNS = {
+    "tiny": RunConfig(
+        name="tiny", experiment="tiny", suites=("object",),
+        tasks={"object": ("pick_alphabet_soup_place_basket", "pick_cream_cheese_place_basket")},
+        demos_per_task=3, demo_batch=6, image_size=32, methods=("eventvla", "rgb_only"),
+        evals=("eventvla", "eventvla:no_events", "rgb_only"), trials=2, levels=("clean", "ll_severe"),
+        eval_batch=4, max_steps=60, latency_iters=100, latency_warmup=10,
+    ),
+    "small": RunConfig(
+        name="small", experiment="small", demos_per_task=50, demo_batch=64, image_size=128,
+        methods=("eventvla", "rgb_only", "unified", "adapter"), trials=50, eval_batch=50, videos=True,
+    ),
+    "paper": RunConfig(
+        name="paper", experiment="base", demos_per_task=50, demo_batch=64, image_size=128, methods=_TABLE3,
+        trials=50, eval_batch=50, videos=True,
+    ),
+}
+
+
+def names() -> tuple[str, ...]:
+    """Names of the run configs (sorted)."""
+    return tuple(sorted(_RUNS))
+
+
+def get_run(name: str) -> RunConfig:
+    """The named run config; unknown names raise ``ValueError`` listing the valid ones."""
+    if not isinstance(name, str) or name not in _RUNS:
+        raise ValueError(f"unknown run config {name!r}; valid run configs are {list(names())}")
+    return _RUNS[name]

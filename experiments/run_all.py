@@ -1,0 +1,690 @@
+"""The main job: demos -> stage 1 -> stage 2 -> stage 3 per method -> evaluation -> latency -> report.
+
+    python experiments/run_all.py --config tiny             # CPU, minutes
+    python experiments/run_all.py --config small            # one GPU
+    python experiments/run_all.py --config paper            # the paper's protocol (base model)
+        [--out runs/<config>] [--stages demos,pretrain_rgb,...] [--force STAGE[,STAGE]] [--dry-run] [--quiet]
+
+Stages, in order (``--stages`` / ``--force`` take these names; ``train`` means every
+``train_<method>``), each in its own folder of ``--out`` (default ``runs/<config>``):
+
+* ``demos``           ``demos/``: scripted-expert demos of the run's tasks
+  (``eventvla_jax.data.generate.generate_demos``, one call per suite; resumable per task).
+* ``pretrain_rgb``    ``pretrain_rgb/``: stage 1, the RGB policy (action loss) on the demos.
+* ``distill_events``  ``distill_events/``: stage 2, the event encoder from the stage-1 RGB encoder.
+* ``train_<method>``  ``train_<method>/``: stage 3 (LoRA + new modules, Eq. 12) of every method of
+  the run config (``configs/_runs.py``).  ``eventvla`` (the experiment's own policy) starts from
+  the stage-1 and stage-2 checkpoints directly.  Another variant (other fusion / queries / aux:
+  another parameter tree) starts from ``train_<method>/init/``: a step-0 checkpoint of the
+  variant holding the stage-1 backbone, queries and action head (where path and shape match)
+  and the stage-2 event encoder; its interface and event head (which stages 1 and 2 do not
+  train) keep their initialisation (listed in that checkpoint's meta).  So every method is
+  fine-tuned from the same pretrained backbone and event encoder with the same recipe.
+* ``eval``            ``eval/``: closed-loop sweep (``eval_cross.evaluate``) of every evaluation
+  entry over suites x tasks x levels x trials; ``results.md`` / ``results.json`` / plot / videos.
+* ``latency``         ``latency/``: one jitted policy call of every evaluated checkpoint at batch 1
+  (``bench_latency.measure``): median / p90 ms and ΔLat against ``RGB only``.
+* ``report``          ``results/report.md`` (+ ``report.json``, ``success_vs_level.png``): the
+  Table 1/2 layout (success rate with Wilson 95 % interval per level x suite) and the Table 3
+  layout (SR at the hardest level evaluated, ΔLat).
+
+Resuming: a stage folder holds ``stage.json`` (written when the stage starts: its settings
+and the ids of the stage outputs it reads) and ``done.json`` (written last, atomically, with
+the wall time, a summary and a fresh id).  A stage with ``done.json`` whose settings and inputs
+still match is skipped; one without it resumes (training from its latest checkpoint, demos per
+task); one whose inputs were redone since (e.g. after ``--force pretrain_rgb``) is stale and is
+run again from scratch when selected.  Settings that differ from the run config, a folder not
+made by this script, or checkpoints of another variant / config are errors -- as are unknown
+suite, task, level, method or stage names and missing inputs -- raised before anything runs.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+import sys
+import time
+import uuid
+from typing import Any, Callable, Optional, Sequence, TextIO
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+for _p in (ROOT, HERE):
+    if _p not in sys.path:
+        sys.path.insert(0, _p)
+
+import configs  # noqa: E402
+from configs import _runs  # noqa: E402
+from configs._runs import METHODS, RunConfig, eval_label, split_eval  # noqa: E402
+
+FIXED_STAGES = ("demos", "pretrain_rgb", "distill_events")
+FINAL_STAGES = ("eval", "latency", "report")
+START, DONE = "stage.json", "done.json"
+
+
+# ------------------------------------------------------------------------------------------ helpers
+
+
+def _normal(obj: Any) -> Any:
+    """JSON-normal form (tuples -> lists, sorted keys) so settings compare equal after a round trip."""
+    return json.loads(json.dumps(obj, sort_keys=True, default=str))
+
+
+def write_json_atomic(path: str, obj: Any) -> None:
+    """Write ``obj`` as JSON to ``path`` via a temporary file and ``os.replace`` (never half-written)."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1, sort_keys=True, default=str)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _read_json(path: str) -> Optional[dict]:
+    if not os.path.exists(path):
+        return None
+    try:
+        with open(path) as f:
+            doc = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path} is unreadable ({e}); delete the stage folder or use --force") from e
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path} is not a stage record")
+    return doc
+
+
+def _diff_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(a) | set(b)):
+        x, y = a.get(k, "<absent>"), b.get(k, "<absent>")
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += _diff_keys(x, y, f"{prefix}{k}.")
+        elif x != y:
+            out.append(f"{prefix}{k}")
+    return out
+
+
+def _fmt_s(s: float) -> str:
+    return f"{s:.1f} s" if s < 120 else f"{s / 60:.1f} min"
+
+
+# ------------------------------------------------------------------------------------------ backend
+
+
+@dataclasses.dataclass
+class Backend:
+    """The heavy functions a job calls (tests substitute cheap ones).
+
+    generate_demos(suite, out_dir, *, demos_per_task, tasks, env_cfg, seed, batch_envs, progress) -> dict;
+    pretrain_rgb / distill_events / train_eventvla: ``eventvla_jax.train.stages``;
+    evaluate: ``eval_cross.evaluate``; measure_latency(model, use_events, *, batch, iters, warmup) -> dict.
+    """
+
+    generate_demos: Callable
+    pretrain_rgb: Callable
+    distill_events: Callable
+    train_eventvla: Callable
+    evaluate: Callable
+    measure_latency: Callable
+
+
+def default_backend() -> Backend:
+    """The real functions (imported here: the demo generator only when first used)."""
+    import bench_latency
+    import eval_cross
+    from eventvla_jax.train import stages
+
+    def generate_demos(*args, **kwargs):
+        from eventvla_jax.data.generate import generate_demos as gen
+
+        return gen(*args, **kwargs)
+
+    return Backend(generate_demos=generate_demos, pretrain_rgb=stages.pretrain_rgb,
+                   distill_events=stages.distill_events, train_eventvla=stages.train_eventvla,
+                   evaluate=eval_cross.evaluate, measure_latency=bench_latency.measure)
+
+
+# ------------------------------------------------------------------------------------------ stages
+
+
+@dataclasses.dataclass
+class Stage:
+    """One step of the job: ``run(resume: bool) -> summary dict`` (with a one-line ``"line"``)."""
+
+    name: str
+    dir: str
+    deps: tuple
+    settings: dict
+    run: Callable[[bool], dict]
+    policy: Any = None  # training stages: the PolicyConfig their checkpoints must hold
+    final_step: Optional[int] = None  # training stages: the last step (num_steps)
+
+
+def method_policy(exp, method: str):
+    """The PolicyConfig of ``method`` on experiment ``exp`` (ValueError for impossible combinations)."""
+    over = dict(METHODS[method].overrides)
+    return exp.policy.replace(**over) if over else exp.policy
+
+
+# The modules stage 1 trains (RGB pathway, action loss): a variant takes these from the stage-1
+# checkpoint; the event encoder comes from stage 2; the interface and the event head (untouched by
+# stages 1 and 2) keep the variant's own initialisation.
+STAGE1_MODULES = ("backbone", "queries", "action_head")
+
+
+def transplant_init(exp_m, pretrain_dir: str, distill_dir: Optional[str], out_dir: str) -> dict:
+    """Write ``out_dir/checkpoints`` step 0: the variant ``exp_m.policy`` initialised with seed
+    ``exp_m.model_seed``, then every parameter of :data:`STAGE1_MODULES` whose path and shape are in
+    the stage-1 checkpoint, then (if it has events) the stage-2 event encoder; returns its meta
+    (``initialised`` lists the parameters left at their initialisation)."""
+    from flax import nnx
+
+    from eventvla_jax.model import EventVLAPolicy
+    from eventvla_jax.train.checkpoint import Checkpointer, flatten_state, load_params, read_meta
+
+    model = EventVLAPolicy(exp_m.policy, rngs=nnx.Rngs(exp_m.model_seed))
+    src1 = os.path.join(pretrain_dir, "checkpoints")
+    side1 = read_meta(src1)
+    saved = {}
+    for e in side1.get("manifest") or []:
+        head, _, rest = e["path"].partition("/")
+        if head in ("params", "rest") and "key_impl" not in e:
+            saved[rest] = tuple(e["shape"])
+    _, mine = flatten_state(nnx.state(model, nnx.Param))
+    take = {e["path"] for e in mine
+            if e["path"].split("/")[0] in STAGE1_MODULES and saved.get(e["path"]) == tuple(e["shape"])}
+    fresh = sorted(e["path"] for e in mine if e["path"] not in take)
+    if not take:
+        raise ValueError(f"stage-1 checkpoint {src1} shares no parameter with the variant {exp_m.policy.fusion!r}")
+    load_params(src1, model, lambda path, x: "/".join(str(p) for p in path) in take)
+    meta = {"experiment": exp_m.name, "stage": "init_variant", "policy_config": exp_m.policy.to_dict(),
+            "pretrain_checkpoint": {"dir": src1, "step": side1["step"], "params": len(take)},
+            "initialised": fresh}
+    for k in ("tokenizer", "data", "data_anchors"):
+        if k in (side1.get("meta") or {}):
+            meta[k] = side1["meta"][k]
+    if distill_dir is not None and exp_m.policy.has_events:
+        src2 = os.path.join(distill_dir, "checkpoints")
+        side2 = load_params(src2, model, nnx.All(nnx.Param, nnx.PathContains("event_encoder")))
+        meta["distill_checkpoint"] = {"dir": src2, "step": side2["step"]}
+        meta["initialised"] = [p for p in fresh if "event_encoder" not in p.split("/")]
+    ck = Checkpointer(os.path.join(out_dir, "checkpoints"), keep=1)
+    try:
+        ck.save({"params": nnx.state(model, nnx.Param)}, step=0, meta=meta, force=True)
+    finally:
+        ck.close()
+    return meta
+
+
+def _train_line(res) -> str:
+    last = res.history[-1] if res.history else {}
+    loss = f", last loss {last['loss']:.4g}" if "loss" in last else ""
+    return f"steps {res.start_step}->{res.end_step}{loss}"
+
+
+class Job:
+    """The stages of one run config in ``out_dir``; :meth:`plan` validates, :meth:`execute` runs.
+
+    Every name (suites, tasks, levels, methods), the experiment config and its image size are
+    checked when the job is built; nothing is written until :meth:`execute`.
+    """
+
+    def __init__(self, run: RunConfig, out_dir: str, *, backend: Optional[Backend] = None, experiment=None,
+                 progress: Optional[TextIO] = sys.stderr, out: TextIO = sys.stdout):
+        if not isinstance(run, RunConfig):
+            raise ValueError(f"run must be a RunConfig, got {type(run).__name__}")
+        self.run_cfg = run
+        self.exp = configs.get(run.experiment) if experiment is None else experiment
+        self.out_dir = os.path.abspath(os.fspath(out_dir))
+        self.backend = backend
+        self.progress, self.out = progress, out
+        pol = self.exp.policy
+        if pol.image_size != run.image_size:
+            raise ValueError(f"run {run.name!r}: image_size {run.image_size} px but experiment {self.exp.name!r} "
+                             f"has a {pol.image_size} px policy (they must match)")
+        if not pol.has_events:
+            raise ValueError(f"experiment {self.exp.name!r} has fusion='none': stage 2 has no event encoder to distill")
+        if pol.event_repr != "prei":
+            raise ValueError(f"experiment {self.exp.name!r} has event_repr={pol.event_repr!r}; the demos store PREI")
+        self._check_registry()
+        self.policies = {m: method_policy(self.exp, m) for m in run.methods}  # invalid combos -> ValueError
+        self.stages = self._build()
+        self.by_name = {s.name: s for s in self.stages}
+
+    # -- validation -----------------------------------------------------------------------
+    def _check_registry(self) -> None:
+        from eventvla_jax.eval import rollout
+        from eventvla_jax.sim import tasks as tasks_lib
+
+        rollout.check_suites(self.run_cfg.suites)  # unknown suite -> ValueError listing the valid ones
+        for suite in self.run_cfg.suites:
+            for t in self.run_cfg.task_names(suite) or ():
+                tasks_lib.get_task(suite, t)  # unknown task -> ValueError listing the suite's tasks
+
+    # -- the stage list -------------------------------------------------------------------
+    def _dir(self, name: str) -> str:
+        return os.path.join(self.out_dir, "results" if name == "report" else name)
+
+    def _build(self) -> list[Stage]:
+        r, exp = self.run_cfg, self.exp
+        d = self._dir
+        from eventvla_jax.sim.env import EnvConfig
+
+        env_cfg = EnvConfig(image_size=r.image_size, history=exp.policy.history_len,
+                            render_wrist=exp.policy.use_wrist, events=True)
+        self.env_cfg = env_cfg
+        stages = [
+            Stage("demos", d("demos"), (), {"suites": r.suites, "tasks": r.to_dict()["tasks"],
+                                            "demos_per_task": r.demos_per_task, "seed": r.demo_seed,
+                                            "env_cfg": dataclasses.asdict(env_cfg)}, self._run_demos),
+            Stage("pretrain_rgb", d("pretrain_rgb"), ("demos",),
+                  {"policy": exp.policy.to_dict(), "train": exp.pretrain.to_dict(), "model_seed": exp.model_seed},
+                  self._run_pretrain, exp.policy, exp.pretrain.num_steps),
+            Stage("distill_events", d("distill_events"), ("demos", "pretrain_rgb"),
+                  {"policy": exp.policy.to_dict(), "train": exp.distill.to_dict(), "model_seed": exp.model_seed},
+                  self._run_distill, exp.policy, exp.distill.num_steps),
+        ]
+        for m in r.methods:
+            pol = self.policies[m]
+            deps = ("demos", "pretrain_rgb") + (("distill_events",) if pol.has_events else ())
+            stages.append(Stage(f"train_{m}", d(f"train_{m}"), deps,
+                                {"method": m, "policy": pol.to_dict(), "train": exp.train.to_dict(),
+                                 "model_seed": exp.model_seed},
+                                lambda resume, m=m: self._run_train(m, resume), pol, exp.train.num_steps))
+        trained = tuple(f"train_{split_eval(e)[0]}" for e in r.evals)
+        trained = tuple(dict.fromkeys(trained))
+        stages.append(Stage("eval", d("eval"), trained,
+                            {"evals": r.evals, "suites": r.suites, "tasks": r.to_dict()["tasks"], "levels": r.levels,
+                             "trials": r.trials, "seed": r.seed, "max_steps": r.max_steps,
+                             "wait_steps": r.wait_steps, "videos": r.videos}, self._run_eval))
+        stages.append(Stage("latency", d("latency"), trained,
+                            {"evals": r.evals, "iters": r.latency_iters, "warmup": r.latency_warmup, "batch": 1},
+                            self._run_latency))
+        stages.append(Stage("report", d("report"), ("eval", "latency"), {"run": r.name}, self._run_report))
+        return stages
+
+    def stage_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.stages)
+
+    def _expand(self, names: Sequence[str], what: str) -> list[str]:
+        out = []
+        for n in names:
+            n = n.strip()
+            if not n:
+                continue
+            if n == "all":
+                out += self.stage_names()
+            elif n == "train":
+                out += [s.name for s in self.stages if s.name.startswith("train_")]
+            elif n in self.by_name:
+                out.append(n)
+            else:
+                raise ValueError(f"unknown {what} stage {n!r}; valid stages are {list(self.stage_names())} "
+                                 "(or 'train', 'all')")
+        return out
+
+    # -- state of a stage on disk -----------------------------------------------------------
+    def _state(self, s: Stage) -> str:
+        """'new', 'partial', 'done' or 'stale' (inputs redone since); ValueError for foreign folders."""
+        want = _normal(s.settings)
+        done = _read_json(os.path.join(s.dir, DONE))
+        start = _read_json(os.path.join(s.dir, START))
+        rec = done or start
+        if rec is None:
+            if os.path.isdir(s.dir) and os.listdir(s.dir):
+                extra = self._ckpt_mismatch(s) or ""
+                raise ValueError(f"stage {s.name}: {s.dir} exists but was not made by run_all (no {START})"
+                                 f"{extra}; use --force {s.name} to replace it or choose another --out")
+            return "new"
+        if rec.get("stage") != s.name or _normal(rec.get("settings")) != want:
+            diff = _diff_keys(_normal(rec.get("settings") or {}), want)
+            raise ValueError(f"stage {s.name}: {s.dir} was made with other settings (differing: {diff[:8]}); "
+                             f"use --force {s.name} to redo it or choose another --out")
+        bad = self._ckpt_mismatch(s)
+        if bad:
+            raise ValueError(f"stage {s.name}: {s.dir}{bad}; use --force {s.name} to redo it")
+        if rec.get("inputs") != self._inputs(s):
+            return "stale"
+        if done is None:
+            return "partial"
+        if s.final_step is not None:
+            from eventvla_jax.train.loop import existing_steps
+
+            steps = existing_steps(os.path.join(s.dir, "checkpoints"))
+            if s.final_step not in steps:
+                raise ValueError(f"stage {s.name}: {s.dir} is marked done but its final checkpoint (step "
+                                 f"{s.final_step}) is missing (found {steps}); use --force {s.name}")
+        return "done"
+
+    def _ckpt_mismatch(self, s: Stage) -> Optional[str]:
+        """A message if ``s.dir/checkpoints`` holds a policy of another config than ``s.policy``."""
+        if s.policy is None:
+            return None
+        ck = os.path.join(s.dir, "checkpoints")
+        from eventvla_jax.train.loop import existing_steps
+
+        if not existing_steps(ck):
+            return None
+        from eventvla_jax.train.checkpoint import read_meta
+
+        saved = (read_meta(ck).get("meta") or {}).get("policy_config")
+        want = s.policy.to_dict()
+        if saved != want:
+            diff = sorted(k for k in set(saved or {}) | set(want) if (saved or {}).get(k) != want.get(k))
+            return f" holds checkpoints of another policy variant / config (fields {diff} differ)"
+        return None
+
+    def _id(self, name: str) -> Optional[str]:
+        done = _read_json(os.path.join(self.by_name[name].dir, DONE))
+        return None if done is None else done.get("id")
+
+    def _inputs(self, s: Stage) -> dict:
+        return {d: self._id(d) for d in s.deps}
+
+    # -- planning -------------------------------------------------------------------------
+    def plan(self, stages: Optional[Sequence[str]] = None, force: Sequence[str] = ()) -> list[tuple[Stage, str]]:
+        """``[(stage, action)]`` with action 'run', 'resume', 'redo' (stale: from scratch), 'force' or
+        'skip'; raises ValueError (naming the stage) before anything runs if a selected stage's
+        input is not finished and not part of this run, or a folder does not match the config."""
+        selected = set(self._expand(stages, "--stages") if stages is not None else self.stage_names())
+        forced = set(self._expand(force, "--force"))
+        selected |= forced
+        errors: dict[str, ValueError] = {}
+        states: dict[str, str] = {}
+        out, running, ok = [], set(), set()
+        for s in self.stages:
+            if s.name in forced:
+                st = "forced"
+            elif s.name in selected:
+                st = self._state(s)  # a folder that does not match the config raises here
+            else:
+                try:
+                    st = self._state(s)
+                except ValueError as e:  # only an error if a selected stage needs it
+                    st, errors[s.name] = "invalid", e
+            states[s.name] = st
+            dep_rerun = any(d in running for d in s.deps)
+            if s.name in selected:
+                missing = [d for d in s.deps if d not in ok]
+                for d in missing:
+                    if d in errors:
+                        raise errors[d]
+                if missing:
+                    raise ValueError(f"stage {s.name} needs {', '.join(f'{d} ({states[d]})' for d in missing)}, "
+                                     f"which is not finished and not selected; add it to --stages")
+                if st == "forced":
+                    action = "force"
+                elif st == "done" and not dep_rerun:
+                    action = "skip"
+                elif st in ("stale", "done") or (st == "partial" and dep_rerun):
+                    action = "redo"
+                elif st == "partial":
+                    action = "resume"
+                else:
+                    action = "run"
+                if action != "skip":
+                    running.add(s.name)
+                ok.add(s.name)
+            else:
+                action = "skip"
+                if st == "done" and not dep_rerun:
+                    ok.add(s.name)
+            out.append((s, action))
+        return out
+
+    # -- running --------------------------------------------------------------------------
+    def say(self, msg: str) -> None:
+        print(msg, file=self.out, flush=True)
+
+    def execute(self, plan: list[tuple[Stage, str]]) -> dict:
+        """Run the planned stages in order; returns ``{stage: summary}`` of every finished stage."""
+        if self.backend is None:
+            self.backend = default_backend()
+        os.makedirs(self.out_dir, exist_ok=True)
+        t_all = time.perf_counter()
+        summaries = {}
+        for s, action in plan:
+            if action == "skip":
+                done = _read_json(os.path.join(s.dir, DONE))
+                if done is not None:
+                    summaries[s.name] = done.get("summary", {})
+                    self.say(f"[run_all] {s.name:<24} skipped (finished earlier in {_fmt_s(done.get('wall_s', 0.0))})"
+                             f"  {done.get('summary', {}).get('line', '')}")
+                continue
+            if action in ("force", "redo", "run") and os.path.exists(s.dir):
+                shutil.rmtree(s.dir)
+            os.makedirs(s.dir, exist_ok=True)
+            inputs = self._inputs(s)
+            write_json_atomic(os.path.join(s.dir, START), {"stage": s.name, "settings": _normal(s.settings),
+                                                            "inputs": inputs, "started": time.time()})
+            self.say(f"[run_all] {s.name:<24} {action} ...")
+            t0 = time.perf_counter()
+            summary = s.run(action == "resume")
+            wall = time.perf_counter() - t0
+            write_json_atomic(os.path.join(s.dir, DONE), {
+                "stage": s.name, "settings": _normal(s.settings), "inputs": inputs, "id": uuid.uuid4().hex,
+                "wall_s": wall, "finished": time.time(), "summary": _normal(summary)})
+            summaries[s.name] = _normal(summary)
+            self.say(f"[run_all] {s.name:<24} done in {_fmt_s(wall)}  {summary.get('line', '')}")
+        self.say(f"[run_all] total {_fmt_s(time.perf_counter() - t_all)}")
+        return summaries
+
+    # -- the stage bodies -------------------------------------------------------------------
+    def _demos_dir(self) -> str:
+        return self.by_name["demos"].dir
+
+    def _run_demos(self, resume: bool) -> dict:
+        r = self.run_cfg
+        per_suite, tot = {}, {"demos": 0, "steps": 0, "bytes": 0, "seconds": 0.0}
+        for suite in r.suites:
+            st = self.backend.generate_demos(suite, self._demos_dir(), demos_per_task=r.demos_per_task,
+                                             tasks=r.task_names(suite), env_cfg=self.env_cfg, seed=r.demo_seed,
+                                             batch_envs=r.demo_batch, progress=self.progress)
+            per_suite[suite] = {k: st.get(k) for k in ("demos", "steps", "bytes", "seconds", "skipped_tasks")}
+            for k in tot:
+                tot[k] += st.get(k) or 0
+        line = (f"{tot['demos']} demos, {tot['steps']} steps, {tot['bytes'] / 1e6:.1f} MB"
+                + (f", {tot['demos'] / tot['seconds']:.2f} demos/s" if tot["seconds"] else ""))
+        return {"line": line, **tot, "per_suite": per_suite}
+
+    def _run_pretrain(self, resume: bool) -> dict:
+        s = self.by_name["pretrain_rgb"]
+        res = self.backend.pretrain_rgb(self.exp, s.dir, resume=resume and self._has_ckpt(s),
+                                        progress=self.progress is not None, data_dir=self._demos_dir())
+        return {"line": _train_line(res), "start_step": res.start_step, "end_step": res.end_step}
+
+    def _run_distill(self, resume: bool) -> dict:
+        s = self.by_name["distill_events"]
+        res = self.backend.distill_events(self.exp, s.dir, self.by_name["pretrain_rgb"].dir,
+                                          resume=resume and self._has_ckpt(s), progress=self.progress is not None,
+                                          data_dir=self._demos_dir())
+        ev = res.evals[-1] if res.evals else {}
+        extra = {k: v for k, v in ev.items() if k not in ("kind", "step", "time")}
+        line = _train_line(res) + ("" if not extra else " | val " + ", ".join(f"{k}={v:.3g}"
+                                                                             for k, v in extra.items()))
+        return {"line": line, "start_step": res.start_step, "end_step": res.end_step, "val": extra}
+
+    def _has_ckpt(self, s: Stage) -> bool:
+        from eventvla_jax.train.loop import existing_steps
+
+        return bool(existing_steps(os.path.join(s.dir, "checkpoints")))
+
+    def _run_train(self, method: str, resume: bool) -> dict:
+        s = self.by_name[f"train_{method}"]
+        pol = self.policies[method]
+        exp_m = dataclasses.replace(self.exp, policy=pol)
+        pre, dist = self.by_name["pretrain_rgb"].dir, self.by_name["distill_events"].dir
+        init = None
+        if pol != self.exp.policy:
+            from eventvla_jax.train.loop import existing_steps
+
+            init_dir = os.path.join(s.dir, "init")
+            if 0 not in existing_steps(os.path.join(init_dir, "checkpoints")):
+                shutil.rmtree(init_dir, ignore_errors=True)
+                init = transplant_init(exp_m, pre, dist if pol.has_events else None, init_dir)
+            pre, dist = init_dir, None
+        res = self.backend.train_eventvla(exp_m, s.dir, pre, dist if pol.has_events else None,
+                                          resume=resume and self._has_ckpt(s), progress=self.progress is not None,
+                                          data_dir=self._demos_dir())
+        out = {"line": _train_line(res), "start_step": res.start_step, "end_step": res.end_step}
+        if init is not None:
+            out["initialised"] = init["initialised"]
+        return out
+
+    def _eval_methods(self):
+        import eval_cross
+
+        return [eval_cross.MethodSpec(eval_label(e), self.by_name[f"train_{split_eval(e)[0]}"].dir,
+                                      not split_eval(e)[1], self.policies[split_eval(e)[0]])
+                for e in self.run_cfg.evals]
+
+    def _run_eval(self, resume: bool) -> dict:
+        r = self.run_cfg
+        paths = self.backend.evaluate(self._eval_methods(), out_dir=self.by_name["eval"].dir, suites=list(r.suites),
+                                      levels=list(r.levels), trials=r.trials, seed=r.seed, batch=r.eval_batch,
+                                      tasks=r.tasks, wait_steps=r.wait_steps, max_steps=r.max_steps, videos=r.videos,
+                                      progress=self.progress, extra_meta={"run_config": r.to_dict()})
+        counts = {m: {lv: {s: list(c) for s, c in per.items()} for lv, per in v.items()}
+                  for m, v in paths["counts"].items()}
+        hard = r.levels[-1]
+        best = max(counts, key=lambda m: sum(c[0] for c in counts[m][hard].values()))
+        k = sum(c[0] for c in counts[best][hard].values())
+        n = sum(c[1] for c in counts[best][hard].values())
+        return {"line": f"best at {hard}: {best} {k}/{n}", "counts": counts,
+                "files": {k2: paths.get(k2) for k2 in ("markdown", "json", "plot")}, "videos": paths.get("videos", [])}
+
+    def _run_latency(self, resume: bool) -> dict:
+        import bench_latency
+        from eventvla_jax.eval.rollout import load_policy
+
+        r = self.run_cfg
+        rows = []
+        for e, spec in zip(r.evals, self._eval_methods()):
+            model, side = load_policy(os.path.join(spec.path, "checkpoints"), expect=spec.expect)
+            res = self.backend.measure_latency(model, spec.use_events, batch=1, iters=r.latency_iters,
+                                               warmup=r.latency_warmup)
+            rows.append({"name": e, "label": spec.name, "fusion": model.cfg.fusion, "queries": model.cfg.queries,
+                         **res})
+        base = "rgb_only" if "rgb_only" in r.evals else None
+        bench_latency.add_deltas(rows, base)
+        d = self.by_name["latency"].dir
+        import jax
+
+        dev = jax.devices()[0]
+        doc = {"device": dev.device_kind, "platform": dev.platform, "jax": jax.__version__, "baseline": base,
+               "rows": rows}
+        write_json_atomic(os.path.join(d, "latency.json"), doc)
+        with open(os.path.join(d, "latency.md"), "w") as f:
+            f.write(bench_latency.markdown(rows))
+        main = next((x for x in rows if x["name"] == "eventvla"), rows[0])
+        dl = "" if main["dlat_ms"] is None else f" (ΔLat {main['dlat_ms']:+.3f} ms, {main['dlat_pct']:+.1f} %)"
+        return {"line": f"{main['label']}: {main['median_ms']:.3f} ms{dl} on {dev.device_kind}", "rows": rows,
+                "device": dev.device_kind}
+
+    def _run_report(self, resume: bool) -> dict:
+        from eventvla_jax.eval import report as report_lib
+        from eventvla_jax.eval.stats import Z95, pool, wilson
+
+        r = self.run_cfg
+        ev = _read_json(os.path.join(self.by_name["eval"].dir, DONE))["summary"]
+        lat = _read_json(os.path.join(self.by_name["latency"].dir, DONE))["summary"]
+        counts = {m: {lv: {s: tuple(c) for s, c in per.items()} for lv, per in v.items()}
+                  for m, v in ev["counts"].items()}
+        hard = r.levels[-1]
+        table12 = report_lib.markdown_table(counts, list(r.levels), list(r.suites))
+        rows3 = []
+        for e, row in zip(r.evals, lat["rows"]):
+            name, no_ev = split_eval(e)
+            k, n = pool(counts[row["label"]][hard][s] for s in r.suites)
+            lo, hi = wilson(k, n, Z95)
+            group = METHODS[name].row + (" (events off)" if no_ev else "")
+            rows3.append({"entry": e, "label": row["label"], "row": group,
+                          "successes": int(k), "n": int(n), "rate": k / n, "ci_lo": float(lo), "ci_hi": float(hi),
+                          "latency_ms": row["median_ms"], "p90_ms": row["p90_ms"], "dlat_ms": row["dlat_ms"],
+                          "dlat_pct": row["dlat_pct"]})
+        lines = [f"# Run `{r.name}` (experiment `{self.exp.name}`) — `experiments/run_all.py --config {r.name}`", "",
+                 f"Suites {', '.join(r.suites)}; "
+                 + ("every task" if r.tasks is None else
+                    "tasks " + "; ".join(f"{s}: {', '.join(v)}" for s, v in r.tasks.items()))
+                 + f"; {r.demos_per_task} demos per task; {r.trials} rollouts per task and level"
+                 + (f", at most {r.max_steps} control steps" if r.max_steps else "") + f"; seed {r.seed}.", "",
+                 "## Success rate by level and suite (Table 1 / 2 layout)", "", table12,
+                 f"## Interface ablation (Table 3 layout): SR at {report_lib.LEVEL_DISPLAY.get(hard, hard)}, "
+                 f"policy-call latency at batch 1 on {lat.get('device', '?')}", "",
+                 "| Row | Method | SR (%) [Wilson 95 %] | latency (ms) | ΔLat (ms) | ΔLat (%) |",
+                 "|---|---|---|---|---|---|"]
+        for x in rows3:
+            dms = "—" if x["dlat_ms"] is None else f"{x['dlat_ms']:+.3f}"
+            dpc = "—" if x["dlat_pct"] is None else f"{x['dlat_pct']:+.1f} %"
+            lines.append(f"| {x['row']} | {x['label']} | {100 * x['rate']:.1f} [{100 * x['ci_lo']:.1f}, "
+                         f"{100 * x['ci_hi']:.1f}] | {x['latency_ms']:.3f} | {dms} | {dpc} |")
+        lines += ["", "ΔLat is against the RGB-only row (fusion none) when it was evaluated.", ""]
+        d = self.by_name["report"].dir
+        md = "\n".join(lines)
+        with open(os.path.join(d, "report.md"), "w") as f:
+            f.write(md)
+        write_json_atomic(os.path.join(d, "report.json"), {"run_config": r.to_dict(), "table3": rows3,
+                                                           "counts": ev["counts"], "latency": lat["rows"]})
+        plot = (ev.get("files") or {}).get("plot")
+        if plot and os.path.exists(plot):
+            shutil.copy(plot, os.path.join(d, "success_vs_level.png"))
+        return {"line": f"wrote {os.path.join(d, 'report.md')}", "report": os.path.join(d, "report.md"),
+                "markdown": md}
+
+
+# ------------------------------------------------------------------------------------------ CLI
+
+
+class PlanError(ValueError):
+    """Bad input found while validating / planning: nothing has run (the CLI prints it and exits 2)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="tiny", help=f"run config, one of {list(_runs.names())}")
+    ap.add_argument("--out", default=None, help="output folder (default: runs/<config>)")
+    ap.add_argument("--stages", default=None, help="comma-separated stages to run (default: all)")
+    ap.add_argument("--force", action="append", default=[], help="redo these stages (comma-separated, repeatable)")
+    ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines (stage lines and the table only)")
+    return ap
+
+
+def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
+         backend: Optional[Backend] = None, out: TextIO = sys.stdout) -> dict:
+    """CLI entry point; ``run_config`` / ``experiment`` / ``backend`` replace the named ones (tests).
+
+    Returns ``{"plan": [(stage, action)], "summaries": {stage: summary}, "out_dir": str}``."""
+    a = build_parser().parse_args(argv)
+    try:
+        run = _runs.get_run(a.config) if run_config is None else run_config
+        out_dir = a.out or os.path.join(ROOT, "runs", run.name)
+        job = Job(run, out_dir, backend=backend, experiment=experiment, progress=None if a.quiet else sys.stderr,
+                  out=out)
+        stages = None if a.stages is None else a.stages.split(",")
+        force = [x for f in a.force for x in f.split(",")]
+        plan = job.plan(stages, force)
+    except ValueError as e:
+        raise PlanError(str(e)) from e
+    job.say(f"[run_all] run {run.name!r} (experiment {job.exp.name!r}) in {job.out_dir}")
+    job.say("[run_all] plan: " + ", ".join(f"{s.name}={act}" for s, act in plan))
+    result = {"plan": [(s.name, act) for s, act in plan], "summaries": {}, "out_dir": job.out_dir}
+    if a.dry_run:
+        return result
+    result["summaries"] = job.execute(plan)
+    rep = result["summaries"].get("report")
+    if rep and rep.get("markdown"):
+        job.say("")
+        job.say(rep["markdown"])
+        job.say(f"[run_all] report: {rep['report']}")
+    return result
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except PlanError as err:
+        print(f"run_all.py: error: {err}", file=sys.stderr)
+        sys.exit(2)

@@ -1,0 +1,422 @@
+"""experiments/run_all.py (stage orchestration, resume / skip / force, bad input), configs/_runs.py and
+experiments/bench_latency.py.
+
+The orchestration tests replace the heavy functions (demo generation, the three training
+stages, the evaluation sweep, the latency timer) by cheap fakes that write real checkpoints of a
+16 px tiny policy, so checkpoint checks and the variant transplant run for real; one slow test
+runs the real job end to end on a micro config.
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import sys
+from types import SimpleNamespace
+
+import jax
+import numpy as np
+import pytest
+from flax import nnx
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXP_DIR = os.path.join(ROOT, "experiments")
+if EXP_DIR not in sys.path:
+    sys.path.insert(0, EXP_DIR)
+
+import bench_latency  # noqa: E402
+import run_all  # noqa: E402
+from configs import _runs  # noqa: E402
+from configs._runs import RunConfig  # noqa: E402
+from eventvla_jax.model import EventVLAPolicy, abstract_policy, get_config  # noqa: E402
+from eventvla_jax.train.checkpoint import Checkpointer, load_params, read_meta  # noqa: E402
+from eventvla_jax.train.loop import existing_steps  # noqa: E402
+from eventvla_jax.train.optim import TrainConfig  # noqa: E402
+from eventvla_jax.train.stages import ExperimentConfig  # noqa: E402
+
+TASK = "pick_alphabet_soup_place_basket"
+PCFG = get_config("tiny", image_size=16, patch_size=8, history_len=2, chunk_len=4)
+_TC = TrainConfig(lr=1e-3, decay_step=0, batch_size=2, num_steps=2, save_every=1, keep=2, log_every=1)
+EXP = ExperimentConfig(name="micro", policy=PCFG, pretrain=_TC, distill=_TC, train=_TC, distill_pairs=4)
+RUN = RunConfig(name="micro", experiment="tiny", suites=("object",), tasks={"object": (TASK,)}, demos_per_task=1,
+                demo_batch=1, image_size=16, methods=("eventvla", "rgb_only", "unified"), trials=1,
+                levels=("clean", "ll_severe"), eval_batch=1, max_steps=12, wait_steps=2, latency_iters=2,
+                latency_warmup=0)
+
+_PARAMS: dict = {}
+
+
+def params_of(cfg, seed: int = 0):
+    """Random parameters (an ``nnx.State`` of numpy arrays) of ``cfg``, without initialising a model."""
+    if (cfg, seed) not in _PARAMS:
+        rng = np.random.default_rng(seed)
+        abstract = nnx.state(abstract_policy(cfg), nnx.Param)
+        _PARAMS[(cfg, seed)] = jax.tree.map(lambda x: rng.standard_normal(x.shape).astype(x.dtype), abstract)
+    return _PARAMS[(cfg, seed)]
+
+
+def leaves_under(state, prefix: str) -> dict:
+    """``{path: array}`` of the leaves of ``state`` whose path starts with ``prefix``."""
+    return {jax.tree_util.keystr(p): np.asarray(x) for p, x in jax.tree_util.tree_leaves_with_path(state)
+            if jax.tree_util.keystr(p).startswith(prefix)}
+
+
+def save_ckpt(run_dir, cfg, step, seed=0, **meta):
+    ck = Checkpointer(os.path.join(run_dir, "checkpoints"), keep=3)
+    ck.save({"params": params_of(cfg, seed)}, step=step, meta={"policy_config": cfg.to_dict(), **meta}, force=True)
+    ck.close()
+
+
+class Fakes:
+    """Cheap stand-ins for the heavy functions; they record their calls and can fail once."""
+
+    def __init__(self):
+        self.calls = []
+        self.fail_at = None  # stage name: save a checkpoint at step 1, then raise
+
+    def _train(self, stage, exp, run_dir, resume, seed):
+        self.calls.append((stage, bool(resume)))
+        steps = existing_steps(os.path.join(run_dir, "checkpoints"))
+        assert bool(steps) == bool(resume), f"{stage}: resume={resume} but checkpoints {steps}"
+        if self.fail_at == stage:
+            self.fail_at = None
+            save_ckpt(run_dir, exp.policy, 1, seed)
+            raise KeyboardInterrupt(f"killed during {stage}")
+        save_ckpt(run_dir, exp.policy, exp.train.num_steps, seed)
+        return SimpleNamespace(history=[{"loss": 0.5}], evals=[], start_step=steps[-1] if steps else 0,
+                               end_step=exp.train.num_steps)
+
+    def generate_demos(self, suite, out_dir, *, demos_per_task, tasks, env_cfg, seed, batch_envs, progress):
+        self.calls.append(("demos", suite, tuple(tasks), env_cfg.image_size, env_cfg.events))
+        os.makedirs(os.path.join(out_dir, suite), exist_ok=True)
+        return {"demos": demos_per_task * len(tasks), "steps": 10, "bytes": 1000, "seconds": 1.0,
+                "skipped_tasks": []}
+
+    def pretrain_rgb(self, exp, run_dir, *, resume, progress, data_dir):
+        assert data_dir.endswith("demos")
+        return self._train("pretrain_rgb", exp, run_dir, resume, seed=1)
+
+    def distill_events(self, exp, run_dir, pretrain_dir, *, resume, progress, data_dir):
+        assert existing_steps(os.path.join(pretrain_dir, "checkpoints"))
+        return self._train("distill_events", exp, run_dir, resume, seed=2)
+
+    def train_eventvla(self, exp, run_dir, pretrain_dir, distill_dir, *, resume, progress, data_dir):
+        # what the real stage checks first: the start checkpoint holds this very config
+        side = read_meta(os.path.join(pretrain_dir, "checkpoints"))
+        assert side["meta"]["policy_config"] == exp.policy.to_dict()
+        self.calls.append(("train_args", exp.policy.fusion, os.path.basename(pretrain_dir),
+                           None if distill_dir is None else os.path.basename(distill_dir)))
+        return self._train(f"train_{exp.policy.fusion}", exp, run_dir, resume, seed=3)
+
+    def evaluate(self, methods, *, out_dir, suites, levels, trials, seed, batch, tasks, wait_steps, max_steps,
+                 videos, progress, extra_meta):
+        self.calls.append(("eval", tuple(m.name for m in methods)))
+        counts = {}
+        for i, m in enumerate(methods):
+            assert read_meta(os.path.join(m.path, "checkpoints"))["meta"]["policy_config"] == m.expect.to_dict()
+            counts[m.name] = {lv: {s: (min(i, trials), trials) for s in suites} for lv in levels}
+        os.makedirs(out_dir, exist_ok=True)
+        return {"counts": counts, "markdown": None, "json": None, "plot": None, "videos": []}
+
+    def measure_latency(self, model, use_events, *, batch, iters, warmup):
+        self.calls.append(("latency", model.cfg.fusion, use_events))
+        ms = {"none": 1.0, "routed": 1.5, "unified": 3.0, "adapter": 1.2}[model.cfg.fusion]
+        return {"median_ms": ms - (0.25 if not use_events else 0.0), "p90_ms": ms + 0.1, "min_ms": ms,
+                "compile_s": 0.0, "iters": iters, "batch": batch, "use_events": use_events}
+
+    def backend(self):
+        return run_all.Backend(generate_demos=self.generate_demos, pretrain_rgb=self.pretrain_rgb,
+                               distill_events=self.distill_events, train_eventvla=self.train_eventvla,
+                               evaluate=self.evaluate, measure_latency=self.measure_latency)
+
+    def stages_run(self):
+        return [c[0] for c in self.calls if c[0] not in ("train_args", "latency")]
+
+
+def _main(out, fakes, *extra, run=RUN):
+    buf = io.StringIO()
+    res = run_all.main(["--out", str(out), "--quiet", *extra], run_config=run, experiment=EXP,
+                       backend=fakes.backend(), out=buf)
+    res["text"] = buf.getvalue()
+    return res
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A complete run of the micro config with fakes (the template the tests copy)."""
+    out = tmp_path_factory.mktemp("run") / "micro"
+    f = Fakes()
+    res = _main(out, f)
+    return out, f, res
+
+
+def _copy(finished, tmp_path):
+    dst = tmp_path / "micro"
+    shutil.copytree(finished[0], dst)
+    return dst
+
+
+# ------------------------------------------------------------------------------------------ run configs
+
+
+def test_named_run_configs_and_validation():
+    assert set(_runs.names()) == {"tiny", "small", "paper"}
+    tiny, small, paper = (_runs.get_run(n) for n in ("tiny", "small", "paper"))
+    assert tiny.experiment == "tiny" and tiny.suites == ("object",) and len(tiny.tasks["object"]) == 2
+    assert tiny.image_size == 32 and tiny.max_steps is not None and tiny.evals[1] == "eventvla:no_events"
+    assert paper.experiment == "base" and paper.tasks is None and paper.trials == 50 and paper.demos_per_task == 50
+    assert paper.levels == ("clean", "ll_mild", "ll_dark", "ll_severe") and len(paper.suites) == 4
+    assert {"eventvla", "rgb_only", "unified", "adapter"} <= set(small.methods) <= set(paper.methods)
+    assert small.evals == ("eventvla", "eventvla:no_events") + small.methods[1:]  # default: + Ours w/o event
+    with pytest.raises(ValueError, match=r"unknown run config 'huge'; valid run configs are \['paper', 'small', "):
+        _runs.get_run("huge")
+    base = dict(name="x", experiment="tiny", image_size=32)
+    bad = [
+        (dict(methods=("eventvla", "fancy")), r"unknown methods \['fancy'\]; valid methods are \['eventvla'"),
+        (dict(levels=("clean", "ll_night")), "unknown low-light level 'll_night'"),
+        (dict(evals=("adapter",)), "evaluation entry 'adapter' must be a trained method"),
+        (dict(evals=("rgb_only:no_events",)), "has no event pathway"),
+        (dict(tasks={"goal": ("open_middle_drawer",)}, suites=("object",)), "names suite 'goal'"),
+        (dict(max_steps=5, wait_steps=10), "must exceed wait_steps"),
+        (dict(suites=("object", "object")), "duplicates"),
+        (dict(trials=0), "trials must be an int >= 1"),
+        (dict(suites="object"), "non-empty tuple"),
+    ]
+    for kw, msg in bad:
+        with pytest.raises(ValueError, match=msg):
+            RunConfig(**{**base, **kw})
+    assert _runs.eval_label("eventvla:no_events") == "Ours w/o event"
+
+
+def test_named_run_configs_plan_everything(tmp_path):
+    for name in _runs.names():
+        res = run_all.main(["--config", name, "--out", str(tmp_path / name), "--dry-run"], out=io.StringIO())
+        run = _runs.get_run(name)
+        want = ["demos", "pretrain_rgb", "distill_events"] + [f"train_{m}" for m in run.methods] + \
+               ["eval", "latency", "report"]
+        assert res["plan"] == [(s, "run") for s in want]
+        assert not os.path.exists(tmp_path / name)  # a dry run writes nothing
+
+
+def test_bad_names_fail_before_anything_runs(tmp_path):
+    f = Fakes()
+    cases = [
+        (RunConfig(**{**RUN.to_dict(), "suites": ("object", "kitchen"), "tasks": None}), "unknown suite 'kitchen'"),
+        (RunConfig(**{**RUN.to_dict(), "tasks": {"object": ("lift_the_moon",)}}), "unknown task 'lift_the_moon'"),
+        (RunConfig(**{**RUN.to_dict(), "image_size": 32}), "image_size 32 px but experiment 'micro' has a 16 px"),
+    ]
+    for run, msg in cases:
+        with pytest.raises(ValueError, match=msg):
+            _main(tmp_path / "o", f, run=run)
+    with pytest.raises(ValueError, match="unknown --stages stage 'pretrain'"):
+        _main(tmp_path / "o", f, "--stages", "demos,pretrain")
+    with pytest.raises(ValueError, match=r"stage eval needs train_eventvla \(new\)"):
+        _main(tmp_path / "o", f, "--stages", "eval")
+    with pytest.raises(ValueError, match="fusion='none'"):
+        run_all.main(["--out", str(tmp_path / "o")], run_config=RUN, backend=f.backend(), out=io.StringIO(),
+                     experiment=ExperimentConfig(name="rgb", policy=PCFG.replace(fusion="none", aux="none"),
+                                                 pretrain=_TC, distill=_TC, train=_TC))
+    assert f.calls == [] and not os.path.exists(tmp_path / "o")
+
+
+# ------------------------------------------------------------------------------------------ orchestration
+
+
+def test_full_run_order_outputs_and_transplant(finished):
+    out, f, res = finished
+    assert f.stages_run() == ["demos", "pretrain_rgb", "distill_events", "train_routed", "train_none",
+                              "train_unified", "eval"]
+    assert [c for c in f.calls if c[0] == "train_args"] == [
+        ("train_args", "routed", "pretrain_rgb", "distill_events"),  # Ours: stage 1 + stage 2 directly
+        ("train_args", "none", "init", None), ("train_args", "unified", "init", None)]  # variants: transplant
+    assert f.calls[0] == ("demos", "object", (TASK,), 16, True)
+    for name, _ in res["plan"]:
+        done = json.load(open(out / ("results" if name == "report" else name) / "done.json"))
+        assert done["stage"] == name and done["wall_s"] >= 0 and len(done["id"]) == 32
+    # one line per stage with its wall time, then the report with both tables
+    for name in ("demos", "pretrain_rgb", "eval", "report"):
+        assert any(line.startswith(f"[run_all] {name} ") and " done in " in line for line in res["text"].splitlines())
+    rep = (out / "results" / "report.md").read_text()
+    assert rep in res["text"] and "| Level | Method | Object | Avg. |" in rep and "ΔLat (ms)" in rep
+    t3 = json.load(open(out / "results" / "report.json"))["table3"]
+    assert [r["label"] for r in t3] == ["Ours", "Ours w/o event", "RGB only", "Unified enc."]
+    by = {r["label"]: r for r in t3}
+    assert by["RGB only"]["dlat_ms"] == 0.0 and by["Ours"]["dlat_ms"] == pytest.approx(0.5)
+    assert by["Unified enc."]["dlat_pct"] == pytest.approx(200.0)
+    assert [(r["successes"], r["n"]) for r in t3] == [(0, 1), (1, 1), (1, 1), (1, 1)]  # the fake's counts
+    # the transplanted start of the unified variant: stage-1 weights (seed 1) + stage-2 event encoder (seed 2)
+    uni = PCFG.replace(fusion="unified")
+    init = EventVLAPolicy(uni, rngs=nnx.Rngs(9))
+    side = load_params(str(out / "train_unified" / "init" / "checkpoints"), init)
+    assert side["step"] == 0 and side["meta"]["policy_config"] == uni.to_dict()
+    got = nnx.state(init, nnx.Param)
+    for prefix, seed in (("['backbone']", 1), ("['action_head']", 1), ("['event_encoder']", 2)):
+        want = leaves_under(params_of(PCFG, seed), prefix)
+        have = leaves_under(got, prefix)
+        assert want and have.keys() == want.keys()
+        for k in want:
+            np.testing.assert_array_equal(have[k], want[k], err_msg=k)
+    fresh = side["meta"]["initialised"]
+    assert {p.split("/")[0] for p in fresh} == {"interface", "event_head"}  # untouched by stages 1 and 2
+
+
+def test_rerun_skips_force_redoes_downstream(finished, tmp_path):
+    out = _copy(finished, tmp_path)
+    f = Fakes()
+    res = _main(out, f)
+    assert f.calls == [] and all(a == "skip" for _, a in res["plan"])
+    assert "skipped (finished earlier" in res["text"] and "| Level | Method |" in res["text"]
+    f = Fakes()
+    res = _main(out, f, "--force", "pretrain_rgb")
+    acts = dict(res["plan"])
+    assert acts["demos"] == "skip" and acts["pretrain_rgb"] == "force"
+    assert all(acts[s] == "redo" for s in ("distill_events", "train_eventvla", "train_rgb_only", "eval", "report"))
+    assert f.stages_run() == ["pretrain_rgb", "distill_events", "train_routed", "train_none", "train_unified", "eval"]
+    assert all(c[1] is False for c in f.calls if c[0] in ("pretrain_rgb", "distill_events", "train_routed"))
+    # only the report: the eval and latency outputs are reused
+    f = Fakes()
+    res = _main(out, f, "--force", "report")
+    assert f.calls == [] and dict(res["plan"])["report"] == "force"
+
+
+def test_interrupted_stage_resumes_from_its_checkpoint(tmp_path):
+    out = tmp_path / "micro"
+    f = Fakes()
+    f.fail_at = "train_routed"
+    with pytest.raises(KeyboardInterrupt):
+        _main(out, f)
+    assert existing_steps(str(out / "train_eventvla" / "checkpoints")) == [1]
+    assert not (out / "train_eventvla" / "done.json").exists() and (out / "train_eventvla" / "stage.json").exists()
+    f = Fakes()
+    res = _main(out, f)
+    acts = dict(res["plan"])
+    assert [acts[s] for s in ("demos", "pretrain_rgb", "distill_events")] == ["skip"] * 3
+    assert acts["train_eventvla"] == "resume" and acts["train_rgb_only"] == "run"
+    assert ("train_routed", True) in f.calls and ("train_none", False) in f.calls
+    # an interrupted variant resumes too, reusing its transplanted start
+    shutil.rmtree(out / "train_unified")
+    f = Fakes()
+    f.fail_at = "train_unified"
+    with pytest.raises(KeyboardInterrupt):
+        _main(out, f, "--stages", "train_unified")
+    init_before = existing_steps(str(out / "train_unified" / "init" / "checkpoints"))
+    f = Fakes()
+    res = _main(out, f, "--stages", "train")
+    assert dict(res["plan"])["train_unified"] == "resume" and ("train_unified", True) in f.calls
+    assert init_before == [0] == existing_steps(str(out / "train_unified" / "init" / "checkpoints"))
+
+
+def test_mismatched_or_missing_checkpoints_fail_before_anything_runs(finished, tmp_path):
+    out = _copy(finished, tmp_path)
+    f = Fakes()
+    # train_rgb_only now holds a checkpoint of the routed variant
+    shutil.rmtree(out / "train_rgb_only" / "checkpoints")
+    save_ckpt(str(out / "train_rgb_only"), PCFG, 2)
+    with pytest.raises(ValueError, match=r"train_rgb_only: .* another policy variant / config \(fields \['aux', "
+                                         r"'fusion'\] differ\)"):
+        _main(out, f)
+    shutil.rmtree(out / "train_rgb_only" / "checkpoints")
+    save_ckpt(str(out / "train_rgb_only"), PCFG.replace(fusion="none", aux="none"), 2)  # the right one again
+    # the final checkpoint of a finished stage is gone
+    shutil.rmtree(out / "distill_events" / "checkpoints")
+    with pytest.raises(ValueError, match=r"distill_events: .* final checkpoint \(step 2\) is missing"):
+        _main(out, f)
+    # a folder not made by run_all
+    out2 = tmp_path / "foreign"
+    save_ckpt(str(out2 / "pretrain_rgb"), PCFG.replace(width=32), 3)
+    with pytest.raises(ValueError, match=r"pretrain_rgb: .* not made by run_all .* another policy variant"):
+        _main(out2, f)
+    # other settings than the run config (more trials)
+    out3 = _copy(finished, tmp_path / "b")
+    with pytest.raises(ValueError, match=r"stage eval: .* other settings \(differing: \['trials'\]\); use --force"):
+        _main(out3, f, run=RunConfig(**{**RUN.to_dict(), "trials": 3}))
+    assert f.calls == []
+    res = _main(out3, f, "--force", "eval,latency", run=RunConfig(**{**RUN.to_dict(), "trials": 3}))
+    assert f.stages_run() == ["eval"] and dict(res["plan"])["report"] == "redo"
+
+
+def test_atomic_json(tmp_path):
+    p = str(tmp_path / "x.json")
+    run_all.write_json_atomic(p, {"a": (1, 2)})
+    assert json.load(open(p)) == {"a": [1, 2]} and os.listdir(tmp_path) == ["x.json"]
+
+
+def test_evaluate_library_entry_checks_before_running(tmp_path):
+    import eval_cross
+    from eventvla_jax.train.checkpoint import CheckpointError
+
+    save_ckpt(str(tmp_path / "ours"), PCFG, 2)
+    built = []
+
+    def factory(suite, ecfg):
+        built.append(suite)
+        raise AssertionError("no env may be built for bad input")
+
+    kw = dict(out_dir=str(tmp_path / "out"), suites=["tiny"], levels=["clean"], trials=1, env_factory=factory)
+    spec = eval_cross.MethodSpec("Ours", str(tmp_path / "ours"), True, PCFG.replace(fusion="unified"))
+    with pytest.raises(ValueError, match=r"another config \(fields \['fusion'\] differ\)"):
+        eval_cross.evaluate([spec], **kw)
+    with pytest.raises(ValueError, match=r"tasks are given for suites \['kitchen'\] that are not evaluated"):
+        eval_cross.evaluate([spec._replace(expect=PCFG)], tasks={"kitchen": ["a"]}, **kw)
+    with pytest.raises(CheckpointError, match="missing"):
+        eval_cross.evaluate([spec._replace(path=str(tmp_path / "nope"), expect=None)], **kw)
+    with pytest.raises(ValueError, match="unknown low-light level 'dusk'"):
+        eval_cross.evaluate([spec], **{**kw, "levels": ["dusk"]})
+    assert built == [] and not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------------------------------------------ latency
+
+
+def test_bench_latency_smoke_and_errors(tmp_path):
+    p = tmp_path / "lat.json"
+    doc = bench_latency.main(["--config", "tiny", "--iters", "2", "--warmup", "0", "--variants", "none", "routed",
+                              "routed_no_events", "--json", str(p)])
+    rows = {r["name"]: r for r in doc["rows"]}
+    assert list(rows) == ["none", "routed", "routed_no_events"] and json.load(open(p))["rows"] == doc["rows"]
+    assert rows["none"]["dlat_ms"] == 0.0 and rows["routed_no_events"]["use_events"] is False
+    for r in rows.values():
+        assert 0 < r["median_ms"] <= r["p90_ms"] + 1e-9 and r["fusion"] in ("none", "routed")
+        assert r["dlat_pct"] == pytest.approx(100 * (r["median_ms"] / rows["none"]["median_ms"] - 1))
+    with pytest.raises(ValueError, match="unknown variant 'fast'"):
+        bench_latency.main(["--config", "tiny", "--variants", "none", "fast"])
+    with pytest.raises(ValueError, match="unknown config 'huge'"):
+        bench_latency.main(["--config", "huge"])
+    with pytest.raises(ValueError, match="--iters must be an int >= 1"):
+        bench_latency.main(["--config", "tiny", "--iters", "0", "--variants", "none"])
+
+
+def test_policy_call_is_the_policy_forward():
+    cfg = PCFG
+    model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
+    graphdef, params = nnx.split(model)
+    b = bench_latency.rollout_batch(cfg, 2, True, seed=3)
+    assert b.events.shape == (2, 2, 16, 16, 3) and b.rgb.shape == (2, 16, 16, 3) and b.tokens.shape == (2, 16)
+    got = np.asarray(bench_latency.policy_call(graphdef, True)(params, b))
+    want = np.asarray(nnx.jit(lambda m, x: m(x, use_events=True).actions)(model, b), np.float32)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    assert got.shape == (2, cfg.chunk_len, 7) and np.all(np.isfinite(got))
+    assert bench_latency.rollout_batch(cfg, 2, False, seed=3).events is None  # the event pathway off: no events
+    with pytest.raises(ValueError, match="batch must be an int >= 1"):
+        bench_latency.rollout_batch(cfg, 0, True)
+    rows = bench_latency.add_deltas([{"name": "none", "median_ms": 2.0}, {"name": "x", "median_ms": 3.0}], "none")
+    assert rows[1]["dlat_ms"] == 1.0 and rows[1]["dlat_pct"] == 50.0
+    assert bench_latency.add_deltas([{"name": "x", "median_ms": 3.0}], "none")[0]["dlat_ms"] is None
+
+
+# ------------------------------------------------------------------------------------------ real, slow
+
+
+@pytest.mark.slow
+def test_real_micro_run_end_to_end(tmp_path):
+    """The real job (expert demos in MJX, three stages, sweep, latency, report) on 1 task, 1 demo, 16 px."""
+    run = RunConfig(**{**RUN.to_dict(), "methods": ("eventvla", "rgb_only"), "evals": None})
+    buf = io.StringIO()
+    res = run_all.main(["--out", str(tmp_path / "m"), "--quiet"], run_config=run, experiment=EXP, out=buf)
+    assert [a for _, a in res["plan"]] == ["run"] * 8
+    doc = json.load(open(tmp_path / "m" / "results" / "report.json"))
+    assert [r["label"] for r in doc["table3"]] == ["Ours", "Ours w/o event", "RGB only"]
+    assert all(r["n"] == 1 and r["latency_ms"] > 0 for r in doc["table3"])
+    res = run_all.main(["--out", str(tmp_path / "m"), "--quiet"], run_config=run, experiment=EXP, out=io.StringIO())
+    assert all(a == "skip" for _, a in res["plan"])
