@@ -38,6 +38,7 @@ from flax import nnx  # noqa: E402
 
 import configs  # noqa: E402
 from eventvla_jax.model import EventVLAPolicy, PolicyConfig, synthetic_batch  # noqa: E402
+from eventvla_jax.eval.rollout import policy_actions  # noqa: E402
 
 # name: (PolicyConfig overrides, use_events, Table 3 label)
 VARIANTS = {
@@ -53,14 +54,13 @@ BASELINE = "none"
 
 
 def policy_call(graphdef, use_events: bool):
-    """``jit((params, batch) -> actions (B, K, 7) float32)``: the rollout's policy call."""
+    """``jit((params, batch) -> actions (B, K, 7) float32)``: the rollout's policy call (``rollout.policy_actions``)."""
     if not isinstance(use_events, bool):
         raise ValueError(f"use_events must be a bool, got {use_events!r}")
 
     @jax.jit
     def act(params, batch):
-        model = nnx.merge(graphdef, params)
-        return jnp.asarray(model(batch, use_events=use_events).actions, jnp.float32)
+        return policy_actions(graphdef, params, batch, use_events)
 
     return act
 

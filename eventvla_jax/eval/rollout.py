@@ -50,7 +50,7 @@ from .. import degrade
 from ..model import Batch, EventVLAPolicy, PolicyConfig, WordTokenizer
 from ..sim.env import ACTION_DIM, PROPRIO_DIM, Env
 
-__all__ = ["RolloutConfig", "RolloutResult", "Rollout", "make_rollout", "episode_keys", "as_levels",
+__all__ = ["RolloutConfig", "RolloutResult", "Rollout", "make_rollout", "policy_actions", "episode_keys", "as_levels",
            "suite_env", "suite_horizon", "check_suites", "task_indices", "load_policy"]
 
 
@@ -342,9 +342,7 @@ class Rollout:
                 events=None if ev is None else ev.reshape((b,) + ev.shape[2:]).astype(jnp.float32),
                 wrist=wrist,
             )
-            model = nnx.merge(self.graphdef, params)
-            out = model(batch, use_events=cfg.use_events)
-            acts = jnp.asarray(out.actions, jnp.float32)
+            acts = policy_actions(self.graphdef, params, batch, cfg.use_events)
             return acts.reshape(n_lv, n_env, pcfg.chunk_len, pcfg.action_dim)
 
         def env_step(st, sc, hist, action):
@@ -413,6 +411,13 @@ class Rollout:
         actions = None if acts is None else jnp.moveaxis(acts, 0, 2)  # (T, L, E, 7) -> (L, E, T, 7)
         return RolloutResult(success=st.success, steps=st.t, nonfinite=st.info["nonfinite_action"],
                              failed=st.info["failed"], plans=plans, frames=frames, actions=actions)
+
+
+def policy_actions(graphdef, params, batch: Batch, use_events: bool) -> jax.Array:
+    """The policy call of a rollout's replanning step: ``(B, K, 7)`` float32 actions of the model
+    ``nnx.merge(graphdef, params)`` on ``batch`` (traceable; ``bench_latency.py`` jits exactly this)."""
+    model = nnx.merge(graphdef, params)
+    return jnp.asarray(model(batch, use_events=use_events).actions, jnp.float32)
 
 
 def make_rollout(env: Env, policy, cfg: RolloutConfig = RolloutConfig(), *, tokenizer,
