@@ -8,9 +8,17 @@ Layout::
         episodes.npy         (E, 3) int64 [start step, length, seed]
         agentview.npy        (N, H, W, 3) uint8   RGB at each control step (clean)
         wrist.npy            (N, H, W, 3) uint8   (optional)
-        prei.npy             (N, H, W, 3) float16 PREI of that step's events, in [0, 1]
+        prei.npy             (N, H, W, C) float16 the event map of that step, in [0, 1]
+                             (PREI of the DVS events, C = 3, or a learned event source's map)
+        time_surface.npy     (N, H, W, 2) float16 (optional) a second event map of that step
         proprio.npy          (N, 8) float32       EE position 3, EE orientation 3, fingers 2
         action.npy           (N, 7) float32       action executed at that step, in [-1, 1]
+
+Event fields (:data:`EVENT_FIELDS`): ``meta['event_sources']`` names the event source kind of
+each stored event field (``dvs_prei`` -- the env's DVS emulator + PREI --, ``learned_prei`` or
+``learned_ts`` -- the frozen RGB-to-event simulator); the channel count follows from the kind
+(:data:`SOURCE_CHANNELS`, also written as ``meta['event_channels']``).  Shards written before
+these keys existed hold ``{"prei": "dvs_prei"}``.
 
 ``N`` is the total number of steps of the shard's episodes, stored back to
 back (episode ``e`` is rows ``start:start + length``).  Every file is a plain
@@ -38,11 +46,35 @@ SCHEMA = "eventvla-demos/1"
 FIELDS = {  # name: (dtype, trailing-shape kind)
     "agentview": (np.uint8, "image"),
     "wrist": (np.uint8, "image"),
-    "prei": (np.float16, "image"),
+    "prei": (np.float16, "events"),
+    "time_surface": (np.float16, "events"),
     "proprio": (np.float32, (8,)),
     "action": (np.float32, (7,)),
 }
 REQUIRED = ("agentview", "prei", "proprio", "action")
+EVENT_FIELDS = tuple(k for k, (_, kind) in FIELDS.items() if kind == "events")
+SOURCE_CHANNELS = {"dvs_prei": 3, "learned_prei": 3, "learned_ts": 2}  # event source kind -> map channels
+DEFAULT_EVENT_SOURCES = {"prei": "dvs_prei"}
+
+
+def check_event_sources(event_sources) -> dict:
+    """``{event field: source kind}`` validated (fields of :data:`EVENT_FIELDS`, 'prei' present, kinds of
+    :data:`SOURCE_CHANNELS`); returns a plain dict in :data:`EVENT_FIELDS` order."""
+    if not isinstance(event_sources, dict) or "prei" not in event_sources:
+        raise ValueError(f"event_sources must be a dict event field -> source kind with a 'prei' entry, got "
+                         f"{event_sources!r}")
+    bad = [k for k in event_sources if k not in EVENT_FIELDS]
+    if bad:
+        raise ValueError(f"unknown event fields {bad}; valid event fields are {list(EVENT_FIELDS)}")
+    kinds = [v for v in event_sources.values() if v not in SOURCE_CHANNELS]
+    if kinds:
+        raise ValueError(f"unknown event source kinds {kinds}; valid kinds are {list(SOURCE_CHANNELS)}")
+    return {k: event_sources[k] for k in EVENT_FIELDS if k in event_sources}
+
+
+def shard_event_sources(meta: dict) -> dict:
+    """The ``{event field: source kind}`` of a shard's meta (old shards: ``{'prei': 'dvs_prei'}``)."""
+    return check_event_sources(dict(meta.get("event_sources", DEFAULT_EVENT_SOURCES)))
 
 
 class DemoFormatError(ValueError):
@@ -53,10 +85,16 @@ def shard_dir(root, suite: str, task: str, index: int = 0) -> Path:
     return Path(root) / suite / task / f"shard_{index:05d}"
 
 
-def _check_episode(ep: dict, image_size: int, with_wrist: bool) -> int:
-    missing = [k for k in REQUIRED + (("wrist",) if with_wrist else ()) if k not in ep]
+def _check_episode(ep: dict, image_size: int, with_wrist: bool, event_sources: Optional[dict] = None) -> int:
+    sources = DEFAULT_EVENT_SOURCES if event_sources is None else event_sources
+    need = REQUIRED + (("wrist",) if with_wrist else ()) + tuple(k for k in sources if k not in REQUIRED)
+    missing = [k for k in need if k not in ep]
     if missing:
-        raise ValueError(f"episode is missing fields {missing}; expected {list(REQUIRED)}")
+        raise ValueError(f"episode is missing fields {missing}; expected {list(need)}")
+    undeclared = [k for k in ep if k in EVENT_FIELDS and k not in sources]
+    if undeclared:
+        raise ValueError(f"episode has event fields {undeclared} that the shard's event_sources {sources} do not "
+                         "declare")
     n = len(ep["action"])
     if n == 0:
         raise ValueError("an episode must have at least one step")
@@ -65,7 +103,7 @@ def _check_episode(ep: dict, image_size: int, with_wrist: bool) -> int:
             raise ValueError(f"unknown episode field {k!r}; valid fields are {sorted(FIELDS)}")
         a = np.asarray(ep[k])
         dtype, kind = FIELDS[k]
-        shape = (image_size, image_size, 3) if kind == "image" else kind
+        shape = _trailing(kind, k, image_size, sources)
         if a.shape != (n,) + shape:
             raise ValueError(f"episode field {k!r} has shape {a.shape}, expected {(n,) + shape}")
         if k in ("agentview", "wrist") and a.dtype != np.uint8:
@@ -74,10 +112,20 @@ def _check_episode(ep: dict, image_size: int, with_wrist: bool) -> int:
             raise ValueError(f"episode field {k!r} holds non-finite values")
     if np.abs(np.asarray(ep["action"])).max() > 1.0 + 1e-6:
         raise ValueError("actions must be normalised to [-1, 1]")
-    p = np.asarray(ep["prei"], np.float32)
-    if p.min() < 0 or p.max() > 1:
-        raise ValueError("prei must lie in [0, 1]")
+    for k in sources:
+        p = np.asarray(ep[k], np.float32)
+        if p.min() < 0 or p.max() > 1:
+            raise ValueError(f"{k} must lie in [0, 1]")
     return n
+
+
+def _trailing(kind, name: str, image_size: int, sources: dict) -> tuple:
+    if kind == "image":
+        return (image_size, image_size, 3)
+    if kind == "events":
+        return (image_size, image_size, SOURCE_CHANNELS[sources[name]]) if name in sources else (image_size,
+                                                                                                image_size, 3)
+    return kind
 
 
 @dataclass
@@ -92,9 +140,12 @@ class ShardWriter:
     index: int = 0
     with_wrist: bool = False
     control_hz: float = 20.0
+    event_sources: Optional[dict] = None  # {event field: source kind}; None = {'prei': 'dvs_prei'}
 
     def __post_init__(self):
         self.root = Path(self.root)
+        self.event_sources = check_event_sources(dict(DEFAULT_EVENT_SOURCES if self.event_sources is None
+                                                      else self.event_sources))
         self._episodes: list[dict] = []
         self._seeds: list[int] = []
 
@@ -104,7 +155,7 @@ class ShardWriter:
 
     def add_episode(self, episode: dict, seed: int) -> None:
         """Append one episode: a dict of per-step arrays (see the module docstring)."""
-        _check_episode(episode, self.image_size, self.with_wrist)
+        _check_episode(episode, self.image_size, self.with_wrist, self.event_sources)
         self._episodes.append({k: np.asarray(v, FIELDS[k][0]) for k, v in episode.items()})
         self._seeds.append(int(seed))
 
@@ -130,6 +181,8 @@ class ShardWriter:
             np.save(tmp / f"{k}.npy", np.concatenate([e[k] for e in self._episodes], 0))
         meta = {"schema": SCHEMA, "suite": self.suite, "task": self.task, "instruction": self.instruction,
                 "image_size": self.image_size, "control_hz": self.control_hz, "fields": fields,
+                "event_sources": self.event_sources,
+                "event_channels": {k: SOURCE_CHANNELS[v] for k, v in self.event_sources.items()},
                 "num_episodes": len(lengths), "num_steps": int(sum(lengths)), "seeds": self._seeds}
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
         os.replace(tmp, final)
@@ -174,11 +227,22 @@ def open_shard(path) -> Shard:
             raise DemoFormatError(f"{f}: unreadable ({e})") from None
     n = int(meta["num_steps"])
     s = int(meta["image_size"])
+    try:
+        sources = shard_event_sources(meta)
+    except ValueError as e:
+        raise DemoFormatError(f"{path}/meta.json: {e}") from None
+    undeclared = [k for k in meta.get("fields", []) if k in EVENT_FIELDS and k not in sources]
+    absent = [k for k in sources if k not in meta.get("fields", [])]
+    if undeclared or absent:
+        raise DemoFormatError(f"{path}/meta.json: event fields {meta.get('fields')} do not match event_sources "
+                              f"{sources}")
     for k, a in arrays.items():
         if k == "episodes":
             continue
+        if k not in FIELDS:
+            raise DemoFormatError(f"{path}/meta.json: unknown field {k!r}")
         dtype, kind = FIELDS[k]
-        shape = (n,) + ((s, s, 3) if kind == "image" else kind)
+        shape = (n,) + _trailing(kind, k, s, sources)
         if a.shape != shape or a.dtype != dtype:
             raise DemoFormatError(f"{path / (k + '.npy')}: field {k!r} has {a.dtype}{a.shape}, expected "
                                   f"{np.dtype(dtype)}{shape}")

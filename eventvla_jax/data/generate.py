@@ -9,7 +9,13 @@ policy sees *before* acting and the action taken:
 * ``agentview`` / ``wrist`` (if the env renders it): the clean RGB (``obs['rgb_clean']`` when
   the env's ``low_light`` option degrades ``obs['rgb']``), as uint8 ``round(255 x)`` on device;
 * ``prei``: the newest map of the env's PREI history ``obs['prei'][-1]`` (events of the
-  control step that led to ``t``), float16 (the loader rebuilds the history window);
+  control step that led to ``t``), float16 (the loader rebuilds the history window).  With
+  ``event_source`` (a learned :class:`~eventvla_jax.rgb2event.train.EventSource`, the frozen
+  RGB-to-event simulator) the env's event camera is that source (``Env.with_event_source``) and
+  ``prei`` holds its maps (C = its channels; the shard's ``meta['event_sources']`` names the
+  kind); each ``extra_event_sources`` entry (``{'time_surface': learned_ts source}``) is run by
+  the env on the same clean frames and stored as that field (e.g. learned PREI for the
+  auxiliary targets plus learned time surfaces as a second policy input, from one rollout);
 * ``proprio`` (8,) float32 and ``action`` (7,) float32 in [-1, 1];
 
 plus the success flag after the step.  The whole episode is one device program; the batch's
@@ -47,7 +53,8 @@ rename makes a complete folder appear at once; a folder that fails the check is 
 redone); ``.tmp-PID`` folders of dead processes are deleted.  A task whose shards hold
 ``demos_per_task`` episodes is skipped; a partial task continues after the highest attempt
 index stored.  Existing shards made with another image size, wrist setting, control rate,
-instruction or ``seed`` raise ValueError (two generators must not share a task folder).
+instruction, ``seed`` or event sources (kinds) raise ValueError (two generators must not share a task
+folder; the identity of a learned simulator is not recorded: use one folder per simulator).
 """
 from __future__ import annotations
 
@@ -68,10 +75,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .demos import SCHEMA, DemoFormatError, ShardWriter, open_shard
+from .demos import EVENT_FIELDS, SCHEMA, DemoFormatError, ShardWriter, open_shard, shard_event_sources
 from ..sim import expert as expert_lib
 from ..sim import tasks as tasks_lib
-from ..sim.env import EnvConfig
+from ..sim.env import EnvConfig, _check_sources
 
 __all__ = ["generate_demos", "episode_seed", "keep_mask", "rollout_batch", "DemoGenerationError",
            "NOOP_ACTION_EPS", "NOOP_GRIPPER_EPS", "NOOP_MOTION_EPS"]
@@ -132,8 +139,11 @@ class _Collector:
     frozen by ``Env.step``) a ``lax.cond`` on that scalar skips the physics, so the records are
     the same as without skipping."""
 
-    def __init__(self, suite: str, cfg: EnvConfig):
+    def __init__(self, suite: str, cfg: EnvConfig, event_source=None, extra_event_sources: tuple = ()):
         self.env = tasks_lib.make_suite_env(suite, cfg)
+        if event_source is not None or extra_event_sources:
+            self.env = self.env.with_event_source(event_source, dict(extra_event_sources))
+        self.extra = tuple(k for k, _ in extra_event_sources)
         self.expert = expert_lib.make_expert(self.env, suite)
         self.steps = tasks_lib.suite_horizon(suite)
         self.with_wrist = bool(cfg.render_wrist)
@@ -156,6 +166,8 @@ class _Collector:
                    "proprio_next": nxt.obs["proprio"], "success": nxt.success}
             if self.with_wrist:
                 rec["wrist"] = _to_u8(obs.get("wrist_clean", obs["wrist"]))
+            for k in self.extra:
+                rec[k] = obs[k][:, -1].astype(jnp.float16)
             return (nxt, es), rec
 
         _, rec = jax.lax.scan(body, (st, es), None, length=self.steps)  # leaves (T, B, ...)
@@ -171,18 +183,40 @@ class _Collector:
 
 
 @functools.lru_cache(maxsize=4)
-def _collector(suite: str, cfg: EnvConfig) -> _Collector:
-    return _Collector(suite, cfg)
+def _collector(suite: str, cfg: EnvConfig, event_source=None, extra_event_sources: tuple = ()) -> _Collector:
+    return _Collector(suite, cfg, event_source, extra_event_sources)
 
 
-def rollout_batch(suite: str, env_cfg: EnvConfig, seeds: Sequence[int], task_ids: Sequence[int]) -> dict:
+def _check_sources_arg(cfg: EnvConfig, event_source, extra_event_sources) -> tuple:
+    """Validate the event sources (the env's rules, plus: extra names are shard event fields); returns the
+    extras as a sorted tuple of (field, source) (hashable)."""
+    if extra_event_sources is not None and not isinstance(extra_event_sources, dict):
+        raise ValueError(f"extra_event_sources must be None or a dict field -> EventSource, got "
+                         f"{type(extra_event_sources).__name__}")
+    extras = dict(extra_event_sources or {})
+    bad = [k for k in extras if k not in EVENT_FIELDS or k == "prei"]
+    if bad:
+        raise ValueError(f"extra_event_sources keys must be shard event fields other than 'prei' "
+                         f"({[f for f in EVENT_FIELDS if f != 'prei']}), got {bad}")
+    _check_sources(cfg, event_source, extras)  # kinds, cfg and image-size compatibility (ValueError)
+    return tuple(sorted(extras.items()))
+
+
+def _event_sources_meta(event_source, extras: tuple) -> dict:
+    return {"prei": "dvs_prei" if event_source is None else event_source.kind, **{k: v.kind for k, v in extras}}
+
+
+def rollout_batch(suite: str, env_cfg: EnvConfig, seeds: Sequence[int], task_ids: Sequence[int], *,
+                  event_source=None, extra_event_sources=None) -> dict:
     """Run one batch of expert episodes (the program :func:`generate_demos` runs) -> host arrays.
 
     seeds (B,) episode seeds in [0, 2**31); task_ids (B,) task indices of ``suite``.  Returns
-    ``agentview`` (B, T, H, W, 3) uint8, ``wrist`` likewise (if rendered), ``prei`` (B, T, H, W, 3)
-    float16, ``proprio`` (B, T, 8), ``action`` (B, T, 7) float32, ``success`` (B, T) bool (after
-    each step), ``keep`` (B, T) bool and ``ok`` (B,) bool (:func:`keep_mask`); T the suite horizon.
-    The compiled program is cached per ``(suite, env_cfg)`` (one compile per batch size).
+    ``agentview`` (B, T, H, W, 3) uint8, ``wrist`` likewise (if rendered), ``prei`` (B, T, H, W, C)
+    float16 (C = 3, or the learned ``event_source``'s channels), one (B, T, H, W, C) float16 array per
+    extra event source, ``proprio`` (B, T, 8), ``action`` (B, T, 7) float32, ``success`` (B, T) bool
+    (after each step), ``keep`` (B, T) bool and ``ok`` (B,) bool (:func:`keep_mask`); T the suite
+    horizon.  The compiled program is cached per ``(suite, env_cfg, event sources)`` (one compile per
+    batch size).
     """
     names = _task_names(suite)
     s, ti = np.asarray(seeds), np.asarray(task_ids)
@@ -194,7 +228,11 @@ def rollout_batch(suite: str, env_cfg: EnvConfig, seeds: Sequence[int], task_ids
         raise ValueError(f"seeds must lie in [0, 2**31), got {s.min()}..{s.max()}")
     if ti.min() < 0 or ti.max() >= len(names):
         raise ValueError(f"task_ids must lie in [0, {len(names)}), got {ti.min()}..{ti.max()}")
-    return _collector(suite, _check_cfg(env_cfg))(s, ti)
+    cfg = _check_cfg(env_cfg)
+    extras = _check_sources_arg(cfg, event_source, extra_event_sources)
+    collector = (_collector(suite, cfg) if event_source is None and not extras
+                 else _collector(suite, cfg, event_source, extras))
+    return collector(s, ti)
 
 
 # ----------------------------------------------------------------------------- validation
@@ -262,7 +300,8 @@ def _check_schema(d: Path) -> None:
                          "convert / delete the old shards")
 
 
-def _scan_task(root: Path, suite: str, task: _Task, cfg: EnvConfig, seed: int, attempts: dict, log) -> None:
+def _scan_task(root: Path, suite: str, task: _Task, cfg: EnvConfig, seed: int, attempts: dict, log,
+               event_sources: Optional[dict] = None) -> None:
     """Fill ``task.on_disk / next_attempt / next_shard`` from the complete shards on disk (see the module doc)."""
     folder = root / suite / task.name
     if not folder.is_dir():
@@ -295,6 +334,10 @@ def _scan_task(root: Path, suite: str, task: _Task, cfg: EnvConfig, seed: int, a
         if ("wrist" in meta.get("fields", [])) != cfg.render_wrist:
             raise ValueError(f"{d}: existing shard {'has' if not cfg.render_wrist else 'lacks'} wrist images but this "
                              f"run has render_wrist={cfg.render_wrist}; use another out_dir or delete the old shards")
+        want_ev = {"prei": "dvs_prei"} if event_sources is None else event_sources
+        if shard_event_sources(meta) != want_ev:
+            raise ValueError(f"{d}: existing shard has event sources {shard_event_sources(meta)} but this run makes "
+                             f"{want_ev}; use another out_dir or delete the old shards")
         if not math.isclose(float(meta.get("control_hz", -1)), 1.0 / cfg.control_dt, rel_tol=1e-6):
             raise ValueError(f"{d}: existing shard has control_hz={meta.get('control_hz')!r}, this run "
                              f"{1.0 / cfg.control_dt:g}; use another out_dir or delete the old shards")
@@ -381,7 +424,8 @@ def _dir_bytes(path: Path) -> int:
 
 def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[Sequence[str]] = None,
                    env_cfg: Optional[EnvConfig] = None, seed: int = 0, batch_envs: int = 64,
-                   max_attempts: int = 4, progress: Optional[TextIO] = sys.stderr) -> dict:
+                   max_attempts: int = 4, progress: Optional[TextIO] = sys.stderr, event_source=None,
+                   extra_event_sources: Optional[dict] = None) -> dict:
     """Generate ``demos_per_task`` successful expert demos per task of ``suite`` into ``out_dir``.
 
     suite: 'spatial' | 'object' | 'goal' | 'long'; out_dir: dataset root (shards go to
@@ -389,8 +433,10 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
     env_cfg: env settings (default ``EnvConfig()``: 128 px, wrist view, events; ``events`` must be
     on; the horizon is the suite's); seed: base seed of the episode seeds; batch_envs: episodes
     per device program; max_attempts: attempts per demo allowed per task; progress: stream of
-    the progress bar (None = silent).  See the module doc for what is recorded, the no-op rule,
-    seeds, batching and resumption.
+    the progress bar (None = silent); event_source: None (the env's DVS) or a learned
+    :class:`~eventvla_jax.rgb2event.train.EventSource` giving the stored ``prei`` maps;
+    extra_event_sources: None or ``{'time_surface': learned EventSource}`` (more stored event maps).
+    See the module doc for what is recorded, the no-op rule, seeds, batching and resumption.
 
     Returns ``{'demos', 'steps', 'bytes', 'seconds', 'demos_per_s', 'skipped_tasks', 'per_task'}``:
     demos / steps / bytes written by this call, its wall time (compile included), the tasks
@@ -417,6 +463,8 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
             raise ValueError(f"unknown tasks {unknown} for suite {suite!r}; valid: {names}")
         if len(set(chosen)) != len(chosen) or not chosen:
             raise ValueError(f"tasks must be non-empty and without repeats, got {chosen}")
+    extras = _check_sources_arg(cfg, event_source, extra_event_sources)
+    ev_meta = _event_sources_meta(event_source, extras)
     if progress is not None and not callable(getattr(progress, "write", None)):
         raise ValueError(f"progress must be a text stream (with .write) or None, got {type(progress).__name__}")
     root = Path(out_dir)
@@ -430,7 +478,7 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
     for name in chosen:
         t = _Task(name, names.index(name), specs[name].instruction, budget=budget)
         attempts = {episode_seed(seed, suite, name, a): a for a in range(budget + 4096)}  # stored runs may have had a larger budget
-        _scan_task(root, suite, t, cfg, seed, attempts, prog.log)
+        _scan_task(root, suite, t, cfg, seed, attempts, prog.log, ev_meta)
         t.need = max(demos_per_task - t.on_disk, 0)
         states.append(t)
     skipped = [t.name for t in states if t.need == 0]
@@ -439,12 +487,14 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
     total = sum(t.need for t in states)
     prog.total = total
     n_demos = n_steps = n_bytes = batches = 0
-    fields = ["agentview", "prei", "proprio", "action"] + (["wrist"] if cfg.render_wrist else [])
+    fields = (["agentview", "prei", "proprio", "action"] + (["wrist"] if cfg.render_wrist else [])
+              + [k for k, _ in extras])
 
     pending = [t for t in states if t.need > 0]
     if pending:
         prog.update(0, 0)
-        collector = _collector(suite, cfg)
+        collector = (_collector(suite, cfg) if event_source is None and not extras
+                     else _collector(suite, cfg, event_source, extras))
     while True:
         pending = [t for t in states if t.need > 0 and t.next_attempt < t.budget]
         if not pending:
@@ -464,7 +514,8 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
             rows = np.nonzero(rec["keep"][j])[0]
             if t.name not in writers:
                 writers[t.name] = ShardWriter(root, suite, t.name, t.instruction, cfg.image_size, index=t.next_shard,
-                                              with_wrist=cfg.render_wrist, control_hz=1.0 / cfg.control_dt)
+                                              with_wrist=cfg.render_wrist, control_hz=1.0 / cfg.control_dt,
+                                              event_sources=ev_meta)
             writers[t.name].add_episode({k: rec[k][j, rows] for k in fields}, seed=seeds[j])
             t.need -= 1
             n_steps += len(rows)

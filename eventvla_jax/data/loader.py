@@ -5,10 +5,13 @@ For an anchor step ``t`` of an episode the loader returns
 - ``rgb``  agentview at t, float32 in [0, 1]  (``wrist`` likewise when stored and wanted),
 - ``proprio`` at t,
 - ``tokens`` / ``token_mask`` of the task instruction,
-- ``events`` the PREI history ``t-history+1 .. t`` (oldest first; zeros before the episode
-  start, as the env's history is zero at reset),
+- ``events`` the event-map history ``t-history+1 .. t`` of the ``event_field`` (``'prei'``, default,
+  or ``'time_surface'``; oldest first; zeros before the episode start, as the env's history is
+  zero at reset), ``(history, H, W, C)`` with C the field's channels (:attr:`DemoDataset.event_channels`),
 - ``actions`` the chunk ``t .. t+K-1`` (past the episode end the last action is repeated),
-- ``future_prei`` the PREI maps ``t+1 .. t+K`` (past the end the last map is repeated).
+- ``future_prei`` the PREI maps ``t+1 .. t+K`` of the ``'prei'`` field (past the end the last map is
+  repeated); None when that field holds no PREI (its source is ``learned_ts``): the auxiliary
+  future-event loss then has no target.
 
 Every step of every episode is an anchor.  Arrays stay memory-mapped; a batch
 reads only its rows.  Sampling is a pure function of ``(seed, step)`` so a
@@ -20,16 +23,24 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from .demos import Shard, find_shards, open_shard
+from .demos import EVENT_FIELDS, SOURCE_CHANNELS, Shard, find_shards, open_shard, shard_event_sources
+
+PREI_SOURCES = ("dvs_prei", "learned_prei")  # source kinds whose maps are PREI (the future_prei target)
 
 
 class DemoDataset:
-    """All shards under ``root`` (optionally only some suites) as one index of anchors."""
+    """All shards under ``root`` (optionally only some suites) as one index of anchors.
+
+    event_field: the stored event map the ``events`` history is read from (module doc); every
+    shard must hold it from the same source kind (:attr:`event_source`, :attr:`event_channels`).
+    """
 
     def __init__(self, root, *, history: int = 8, chunk: int = 8, suites: Optional[Sequence[str]] = None,
-                 tokenizer=None, max_text_len: int = 32, use_wrist: bool = False):
+                 tokenizer=None, max_text_len: int = 32, use_wrist: bool = False, event_field: str = "prei"):
         if history < 1 or chunk < 1:
             raise ValueError(f"history and chunk must be >= 1, got {history}, {chunk}")
+        if event_field not in EVENT_FIELDS:
+            raise ValueError(f"event_field must be one of {list(EVENT_FIELDS)}, got {event_field!r}")
         self.root = root
         paths = find_shards(root, list(suites) if suites is not None else None)
         if not paths:
@@ -43,6 +54,18 @@ class DemoDataset:
             bad = [str(s.path) for s in self.shards if "wrist" not in s.arrays]
             if bad:
                 raise ValueError(f"use_wrist=True but these shards store no wrist images: {bad[:3]}")
+        kinds = {str(s.path): shard_event_sources(s.meta) for s in self.shards}
+        ev_kinds = sorted({k.get(event_field, "<absent>") for k in kinds.values()})
+        if len(ev_kinds) != 1 or ev_kinds[0] == "<absent>":
+            raise ValueError(f"{root}: event_field {event_field!r} must be stored by every shard from one source "
+                             f"kind, found {ev_kinds} ({next(iter(kinds.items()))[0]}: "
+                             f"{next(iter(kinds.values()))}, ...)")
+        self.event_field, self.event_source = event_field, ev_kinds[0]
+        self.event_channels = SOURCE_CHANNELS[self.event_source]
+        prei_kinds = sorted({k["prei"] for k in kinds.values()})
+        if len(prei_kinds) != 1:
+            raise ValueError(f"{root}: the shards' 'prei' fields come from different event sources {prei_kinds}")
+        self.has_future_prei = prei_kinds[0] in PREI_SOURCES
         self.history, self.chunk, self.use_wrist = int(history), int(chunk), bool(use_wrist)
         self.max_text_len = int(max_text_len)
         self.instructions = [s.meta["instruction"] for s in self.shards]
@@ -81,14 +104,15 @@ class DemoDataset:
         idx = np.asarray(indices, np.int64).reshape(-1)
         if idx.size == 0 or idx.min() < 0 or idx.max() >= len(self):
             raise ValueError(f"anchor indices must lie in [0, {len(self)}), got min {idx.min()} max {idx.max()}")
-        b, s = len(idx), self.image_size
+        b, s, c = len(idx), self.image_size, self.event_channels
         out = {
             "rgb": np.zeros((b, s, s, 3), np.float32),
             "proprio": np.zeros((b, 8), np.float32),
-            "events": np.zeros((b, self.history, s, s, 3), np.float32),
+            "events": np.zeros((b, self.history, s, s, c), np.float32),
             "actions": np.zeros((b, self.chunk, 7), np.float32),
-            "future_prei": np.zeros((b, self.chunk, s, s, 3), np.float32),
         }
+        if self.has_future_prei:
+            out["future_prei"] = np.zeros((b, self.chunk, s, s, 3), np.float32)
         if self.use_wrist:
             out["wrist"] = np.zeros((b, s, s, 3), np.float32)
         tokens = self._tokens[self._sid[idx]]
@@ -103,14 +127,16 @@ class DemoDataset:
             out["proprio"][sel] = sh["proprio"][r]
             hist = r[:, None] + np.arange(-self.history + 1, 1)[None]  # (n, h)
             inside = hist >= first[:, None]
-            vals = sh["prei"][np.maximum(hist, first[:, None]).reshape(-1)].astype(np.float32)
-            out["events"][sel] = vals.reshape(hist.shape + (s, s, 3)) * inside[..., None, None, None]
+            vals = sh[self.event_field][np.maximum(hist, first[:, None]).reshape(-1)].astype(np.float32)
+            out["events"][sel] = vals.reshape(hist.shape + (s, s, c)) * inside[..., None, None, None]
             fut = np.minimum(r[:, None] + np.arange(self.chunk)[None], last[:, None])
             out["actions"][sel] = sh["action"][fut.reshape(-1)].reshape(fut.shape + (7,))
-            nxt = np.minimum(r[:, None] + 1 + np.arange(self.chunk)[None], last[:, None])
-            out["future_prei"][sel] = sh["prei"][nxt.reshape(-1)].astype(np.float32).reshape(nxt.shape + (s, s, 3))
+            if self.has_future_prei:
+                nxt = np.minimum(r[:, None] + 1 + np.arange(self.chunk)[None], last[:, None])
+                out["future_prei"][sel] = sh["prei"][nxt.reshape(-1)].astype(np.float32).reshape(
+                    nxt.shape + (s, s, 3))
         return Batch(rgb=out["rgb"], proprio=out["proprio"], tokens=tokens, token_mask=mask, events=out["events"],
-                     wrist=out.get("wrist"), actions=out["actions"], future_prei=out["future_prei"])
+                     wrist=out.get("wrist"), actions=out["actions"], future_prei=out.get("future_prei"))
 
     def sample_indices(self, seed: int, step: int, batch_size: int) -> np.ndarray:
         """Anchor indices of training step ``step``: a pure function of ``(seed, step)``."""

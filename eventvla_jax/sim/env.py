@@ -47,6 +47,25 @@ for the episode), so an episode's degraded frames are a function of its reset ke
 With ``low_light_events=True`` the event camera is in the dark too; see
 :func:`dark_event_model` (a separate sensor: it never sees the RGB camera's noise/blur).
 
+Event source (``Env(..., event_source=src)`` or ``env.with_event_source(src)``, which shares the
+compiled MuJoCo / render models; for a suite env: ``tasks.make_suite_env(suite, cfg).with_event_source(src)``):
+by default (``event_source=None``) the event camera is the DVS emulator above.  A learned
+:class:`~eventvla_jax.rgb2event.train.EventSource` (kind ``learned_prei`` / ``learned_ts``, the frozen
+RGB-to-event simulator of App. C) replaces it: reset calls ``src.init`` on the reset frame and every
+control step calls ``src.step`` on the step's last clean agentview frame (the control-rate frame, also
+``obs['rgb']`` / ``obs['rgb_clean']``; the simulator never sees the degraded RGB, the robot state or a
+later frame), so only that one frame per step is rendered.  ``obs['prei']`` keeps its name but then
+holds the history of the source's maps, ``(history, H, W, C)`` with ``C = src.channels`` (3 for
+``learned_prei``, 2 for ``learned_ts``): read the key as "event map history".  The source's carry (its
+causal frame buffer) is ``state.info['events']['prei']``.  ``extra_event_sources={name: src}`` runs more
+learned sources on the same frames alongside (``obs[name]``, same layout; e.g. a time surface next to
+the PREI, for demos that hold both).  Learned sources need ``cfg.events=True`` (for ``event_source``)
+and ``low_light_events=False`` (the simulator was trained on normally lit frames).
+
+``env.step_trace(state, action)`` is ``step`` plus the joint positions after every physics sub-step
+and ``env.render_qpos(qpos)`` renders a configuration (kinematics only): together they let
+:class:`~eventvla_jax.rgb2event.data.EnvVideoSource` render episodes at any (DVS) frame rate.
+
 Non-finite actions are replaced by zeros inside ``jit`` (a NaN never reaches
 the physics), ``info['nonfinite_action']`` is set and the episode ends as a
 failure.  Episodes end (``done``) on success, failure or the horizon; a done
@@ -54,9 +73,10 @@ state is frozen by ``step``.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
-from typing import Callable, Optional, Sequence, Tuple
+from typing import Callable, Mapping, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -194,11 +214,14 @@ class State:
     """One environment's state (leading batch axes after vmap).
 
     data: mjx.Data; obs: dict with 'rgb' (H, W, 3) float32 [0, 1] agentview,
-    'wrist' (H, W, 3) (if rendered), 'proprio' (8,) float32, 'prei' (history, H, W, 3)
-    float32 (if events), and with ``cfg.low_light`` on, 'rgb' / 'wrist' degraded and the
-    clean renders in 'rgb_clean' / 'wrist_clean'; success/done: () bool; t: () int32 control steps since reset;
+    'wrist' (H, W, 3) (if rendered), 'proprio' (8,) float32, 'prei' (history, H, W, C)
+    float32 in [0, 1] (if events; the event map history: PREI with C = 3 from the DVS, or the
+    learned event source's maps), one ``(history, H, W, C)`` entry per extra event source, and
+    with ``cfg.low_light`` on, 'rgb' / 'wrist' degraded and the clean renders in 'rgb_clean' /
+    'wrist_clean'; success/done: () bool; t: () int32 control steps since reset;
     task: () int32; key: PRNG key; info: dict with 'nonfinite_action' () bool (sticky),
-    'failed' () bool, 'dvs' DVSState (if events), 'frame_t_us' () int32 last frame time.
+    'failed' () bool, 'dvs' DVSState (if events from the DVS), 'events' {obs key: carry} (learned
+    event sources), 'frame_t_us' () int32 last frame time.
     """
 
     data: mjx.Data
@@ -247,16 +270,72 @@ def _strong(tree):
     return jax.tree.map(lambda x: jax.lax.convert_element_type(x, x.dtype) if hasattr(x, "dtype") else x, tree)
 
 
+LEARNED_SOURCES = ("learned_prei", "learned_ts")
+_OBS_KEYS = ("rgb", "wrist", "proprio", "prei", "rgb_clean", "wrist_clean")
+
+
+def _check_sources(cfg: EnvConfig, main, extras):
+    """Validate the event sources of an Env (module doc); returns ``(main or None, {name: source})``."""
+    extras = {} if extras is None else extras
+    if not isinstance(extras, Mapping):
+        raise ValueError(f"extra_event_sources must be None or a mapping obs key -> EventSource, got "
+                         f"{type(extras).__name__}")
+    extras = dict(extras)
+    if main is None and not extras:
+        return None, {}
+    from ..rgb2event.train import EventSource  # lazy: the simulator pulls in the training stack
+
+    named = ([("event_source", main)] if main is not None else []) + [(f"extra_event_sources[{k!r}]", v)
+                                                                      for k, v in extras.items()]
+    for what, src in named:
+        if not isinstance(src, EventSource):
+            raise ValueError(f"{what} must be an eventvla_jax.rgb2event.EventSource (make_event_source), got "
+                             f"{type(src).__name__}")
+        if src.kind not in LEARNED_SOURCES:
+            raise ValueError(f"{what} has kind {src.kind!r}; the env's own DVS is event_source=None (EnvConfig.dvs / "
+                             f"prei), a learned source is one of {list(LEARNED_SOURCES)}")
+    for k in extras:
+        if not isinstance(k, str) or not k.isidentifier() or k in _OBS_KEYS:
+            raise ValueError(f"extra_event_sources keys must be identifiers other than {list(_OBS_KEYS)}, got {k!r}")
+    if main is not None and not cfg.events:
+        raise ValueError("event_source needs EnvConfig.events=True (it produces obs['prei'])")
+    if cfg.low_light_events:
+        raise ValueError("learned event sources see the clean frames; low_light_events=True (the dark DVS model) "
+                         "cannot be combined with them")
+    s = cfg.image_size
+    for what, src in named:
+        def probe(src=src):
+            c0 = src.init(jax.random.PRNGKey(0), jnp.zeros((s, s, 3), jnp.float32), jnp.int32(0))
+            m, c1 = src.step(c0, jnp.zeros((1, s, s, 3), jnp.float32), jnp.zeros((1,), jnp.int32))
+            return c0, m, c1
+
+        try:
+            c0, m, c1 = jax.eval_shape(probe)
+        except Exception as e:  # noqa: BLE001  (a network that does not fit the image size, ...)
+            raise ValueError(f"{what} ({src.kind}) cannot run on {s}x{s} frames: {type(e).__name__}: {e}") from e
+        if tuple(m.shape) != (s, s, src.channels) or m.dtype != jnp.float32:
+            raise ValueError(f"{what} ({src.kind}) gives maps {m.dtype}{tuple(m.shape)}, expected "
+                             f"float32{(s, s, src.channels)}")
+        av = lambda t: [(x.shape, x.dtype) for x in jax.tree.leaves(t)]  # noqa: E731
+        if jax.tree.structure(c0) != jax.tree.structure(c1) or av(c0) != av(c1):
+            raise ValueError(f"{what} ({src.kind}): step changes the carry's structure or shapes")
+    return main, extras
+
+
 class Env:
     """A batched-able tabletop env over one scene and a tuple of tasks.
 
     Args:
       model: mujoco.MjModel from :func:`scene.build_scene`; info: its SceneInfo;
-      tasks: non-empty sequence of :class:`TaskSpec`; cfg: :class:`EnvConfig`.
+      tasks: non-empty sequence of :class:`TaskSpec`; cfg: :class:`EnvConfig`;
+      event_source: None (the DVS emulator) or a learned
+        :class:`~eventvla_jax.rgb2event.train.EventSource` feeding ``obs['prei']`` (module doc);
+      extra_event_sources: None or ``{obs key: learned EventSource}`` run alongside.
     """
 
     def __init__(self, model: mujoco.MjModel, info: scene_lib.SceneInfo, tasks: Sequence[TaskSpec],
-                 cfg: EnvConfig = EnvConfig()):
+                 cfg: EnvConfig = EnvConfig(), event_source=None,
+                 extra_event_sources: Optional[Mapping[str, object]] = None):
         if not isinstance(cfg, EnvConfig):
             raise ValueError(f"cfg must be an EnvConfig, got {type(cfg).__name__}")
         tasks = tuple(tasks)
@@ -282,8 +361,25 @@ class Env:
         self._event_gain, self._dvs_cfg = 1.0, cfg.dvs
         if cfg.low_light_events:
             self._event_gain, self._dvs_cfg = dark_event_model(cfg.low_light, cfg.dvs)
+        self._set_sources(event_source, extra_event_sources)
+
+    def _set_sources(self, event_source, extra_event_sources) -> None:
+        main, extras = _check_sources(self.cfg, event_source, extra_event_sources)
+        self.event_source, self.extra_event_sources = main, extras
+        # learned sources: (obs key, source), the main one first
+        self._learned = ((("prei", main),) if main is not None else ()) + tuple(extras.items())
+        # every DVS-rate frame is rendered only for the DVS (or when nothing else changed: the default)
+        self._all_frames = main is None
         self._reset_b = jax.jit(jax.vmap(self.reset))
         self._step_b = jax.jit(jax.vmap(self.step))
+
+    def with_event_source(self, event_source=None, extra_event_sources: Optional[Mapping[str, object]] = None
+                          ) -> "Env":
+        """A new Env like this one (same model, tasks and cfg; the MJX and render models are shared)
+        whose event camera is ``event_source`` (None: the DVS emulator) plus ``extra_event_sources``."""
+        new = copy.copy(self)
+        new._set_sources(event_source, extra_event_sources)
+        return new
 
     # ------------------------------------------------------------ pieces
     @property
@@ -311,12 +407,19 @@ class Env:
         inits = [lambda k, f=t.init_fn: jnp.asarray(f(k, self.qpos0), jnp.float32).reshape(nq) for t in self.tasks]
         return jax.lax.switch(task, inits, key) if len(inits) > 1 else inits[0](key)
 
-    def _obs(self, data, rgb, prei_hist, key, t):
+    def render_qpos(self, qpos, camera: str = "agentview") -> jax.Array:
+        """(H, W, 3) float32 in [0, 1]: ``camera``'s clean render of the joint configuration ``qpos``
+        (nq,) (kinematics only, as at reset).  After physics step ``j`` the env shows
+        ``render_qpos(qpos_{j-1})`` (module doc; a stove's burner colour there follows ``qpos_j``)."""
+        data = mjx.make_data(self.mx).replace(qpos=jnp.asarray(qpos, jnp.float32))
+        data = mjx.camlight(self.mx, mjx.kinematics(self.mx, data))
+        return self._render_obs(data, camera)
+
+    def _obs(self, data, rgb, ev, key, t):
         obs = {"rgb": rgb, "proprio": self.proprio(data)}
         if self.cfg.render_wrist:
             obs["wrist"] = self._render_obs(data, "wrist")
-        if self.cfg.events:
-            obs["prei"] = prei_hist
+        obs.update(ev)
         if self.cfg.low_light_on:
             k_rgb, k_wrist = low_light_keys(key, t)
             obs["rgb_clean"] = rgb
@@ -345,11 +448,17 @@ class Env:
         rgb = self._render_obs(data, "agentview")
         info = {"nonfinite_action": jnp.array(False), "failed": jnp.array(False), "frame_t_us": jnp.int32(0)}
         s = self.cfg.image_size
-        prei_hist = jnp.zeros((self.cfg.history, s, s, 3), jnp.float32)
-        if self.cfg.events:
+        ev = {}
+        if self.cfg.events and self.event_source is None:
+            ev["prei"] = jnp.zeros((self.cfg.history, s, s, 3), jnp.float32)
             info["dvs"] = init_sensor(k_dvs, self._event_frames(rgb), jnp.int32(0), self._dvs_cfg)
+        if self._learned:
+            info["events"] = {}
+            for i, (name, src) in enumerate(self._learned):
+                info["events"][name] = src.init(jax.random.fold_in(k_dvs, i + 1), rgb, jnp.int32(0))
+                ev[name] = jnp.zeros((self.cfg.history, s, s, src.channels), jnp.float32)
         success = self.success(data, task)
-        state = State(data=data, obs=self._obs(data, rgb, prei_hist, k_next, jnp.int32(0)), success=success,
+        state = State(data=data, obs=self._obs(data, rgb, ev, k_next, jnp.int32(0)), success=success,
                       done=success, t=jnp.int32(0), task=task, key=k_next, info=info)
         return _strong(state)
 
@@ -376,6 +485,38 @@ class Env:
     # ------------------------------------------------------------ step
     def step(self, state: State, action) -> State:
         """One control step of one env; ``action`` (7,) float in [-1, 1] (see module doc)."""
+        return self._step(state, action, trace=False)[0]
+
+    def step_trace(self, state: State, action) -> Tuple[State, jax.Array]:
+        """:meth:`step` plus ``qpos`` (n_substeps, nq) float32: the joint positions after each physics
+        sub-step of this control step (``qpos[-1]`` is the new ``data.qpos``; a done state, frozen,
+        repeats its qpos)."""
+        return self._step(state, action, trace=True)
+
+    def _physics(self, data, trace: bool):
+        """The physics of one control step: ``(data, frames (F, H, W, 3), qpos (n_substeps, nq) or None)``;
+        F = frames_per_step with the DVS (frame f after ``(f + 1) * n_substeps / F`` sub-steps), else 1
+        (the last)."""
+        cfg = self.cfg
+
+        def physics(d, _):
+            d = mjx.step(self.mx, d)
+            return d, (d.qpos if trace else None)
+
+        if not self._all_frames:
+            data, q = jax.lax.scan(physics, data, None, length=cfg.n_substeps)
+            return data, self._render_obs(data, "agentview")[None], q
+
+        def frame(d, _):
+            d, q = jax.lax.scan(physics, d, None, length=self._frame_steps)
+            return d, (self._render_obs(d, "agentview"), q)
+
+        data, (frames, q) = jax.lax.scan(frame, data, None, length=cfg.frames_per_step)
+        if trace:
+            q = q.reshape((cfg.n_substeps,) + q.shape[2:])
+        return data, frames, q
+
+    def _step(self, state: State, action, trace: bool):
         action = jnp.asarray(action)
         if action.shape != (ACTION_DIM,):
             raise ValueError(f"action must have shape ({ACTION_DIM},) per env, got {action.shape}")
@@ -386,25 +527,23 @@ class Env:
         action = jnp.where(finite, action, 0.0)
         cfg = self.cfg
         data = state.data.replace(ctrl=self.targets(state.data, action))
-
-        def physics(d, _):
-            return mjx.step(self.mx, d), None
-
-        def frame(d, _):
-            d, _ = jax.lax.scan(physics, d, None, length=self._frame_steps)
-            return d, self._render_obs(d, "agentview")
-
-        data, frames = jax.lax.scan(frame, data, None, length=cfg.frames_per_step)
+        data, frames, qtrace = self._physics(data, trace)
         # time of the state shown by frame f (see module doc), µs since reset
         t0 = state.t * (cfg.n_substeps * self._step_us)
         offs = (jnp.arange(1, cfg.frames_per_step + 1, dtype=jnp.int32) * self._frame_steps - 1) * self._step_us
-        ts = t0 + offs
+        ts = (t0 + offs)[-frames.shape[0]:]
         info = dict(state.info)
-        prei_hist = state.obs.get("prei")
-        if cfg.events:
+        ev = {}
+        if cfg.events and self.event_source is None:
             prei, info["dvs"] = dvs_prei(self._event_frames(frames), ts, cfg=self._dvs_cfg, prei_cfg=cfg.prei,
                                          state=state.info["dvs"])
-            prei_hist = jnp.concatenate([prei_hist[1:], prei[None]], 0)
+            ev["prei"] = jnp.concatenate([state.obs["prei"][1:], prei[None]], 0)
+        if self._learned:
+            carries = dict(state.info["events"])
+            for name, src in self._learned:  # the clean control-rate frame only (module doc)
+                m, carries[name] = src.step(state.info["events"][name], frames[-1:], ts[-1:])
+                ev[name] = jnp.concatenate([state.obs[name][1:], jnp.asarray(m, jnp.float32)[None]], 0)
+            info["events"] = carries
         bad_physics = ~jnp.all(jnp.isfinite(data.qpos))
         info["nonfinite_action"] = state.info["nonfinite_action"] | ~finite
         failed = state.info["failed"] | ~finite | bad_physics
@@ -413,10 +552,12 @@ class Env:
         success = self.success(data, state.task) & ~failed
         t = state.t + 1
         done = success | failed | (t >= cfg.horizon)
-        new = State(data=data, obs=self._obs(data, frames[-1], prei_hist, state.key, t), success=success, done=done,
+        new = State(data=data, obs=self._obs(data, frames[-1], ev, state.key, t), success=success, done=done,
                     t=t, task=state.task, key=state.key, info=info)
         new = jax.tree.map(lambda a, b: jnp.where(state.done, a, b), state, new)  # done states stay frozen
-        return _strong(new)
+        if trace:
+            qtrace = jnp.where(state.done, jnp.broadcast_to(state.data.qpos, qtrace.shape), qtrace)
+        return _strong(new), qtrace
 
     # ------------------------------------------------------------ host-side batched entry points
     def reset_batch(self, keys, task_indices) -> State:

@@ -22,10 +22,13 @@ should go, with which yaw and gripper command, and when it is reached:
 Actions (see :mod:`.env`): Δposition = (target - commanded TCP) / pos_scale
 clipped to ``±speed``; Δyaw likewise; the gripper value is the segment's.
 The first ``tasks.WAIT_STEPS`` control steps are no-ops (gripper open).
-Primitive expansions: pick (above, descend, close, lift), place (rise, carry
-over the target, lower, open, retreat), insert (place entering from -x),
-open/close a drawer by its bar, swing the microwave door shut along an arc,
-turn the stove knob by pushing its lever, push an object along the table.
+Primitive expansions: pick (above, descend, reach, close, lift), place (rise,
+carry over the target, lower, down, release, retreat), insert (place entering
+from -x), open a drawer by hooking its bar (yaw 0, fingers closed, the pads in
+the gap behind the bar, then pull), close a drawer by pushing its bar, swing
+the microwave door shut along an arc, turn the stove knob by pushing its lever,
+push an object along the table.  Segments carry host-side names
+(:func:`segment_labels`, e.g. ``'1:place/lower'``) for failure reports.
 """
 from __future__ import annotations
 
@@ -49,17 +52,23 @@ WORLD, START = -1, -2
 # yaw modes
 YAW_ABS, YAW_BODY, YAW_GRASP, YAW_KEEP = 0, 1, 2, 3
 OPEN, CLOSED = -1.0, 1.0
-HALF_OPEN = 2.0 * (scene_lib.FINGER_OPEN - 0.02) / (scene_lib.FINGER_OPEN + 0.005) - 1.0  # 2 cm per finger
-WALL_GRIP = 2.0 * (scene_lib.FINGER_OPEN - 0.0) / (scene_lib.FINGER_OPEN + 0.005) - 1.0  # finger target 0
+WALL_GRIP_TARGET = -0.002  # m: finger target holding a container wall (pads meet a 7-8 mm wall at +3.5 mm)
+WALL_GRIP = 2.0 * (scene_lib.FINGER_OPEN - WALL_GRIP_TARGET) / (scene_lib.FINGER_OPEN + 0.005) - 1.0
 NO_Z = -10.0
 PALM_CLEAR = scene_lib.TCP_OFFSET - scene_lib.PALM_HALF[2] - 0.005  # m: TCP to palm bottom, less 5 mm
 RELEASE = 0.025  # m: a placed object's base is released this far above the region's bottom
 DRAWER_FRONT = 0.035  # m: objects go this far in front of a drawer's centre
 CARRY_MIN = 0.2  # m: lowest base height of a carried object (clears the 18 cm cartons)
+TCP_MAX = scene_lib.EE_HIGH[2] - scene_lib.TCP_OFFSET  # m: highest TCP the z joint reaches
+CARCASS_T = 0.012  # m: the cabinet carcass front stands this far in front of the drawers' front panels
+PAD_BELOW_TCP = scene_lib.FINGER_PAD_HALF[2] - (scene_lib.TCP_OFFSET - scene_lib.FINGER_Z)  # m: pads' reach below the TCP
 
 
 @dataclasses.dataclass
 class Seg:
+    """One segment (waypoint) of an expanded plan, host side (see the module doc); metres, radians,
+    control steps; ``speed`` is the max |action| per axis, ``grip`` a gripper action in [-1, 1]."""
+
     body: int = START
     local: tuple = (0.0, 0.0, 0.0)
     woff: tuple = (0.0, 0.0, 0.0)
@@ -76,6 +85,7 @@ class Seg:
     grip0: float = OPEN  # with ramp > 0: the gripper command goes from grip0 to grip over ramp steps
     ramp: int = 0
     keep_z: int = 0  # 1: never lower than the commanded TCP height at the phase start
+    label: str = ""  # host-side name, see segment_labels
 
 
 FIELDS_F = ("local", "woff", "zabs", "grasp", "yaw", "grip", "tol", "speed", "grip0")
@@ -104,8 +114,8 @@ _WALL_GRASPED = {n for n, s in scene_lib.OBJECTS.items() if any(r[0] == "inside"
 
 
 def _grip(name: str) -> float:
-    """Gripper command holding ``name``: thin container walls get a finger target just past closed
-    (a full squeeze makes the pads tunnel through a 7-8 mm wall)."""
+    """Gripper command holding ``name``: thin container walls get a finger target 2 mm past closed
+    (a full squeeze, 5 mm past, makes the pads tunnel through a 7-8 mm wall)."""
     return WALL_GRIP if name in _WALL_GRASPED else CLOSED
 
 
@@ -165,31 +175,37 @@ class _Builder:
         carry = gp[2] + CARRY_MIN
         g, v = _grip(obj), _carry_speed(obj)
         return [
-            Seg(b, gp, (0, 0, 0.10), yaw_mode=YAW_BODY, yaw=yo, tol=0.02, max_steps=80, keep_z=1),
-            Seg(b, gp, yaw_mode=YAW_BODY, yaw=yo, tol=0.006, min_steps=3, max_steps=80, speed=0.7),
-            Seg(START, grip=g, grip0=OPEN, ramp=5, min_steps=8, max_steps=8, tol=1.0, record=b),
-            Seg(START, (0, 0, 0), (0, 0, 0.12), zabs=carry, grip=g, tol=0.03, max_steps=40, speed=v),
+            Seg(b, gp, (0, 0, 0.10), yaw_mode=YAW_BODY, yaw=yo, tol=0.02, max_steps=80, keep_z=1, label="above"),
+            Seg(b, gp, (0, 0, 0.03), yaw_mode=YAW_BODY, yaw=yo, tol=0.01, max_steps=60, label="descend"),
+            Seg(b, gp, yaw_mode=YAW_BODY, yaw=yo, tol=0.006, min_steps=3, max_steps=40, speed=0.5, label="reach"),
+            Seg(START, grip=g, grip0=OPEN, ramp=5, min_steps=8, max_steps=8, tol=1.0, record=b, label="close"),
+            Seg(START, (0, 0, 0), (0, 0, 0.12), zabs=carry, grip=g, tol=0.03, max_steps=40, speed=v, label="lift"),
         ]
 
     def _carry_z(self, obj, top_z):
         gp, _ = _grasp_spec(obj)
-        return min(max(CARRY_MIN, top_z + 0.03) + gp[2], 0.51)
+        return min(max(CARRY_MIN, top_z + 0.03) + gp[2], TCP_MAX - 0.01)
 
-    def place(self, obj, target):
+    def place(self, obj, target, offset=None):
         b, local, woff, bottom, top = self.region(target)
+        if offset is not None:  # (dx, dy) m in the target body's frame, e.g. two items side by side in a basket
+            if isinstance(target, tuple):
+                raise ValueError(f"place: an offset needs a region target, got {target!r}")
+            local = (local[0] + float(offset[0]), local[1] + float(offset[1]), local[2])
         carry = self._carry_z(obj, top)
         yaw_mode = YAW_ABS if isinstance(target, tuple) else YAW_GRASP
         down = (woff[0], woff[1], woff[2] + RELEASE)
         pre = (woff[0], woff[1], woff[2] + RELEASE + 0.05)
         v, g = _carry_speed(obj), _grip(obj)
         return [
-            Seg(START, zabs=carry, grip=g, tol=0.03, max_steps=40, speed=v),
+            Seg(START, zabs=carry, grip=g, tol=0.03, max_steps=40, speed=v, label="rise"),
             Seg(b, local, woff, zabs=carry, grasp=1.0, yaw_mode=yaw_mode, grip=g, tol=0.015, max_steps=120, speed=v,
-                keep_z=1),
-            Seg(b, local, pre, grasp=1.0, yaw_mode=yaw_mode, grip=g, tol=0.015, max_steps=60, speed=min(v + 0.3, 1.0)),
-            Seg(b, local, down, grasp=1.0, yaw_mode=yaw_mode, grip=g, tol=0.008, max_steps=40, speed=0.5),
-            Seg(START, grip=OPEN, min_steps=5, max_steps=5, tol=1.0),
-            Seg(START, woff=(0, 0, 0.10), grip=OPEN, tol=0.03, max_steps=30),
+                keep_z=1, label="carry"),
+            Seg(b, local, pre, grasp=1.0, yaw_mode=yaw_mode, grip=g, tol=0.015, max_steps=60, speed=v,
+                label="lower"),
+            Seg(b, local, down, grasp=1.0, yaw_mode=yaw_mode, grip=g, tol=0.008, max_steps=40, speed=0.5, label="down"),
+            Seg(START, grip=OPEN, min_steps=5, max_steps=5, tol=1.0, label="release"),
+            Seg(START, woff=(0, 0, 0.10), grip=OPEN, tol=0.03, max_steps=30, label="retreat"),
         ]
 
     def insert(self, obj, target):
@@ -201,13 +217,16 @@ class _Builder:
         down = (0.0, 0.0, 0.02)
         v, g = _carry_speed(obj), _grip(obj)
         return [
-            Seg(START, zabs=carry, grip=g, tol=0.02, max_steps=40, speed=v),
+            Seg(START, zabs=carry, grip=g, tol=0.02, max_steps=40, speed=v, label="rise"),
             Seg(mw, entry_local, zabs=carry, grasp=1.0, yaw_mode=YAW_GRASP, grip=g, tol=0.015, max_steps=120, speed=v,
-                keep_z=1),
-            Seg(mw, entry_local, down, grasp=1.0, yaw_mode=YAW_GRASP, grip=g, tol=0.01, max_steps=60, speed=0.5),
-            Seg(b, local, down, grasp=1.0, yaw_mode=YAW_GRASP, grip=g, tol=0.01, max_steps=80, speed=0.5),
-            Seg(START, grip=OPEN, min_steps=6, max_steps=6, tol=1.0),
-            Seg(START, woff=(0, 0, 0.25), grip=OPEN, tol=0.02, max_steps=40),
+                keep_z=1, label="carry"),
+            Seg(mw, entry_local, down, grasp=1.0, yaw_mode=YAW_GRASP, grip=g, tol=0.01, max_steps=60, speed=0.8,
+                label="lower"),
+            Seg(b, local, down, grasp=1.0, yaw_mode=YAW_GRASP, grip=g, tol=0.01, max_steps=80, speed=0.7, label="enter"),
+            Seg(START, grip=OPEN, min_steps=6, max_steps=6, tol=1.0, label="release"),
+            # out the way it came (the pads slide off the wall's end), then up clear of the door
+            Seg(mw, entry_local, tol=0.02, max_steps=40, keep_z=1, label="back"),
+            Seg(START, woff=(0, 0, 0.16), grip=OPEN, tol=0.02, max_steps=30, label="retreat"),
         ]
 
     def _bar(self, part):
@@ -215,21 +234,42 @@ class _Builder:
         p = next(p for p in scene_lib.OBJECTS[obj].parts if p.name == pname)
         return p, p.geoms[5].pos  # the drawer's bar (handle) in the part frame
 
+    def _bar_tops(self, part) -> float:
+        """World z (m) of the top of the highest drawer bar of ``part``'s cabinet at or above ``part``'s
+        own bar: the pads must clear it before moving sideways."""
+        obj, _ = part.split("/")
+        p, bar = self._bar(part)
+        own = self.xpos[self.info.parts[part][0]][2] + bar[2]
+        tops = []
+        for q in scene_lib.OBJECTS[obj].parts:
+            if q.name.startswith("drawer"):
+                z = self.xpos[self.info.parts[f"{obj}/{q.name}"][0]][2] + q.geoms[5].pos[2]
+                if z >= own - 1e-6:
+                    tops.append(z + q.geoms[5].size[2])
+        return max(tops)
+
     def open(self, part):
+        """Hook the bar: yaw 0, fingers closed, the pads come down into the gap between the bar and the
+        front (the palm fits between the bar's standoffs), then pull towards -x.  From above, clear of
+        every bar at or above this one (the palm cannot pass a bar the pads straddle)."""
         if not part.startswith("wooden_cabinet/drawer"):
             raise ValueError(f"open: only cabinet drawers are scripted, got {part!r}")
         b = self.info.parts[part][0]
         p, bar = self._bar(part)
-        dz = -0.03 if part.endswith(("middle", "bottom")) else 0.0  # keep the palm under the drawer above
-        grab = (bar[0], bar[1], bar[2] + dz)
-        pull = p.range[0] + 0.01
+        back = bar[0] + p.geoms[5].size[0]  # the bar's back face (part frame)
+        front = bar[0] + scene_lib.BAR_OUT - CARCASS_T  # the carcass front (the panel is behind it)
+        hook = ((back + front) / 2, bar[1], bar[2] - 0.006)  # palm centred in the gap; pads cover the bar
+        over = self._bar_tops(part) + PAD_BELOW_TCP + 0.015
+        gap = hook[0] - scene_lib.FINGER_PAD_HALF[0] - back  # pads travel this far before they meet the bar
+        pull = p.range[0] + 0.008 - gap
         return [
-            Seg(b, grab, (0, 0, 0.10), yaw_mode=YAW_ABS, yaw=math.pi / 2, grip=HALF_OPEN, tol=0.015, max_steps=80),
-            Seg(b, grab, yaw_mode=YAW_ABS, yaw=math.pi / 2, grip=HALF_OPEN, tol=0.006, min_steps=3, max_steps=40, speed=0.5),
-            Seg(START, grip=CLOSED, min_steps=8, max_steps=8, tol=1.0),
-            Seg(START, woff=(pull, 0, 0), grip=CLOSED, tol=0.01, max_steps=60, speed=0.5),
-            Seg(START, grip=HALF_OPEN, min_steps=5, max_steps=5, tol=1.0),
-            Seg(START, woff=(0, 0, 0.12), grip=HALF_OPEN, tol=0.02, max_steps=30),
+            Seg(b, hook, (0, 0, 0.10), zabs=over, yaw_mode=YAW_ABS, yaw=0.0, grip=CLOSED, tol=0.012, max_steps=90,
+                keep_z=1, label="above"),
+            Seg(b, hook, yaw_mode=YAW_ABS, yaw=0.0, grip=CLOSED, tol=0.006, min_steps=3, max_steps=60, speed=0.6,
+                label="descend"),
+            Seg(START, woff=(pull, 0, 0), grip=CLOSED, tol=0.01, max_steps=60, speed=0.8, label="pull"),
+            Seg(START, woff=(0.01, 0, 0), grip=CLOSED, tol=0.005, max_steps=5, label="ease"),
+            Seg(START, woff=(0, 0, 0.06), grip=CLOSED, tol=0.02, max_steps=20, label="retreat"),
         ]
 
     def close(self, part):
@@ -241,33 +281,47 @@ class _Builder:
         cab = self.info.body_id["wooden_cabinet"]
         p, bar = self._bar(part)
         contact = scene_lib.FINGER_PAD_HALF[0] + 0.006  # pad half thickness (x) + bar half thickness
-        closed_bar = (p.pos[0] + bar[0] - contact + 0.012, p.pos[1] + bar[1], p.pos[2] + bar[2])
+        closed_bar = (p.pos[0] + bar[0] - contact + 0.003, p.pos[1] + bar[1], p.pos[2] + bar[2])  # 3 mm past shut
         return [
-            Seg(b, bar, (-0.07, 0, 0.10), yaw_mode=YAW_ABS, yaw=0.0, grip=CLOSED, tol=0.015, max_steps=80),
-            Seg(b, bar, (-0.07, 0, 0.0), yaw_mode=YAW_ABS, yaw=0.0, grip=CLOSED, tol=0.008, max_steps=40, speed=0.6),
-            Seg(cab, closed_bar, yaw_mode=YAW_ABS, yaw=0.0, grip=CLOSED, tol=0.006, max_steps=80, speed=0.5),
-            Seg(START, woff=(-0.06, 0, 0), grip=CLOSED, tol=0.015, max_steps=20),
-            Seg(START, woff=(0, 0, 0.12), grip=CLOSED, tol=0.02, max_steps=30),
+            Seg(b, bar, (-0.07, 0, 0.10), yaw_mode=YAW_ABS, yaw=0.0, grip=CLOSED, tol=0.015, max_steps=80, label="front"),
+            Seg(b, bar, (-0.07, 0, 0.0), yaw_mode=YAW_ABS, yaw=0.0, grip=CLOSED, tol=0.008, max_steps=40, speed=0.6,
+                label="lower"),
+            Seg(cab, closed_bar, yaw_mode=YAW_ABS, yaw=0.0, grip=CLOSED, tol=0.006, max_steps=80, speed=0.5, label="push"),
+            Seg(START, woff=(-0.06, 0, 0), grip=CLOSED, tol=0.015, max_steps=20, label="back"),
+            Seg(START, woff=(0, 0, 0.12), grip=CLOSED, tol=0.02, max_steps=30, label="retreat"),
         ]
 
     def close_door(self, part):
+        """Push the open door shut with the closed pads along an arc around the hinge, just outside the
+        door's outer face, high enough that the palm passes over the door's top edge."""
         b, qadr, _, (lo, hi) = self.info.parts[part]
+        obj = part.split("/")[0]
+        door = next(p for p in scene_lib.OBJECTS[obj].parts if p.name == part.split("/")[1])
+        slab = door.geoms[0]
         hinge = self.xpos[b]
-        r, back = 0.2, 0.035
+        top = hinge[2] + slab.pos[2] + slab.size[2]
+        z = top - PALM_CLEAR  # palm bottom 5 mm over the door, pads on its upper part
+        pad_y = scene_lib.FINGER_PAD_HALF[1] + 0.0005  # closed pads: half extent across the jaw
+        back = pad_y + slab.size[0] + 0.003  # TCP off the door's mid-plane: 3 mm between pad and door
+        r = 0.2
         segs = []
-        angles = np.linspace(lo + 0.25, 0.08, 9)
+        # from just inside the fully open limit (behind the door whatever its start), to just past closed
+        angles = np.linspace(lo + 0.05, 0.02, 10)
         for i, th in enumerate(angles):
             u = np.array([math.sin(th), -math.cos(th), 0.0])
             n = np.array([math.cos(th), math.sin(th), 0.0])  # the door's free end moves along +n as it closes
             pt = hinge + r * u - back * n
-            pt[2] = hinge[2]
+            pt[2] = z
             if i == 0:
-                segs.append(Seg(WORLD, tuple(pt + [0, 0, 0.2]), yaw_mode=YAW_ABS, grip=CLOSED, tol=0.015, max_steps=80))
-                segs.append(Seg(WORLD, tuple(pt), yaw_mode=YAW_ABS, grip=CLOSED, tol=0.01, max_steps=40, speed=0.6))
+                segs.append(Seg(WORLD, tuple(pt + [0, 0, 0.12]), yaw_mode=YAW_ABS, grip=CLOSED, tol=0.015, max_steps=80,
+                                label="above"))
+                segs.append(Seg(WORLD, tuple(pt), yaw_mode=YAW_ABS, grip=CLOSED, tol=0.01, max_steps=40, speed=0.8,
+                                label="lower"))
             else:
-                segs.append(Seg(WORLD, tuple(pt), yaw_mode=YAW_ABS, grip=CLOSED, tol=0.012, max_steps=25, speed=0.6))
-        segs.append(Seg(START, woff=(-0.05, 0, 0.0), grip=CLOSED, tol=0.015, max_steps=20))
-        segs.append(Seg(START, woff=(0, 0, 0.15), grip=CLOSED, tol=0.02, max_steps=30))
+                segs.append(Seg(WORLD, tuple(pt), yaw_mode=YAW_ABS, grip=CLOSED, tol=0.012, max_steps=25, speed=0.8,
+                                label=f"arc{i}"))
+        segs.append(Seg(START, woff=(-0.05, 0, 0.0), grip=CLOSED, tol=0.015, max_steps=20, label="back"))
+        segs.append(Seg(START, woff=(0, 0, 0.12), grip=CLOSED, tol=0.02, max_steps=30, label="retreat"))
         return segs
 
     def turn_on(self, knob):
@@ -280,10 +334,10 @@ class _Builder:
         base = self.xpos[b]
         s, e = tuple(base + start), tuple(base + end)
         return [
-            Seg(WORLD, s, (0, 0, 0.1), yaw_mode=YAW_ABS, grip=CLOSED, tol=0.015, max_steps=80),
-            Seg(WORLD, s, yaw_mode=YAW_ABS, grip=CLOSED, tol=0.006, max_steps=40, speed=0.5),
-            Seg(WORLD, e, yaw_mode=YAW_ABS, grip=CLOSED, tol=0.008, max_steps=50, speed=0.4),
-            Seg(START, woff=(0, 0, 0.12), grip=CLOSED, tol=0.02, max_steps=30),
+            Seg(WORLD, s, (0, 0, 0.1), yaw_mode=YAW_ABS, grip=CLOSED, tol=0.015, max_steps=80, label="above"),
+            Seg(WORLD, s, yaw_mode=YAW_ABS, grip=CLOSED, tol=0.006, max_steps=40, speed=0.5, label="lower"),
+            Seg(WORLD, e, yaw_mode=YAW_ABS, grip=CLOSED, tol=0.008, max_steps=50, speed=0.4, label="push"),
+            Seg(START, woff=(0, 0, 0.12), grip=CLOSED, tol=0.02, max_steps=30, label="retreat"),
         ]
 
     def push(self, obj, delta):
@@ -294,25 +348,43 @@ class _Builder:
         behind = -u * (half + scene_lib.FINGER_PAD_HALF[1] * 2 + 0.03)
         z = 0.014
         return [
-            Seg(b, (0, 0, 0), tuple(behind + [0, 0, 0.1]), yaw_mode=YAW_ABS, grip=CLOSED, tol=0.015, max_steps=80),
-            Seg(b, (0, 0, 0), tuple(behind), zabs=z, yaw_mode=YAW_ABS, grip=CLOSED, tol=0.008, max_steps=40, speed=0.6),
-            Seg(START, woff=tuple(d + u * 0.03), grip=CLOSED, tol=0.008, max_steps=80, speed=0.4),
-            Seg(START, woff=tuple(-u * 0.04), grip=CLOSED, tol=0.015, max_steps=20),
-            Seg(START, woff=(0, 0, 0.12), grip=CLOSED, tol=0.02, max_steps=30),
+            Seg(b, (0, 0, 0), tuple(behind + [0, 0, 0.1]), yaw_mode=YAW_ABS, grip=CLOSED, tol=0.015, max_steps=80,
+                label="above"),
+            Seg(b, (0, 0, 0), tuple(behind), zabs=z, yaw_mode=YAW_ABS, grip=CLOSED, tol=0.008, max_steps=40, speed=0.6,
+                label="lower"),
+            Seg(START, woff=tuple(d + u * 0.03), grip=CLOSED, tol=0.008, max_steps=80, speed=0.4, label="push"),
+            Seg(START, woff=tuple(-u * 0.04), grip=CLOSED, tol=0.015, max_steps=20, label="back"),
+            Seg(START, woff=(0, 0, 0.12), grip=CLOSED, tol=0.02, max_steps=30, label="retreat"),
         ]
 
     def expand(self, plan) -> list:
         segs = []
-        for step in plan:
+        for i, step in enumerate(plan):
             kind, args = step[0], step[1:]
             fn = {"pick": self.pick, "place": self.place, "insert": self.insert, "open": self.open,
                   "close": self.close, "turn_on": self.turn_on, "push": self.push}.get(kind)
             if fn is None:
                 raise ValueError(f"unknown plan step {kind!r}")
-            if kind in ("place", "insert"):
+            if kind == "insert":
                 args = (args[0], args[1])
-            segs += fn(*args)
+            segs += [dataclasses.replace(s, label=f"{i}:{kind}/{s.label}") for s in fn(*args)]
         return segs
+
+
+def _rows(model, info, plans):
+    b = _Builder(model, info)
+    rows = [b.expand(p) for p in plans]
+    n = max(len(r) for r in rows) + 1
+    hold = Seg(START, grip=OPEN, tol=0.0, max_steps=10 ** 6, label="hold")
+    lengths = [len(r) + 1 for r in rows]
+    return [r + [hold] * (n - len(r)) for r in rows], lengths
+
+
+def segment_labels(model: mujoco.MjModel, info: scene_lib.SceneInfo, plans: Sequence[tuple]) -> list:
+    """Host-side names of the segments, ``labels[task][phase]`` (e.g. ``'1:place/lower'``: plan step 1,
+    a place, its lowering segment; ``'hold'`` is the final / padding segment)."""
+    rows, _ = _rows(model, info, plans)
+    return [[s.label for s in r] for r in rows]
 
 
 def build_table(model: mujoco.MjModel, info: scene_lib.SceneInfo, plans: Sequence[tuple]) -> dict:
@@ -320,12 +392,7 @@ def build_table(model: mujoco.MjModel, info: scene_lib.SceneInfo, plans: Sequenc
 
     The last segment of every task (and the padding) holds the TCP still with the gripper open.
     """
-    b = _Builder(model, info)
-    rows = [b.expand(p) for p in plans]
-    n = max(len(r) for r in rows) + 1
-    hold = Seg(START, grip=OPEN, tol=0.0, max_steps=10 ** 6)
-    lengths = [len(r) + 1 for r in rows]
-    rows = [r + [hold] * (n - len(r)) for r in rows]
+    rows, lengths = _rows(model, info, plans)
     out = {}
     for f in FIELDS_F:
         out[f] = jnp.asarray(np.array([[getattr(s, f) for s in r] for r in rows], np.float32))
@@ -360,6 +427,7 @@ class Expert:
             raise ValueError(f"need one plan per task: {len(plans)} plans for {env.num_tasks} tasks")
         self.env = env
         self.table = build_table(env.mj_model, env.info, plans)
+        self.labels = segment_labels(env.mj_model, env.info, plans)
         self._home = jnp.asarray(scene_lib.HOME_POS, jnp.float32) - jnp.array([0.0, 0.0, scene_lib.TCP_OFFSET])
         self._ee_a = jnp.asarray(env.info.ee_act)
 
@@ -429,8 +497,9 @@ def make_expert(env: Env, suite: str) -> Expert:
 
 
 def make_rollout(env: Env, expert: Expert, steps: int):
-    """Jitted ``(keys (B, 2), tasks (B,) int32) -> (success (B,) bool, final env State)``: B episodes of
-    ``steps`` control steps of the expert (vmapped env and expert, ``lax.scan`` over time)."""
+    """Jitted ``(keys (B, 2), tasks (B,) int32) -> (success (B,) bool, final env State, final ExpertState)``:
+    B episodes of ``steps`` control steps of the expert (vmapped env and expert, ``lax.scan`` over time);
+    success is true if the task was solved at any step (a solved episode is frozen by the env)."""
 
     def one(key, task):
         st = env.reset(key, task)
@@ -475,5 +544,6 @@ def evaluate(suite: str, seeds: int = 2, cfg=None, task_ids=None, verbose: bool 
         print(f"suite {suite}: {len(tasks)} episodes in {dt:.1f} s (compile included)")
         for i in ids:
             ph = np.asarray(es.phase)[tasks == i]
-            print(f"  {i:2d} {names[i]:45s} {out[names[i]] * 100:5.1f} %   final phases {ph.tolist()}")
+            print(f"  {i:2d} {names[i]:45s} {out[names[i]] * 100:5.1f} %   final segments "
+                  f"{[ex.labels[i][p] for p in ph.tolist()]}")
     return out

@@ -29,6 +29,17 @@ visual only           0        0                   nothing
 The gripper does not touch static scenery (table, cabinet carcass): the env
 keeps it inside a workspace box above the table instead.
 
+Body-level exclusions (``build_scene(exclude=...)``, MuJoCo ``<contact><exclude>``,
+which MJX drops from its static pair list) cut pairs that can never meet; a
+suite computes them from its tasks (``tasks.suite_exclusions``).  Fixtures with
+many walls (cabinet, microwave) keep them in a child body ``'<name>/inner'`` and
+carry a collision-only ``'<name>/hull'`` box: an object excluded from the inner
+body meets the hull instead, one box for every wall.  Drawers keep their floor
+and walls in ``'<cabinet>/<drawer>/inner'`` (the front panel stays in the part).
+The cabinet's bottom plate and back are drawn only (the closed drawers close the
+box), and so are bottle caps and the moka pot's lid knob (the neck's capsule end
+and the pot's top close those shapes).
+
 The robot is a floating Panda-hand-like parallel-jaw gripper: a body with
 three slide joints (world x, y, z) and three hinges (yaw about z, then pitch
 about the rotated y, then roll about the rotated x), a child ``hand`` body
@@ -67,6 +78,10 @@ PALM_HALF = (0.025, 0.06, 0.02)
 FINGER_Z = 0.07  # pad centre below the hand origin (hand-local +z)
 TCP_OFFSET = 0.08  # tool-centre point below the hand origin, between the pads
 HOME_POS = (-0.15, 0.0, 0.35)  # hand origin at reset (world)
+# finger-pad contacts (the pads' priority makes their friction and impedance win): impedance 0.99
+# instead of the default 0.9-0.95, else a container held by one wall creeps down and tilts out of the
+# pads within seconds (MJX, measured: 6 cm in 5 s at 0.95, 4 mm at 0.99)
+PAD_SOLIMP = (0.99, 0.99, 0.001, 0.5, 2.0)
 
 # physics options measured to hold grasps in MJX (see module docstring of env)
 PHYSICS_DT = 0.005
@@ -101,6 +116,10 @@ class PartSpec:
     """An articulated child body of a fixture (drawer, knob, door) with one joint.
 
     joint: 'slide' | 'hinge'; axis in the fixture frame; range (lo, hi) metres or radians.
+    inner: indices into ``geoms`` that go into a jointless child body ``'<object>/<part>/inner'``
+      at the part origin (it moves with the part).  A drawer's floor and walls live there so that a
+      suite can exclude them, body by body, from objects that never meet that drawer open
+      (``build_scene(exclude=...)``) while every object still collides with the front panel.
     """
 
     name: str
@@ -111,6 +130,7 @@ class PartSpec:
     geoms: tuple
     damping: float = 2.0
     armature: float = 0.01
+    inner: tuple = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,6 +143,11 @@ class ObjectSpec:
     regions: named boxes in the body frame, ``name -> (centre(3), half(3))``,
       e.g. a container's inside or a cabinet's top, for task predicates.
       Regions of parts are written ``'<part>/<name>'`` and live in the part frame.
+    inner / hull (fixtures): ``inner`` are indices into ``geoms`` that go into a child body
+      ``'<name>/inner'`` (the detailed walls), ``hull`` extra collision-only boxes in a child body
+      ``'<name>/hull'`` that enclose the fixture and its closed parts.  A free object collides with
+      the hull only when the scene excludes it from the inner body (``build_scene(exclude=...)``):
+      objects that never enter the fixture then meet one box instead of every wall.
     """
 
     name: str
@@ -133,6 +158,8 @@ class ObjectSpec:
     parts: tuple = ()
     regions: tuple = ()  # ((name, centre, half), ...)
     part_regions: tuple = ()  # ((part, name, centre, half), ...)
+    inner: tuple = ()
+    hull: tuple = ()
 
 
 def _box(half, pos=(0, 0, 0), rgba=(0.5, 0.5, 0.5, 1), **kw) -> GeomSpec:
@@ -184,7 +211,9 @@ def _bottle(name, hx, hz, neck_r, neck_h, rgba, cap_rgba, mass) -> ObjectSpec:
     g = (
         _box((hx, hx, hz), (0, 0, hz), rgba, mass=mass * 0.85),
         GeomSpec("capsule", (neck_r, neck_h), (0, 0, 2 * hz + neck_h), rgba=rgba, mass=mass * 0.1),
-        GeomSpec("sphere", (neck_r * 1.1,), (0, 0, 2 * hz + 2 * neck_h + neck_r * 0.5), rgba=cap_rgba, mass=mass * 0.05),
+        # the cap is drawn only: the neck capsule's round end closes the top for collisions
+        GeomSpec("sphere", (neck_r * 1.1,), (0, 0, 2 * hz + 2 * neck_h + neck_r * 0.5), rgba=cap_rgba, role="visual",
+                 mass=mass * 0.05),
     )
     return ObjectSpec(name, "free", g, 0.0, (hx, hx, hz + neck_h + neck_r))
 
@@ -203,20 +232,27 @@ def _mug(name, rgba, inner_rgba) -> ObjectSpec:
 
 WOOD = (0.55, 0.36, 0.2, 1.0)
 DARK_WOOD = (0.4, 0.25, 0.13, 1.0)
+BAR_OUT = 0.08  # m: drawer bar centre in front of the drawer's front panel
 METAL = (0.7, 0.72, 0.75, 1.0)
 BLACK = (0.08, 0.08, 0.09, 1.0)
 
 
 def _cabinet() -> ObjectSpec:
-    """Wooden cabinet, front at -x, three sliding drawers (top, middle, bottom)."""
+    """Wooden cabinet, front at -x, three sliding drawers (top, middle, bottom).
+
+    Collision-wise the carcass is its top and two sides: the bottom plate and the back are drawn
+    only (the closed drawers' front panels and back walls close the box; nothing reaches under or
+    behind it).  Each drawer is a front panel with a bar handle (part body) and a floor with three
+    walls (the part's ``inner`` child body).
+    """
     hx, hy, hz, t = 0.13, 0.16, 0.18, 0.012
     c = WOOD
     g = [
         _box((hx, hy, t / 2), (0, 0, 2 * hz - t / 2), c),  # top
-        _box((hx, hy, t / 2), (0, 0, t / 2), c),  # bottom
+        _box((hx, hy, t / 2), (0, 0, t / 2), c, role="visual", mass=0.0),  # bottom (drawn only)
         _box((hx, t / 2, hz), (0, hy - t / 2, hz), c),  # sides
         _box((hx, t / 2, hz), (0, -hy + t / 2, hz), c),
-        _box((t / 2, hy, hz), (hx - t / 2, 0, hz), c),  # back
+        _box((t / 2, hy, hz), (hx - t / 2, 0, hz), c, role="visual", mass=0.0),  # back (drawn only)
     ]
     dh = (2 * hz - 2 * t) / 3  # drawer slot height
     parts, pregions = [], []
@@ -226,20 +262,24 @@ def _cabinet() -> ObjectSpec:
             g.append(_box((hx - t, hy - t, t / 4), (0, 0, zc - dh / 2), c, role="visual", mass=0.0))
         dx, dy, dz, w = hx - t, hy - t - 0.004, dh / 2 - 0.006, 0.008
         dg = [
-            _box((dx, dy, w / 2), (0, 0, -dz + w / 2), DARK_WOOD, role="part"),
+            _box((dx, dy, w / 2), (0, 0, -dz + w / 2), DARK_WOOD, role="part"),  # floor (inner)
             _box((w / 2, dy, dz), (-dx + w / 2, 0, 0), c, role="part"),  # front panel
-            _box((w / 2, dy, dz), (dx - w / 2, 0, 0), DARK_WOOD, role="part"),
-            _box((dx, w / 2, dz), (0, dy - w / 2, 0), DARK_WOOD, role="part"),
+            _box((w / 2, dy, dz), (dx - w / 2, 0, 0), DARK_WOOD, role="part"),  # back (inner)
+            _box((dx, w / 2, dz), (0, dy - w / 2, 0), DARK_WOOD, role="part"),  # sides (inner)
             _box((dx, w / 2, dz), (0, -dy + w / 2, 0), DARK_WOOD, role="part"),
-            # a bar 3 cm in front of the panel (a half-open finger pad fits behind it) on two standoffs
-            _box((0.006, 0.05, 0.006), (-dx - 0.036, 0, 0.0), METAL, role="handle"),
-            _box((0.015, 0.004, 0.004), (-dx - 0.015, 0.04, 0.0), METAL, role="visual", mass=0.0),
-            _box((0.015, 0.004, 0.004), (-dx - 0.015, -0.04, 0.0), METAL, role="visual", mass=0.0),
+            # a 16 cm bar BAR_OUT in front of the panel on two standoffs 14 cm apart: the gripper, yaw 0,
+            # fingers closed, fits behind the bar (the palm, 5 x 12 cm, between the standoffs) and hooks it
+            _box((0.006, 0.08, 0.006), (-dx - BAR_OUT, 0, 0.0), METAL, role="handle"),
+            _box((BAR_OUT / 2, 0.004, 0.004), (-dx - BAR_OUT / 2, 0.07, 0.0), METAL, role="visual", mass=0.0),
+            _box((BAR_OUT / 2, 0.004, 0.004), (-dx - BAR_OUT / 2, -0.07, 0.0), METAL, role="visual", mass=0.0),
         ]
-        parts.append(PartSpec(f"drawer_{label}", "slide", (1, 0, 0), (0.0, 0.0, zc), (-0.18, 0.0), tuple(dg), damping=5.0))
+        parts.append(PartSpec(f"drawer_{label}", "slide", (1, 0, 0), (0.0, 0.0, zc), (-0.18, 0.0), tuple(dg), damping=5.0,
+                              inner=(0, 2, 3, 4)))
         pregions.append((f"drawer_{label}", "inside", (0.0, 0.0, -dz + w + (dz - w) / 2 + 0.004), (dx - w, dy - w, (dz - w) / 2 + 0.004)))
     regions = (("top", (0.0, 0.0, 2 * hz + 0.01), (hx, hy, 0.01)),)
-    return ObjectSpec("wooden_cabinet", "fixed", tuple(g), 0.0, (hx, hy, hz), tuple(parts), regions, tuple(pregions))
+    hull = (_box((hx, hy, hz), (0, 0, hz), c, role="static", hidden=True, mass=0.0),)  # front at the carcass front
+    return ObjectSpec("wooden_cabinet", "fixed", tuple(g), 0.0, (hx, hy, hz), tuple(parts), regions, tuple(pregions),
+                      inner=(0, 2, 3), hull=hull)
 
 
 def _stove() -> ObjectSpec:
@@ -288,7 +328,8 @@ def _microwave() -> ObjectSpec:
         damping=0.5,
     )
     regions = (("inside", (0.0, 0.0, hz), (hx - t, hy - t, hz - t)),)
-    return ObjectSpec("microwave", "fixed", g, 0.0, (hx, hy, hz), (door,), regions)
+    hull = (_box((hx + 0.006, hy, hz), (-0.006, 0, hz), c, role="static", hidden=True, mass=0.0),)  # + the closed door
+    return ObjectSpec("microwave", "fixed", g, 0.0, (hx, hy, hz), (door,), regions, inner=(0, 1, 2, 3, 4), hull=hull)
 
 
 def _wine_rack() -> ObjectSpec:
@@ -309,7 +350,7 @@ def _moka_pot() -> ObjectSpec:
         _box((0.035, 0.035, 0.035), (0, 0, 0.035), c, mass=0.15),
         _box((0.03, 0.03, 0.03), (0, 0, 0.1), c, mass=0.1),
         GeomSpec("capsule", (0.007, 0.025), (0, -0.045, 0.08), rgba=BLACK, mass=0.02),
-        GeomSpec("sphere", (0.012,), (0, 0, 0.135), rgba=BLACK, mass=0.01),
+        GeomSpec("sphere", (0.012,), (0, 0, 0.135), rgba=BLACK, role="visual", mass=0.01),  # lid knob: drawn only
     )
     return ObjectSpec("moka_pot", "free", g, 0.0, (0.035, 0.052, 0.075))
 
@@ -332,7 +373,7 @@ def _library() -> dict:
         ),
         "alphabet_soup": _can("alphabet_soup", 0.033, 0.05, (0.85, 0.15, 0.12, 1), (0.95, 0.92, 0.85, 1), 0.12),
         "tomato_sauce": _can("tomato_sauce", 0.033, 0.045, (0.9, 0.35, 0.1, 1), (0.2, 0.55, 0.2, 1), 0.12),
-        "cream_cheese": _carton("cream_cheese", 0.05, 0.03, 0.02, (0.75, 0.8, 0.9, 1), (0.3, 0.4, 0.8, 1), 0.08),
+        "cream_cheese": _carton("cream_cheese", 0.036, 0.026, 0.016, (0.75, 0.8, 0.9, 1), (0.3, 0.4, 0.8, 1), 0.08),
         "butter": _carton("butter", 0.045, 0.025, 0.018, (0.95, 0.85, 0.35, 1), (0.9, 0.9, 0.9, 1), 0.08),
         "chocolate_pudding": _carton("chocolate_pudding", 0.045, 0.03, 0.02, (0.4, 0.22, 0.1, 1), (0.9, 0.8, 0.6, 1), 0.08),
         "cookie_box": _carton("cookie_box", 0.08, 0.045, 0.022, (0.9, 0.75, 0.45, 1), (0.6, 0.2, 0.15, 1), 0.15),
@@ -456,7 +497,7 @@ AGENTVIEW_FOVY = 45.0
 WRIST_FOVY = 75.0
 
 EE_LOW = (-0.45, -0.5, 0.09, -math.pi, -1.2, -1.2)
-EE_HIGH = (0.45, 0.5, 0.6, math.pi, 1.2, 1.2)
+EE_HIGH = (0.45, 0.5, 0.7, math.pi, 1.2, 1.2)  # hand origin; z: room to put a bottle onto the cabinet
 
 
 def _gripper_xml() -> str:
@@ -479,7 +520,8 @@ def _gripper_xml() -> str:
         f'<joint name="finger_{side}" type="slide" axis="0 {1 if side == "left" else -1} 0" range="0 {FINGER_OPEN}" '
         f'limited="true" damping="10" armature="0.05"/>'
         f'<geom name="finger_{side}_pad" type="box" size="{px} {py} {pz}" pos="0 {(1 if side == "left" else -1) * (py + 0.0005)} {FINGER_Z}" '
-        f'rgba="0.9 0.9 0.92 1" contype="{G}" conaffinity="{A | H}" mass="0.05" friction="1.5 0.005 0.0001"/>'
+        f'rgba="0.9 0.9 0.92 1" contype="{G}" conaffinity="{A | H}" mass="0.05" friction="1.5 0.005 0.0001" '
+        f'solimp="{_fmt(PAD_SOLIMP)}" priority="1"/>'
         f'<geom name="finger_{side}_link" type="box" size="{px} {py} 0.02" pos="0 {(1 if side == "left" else -1) * (py + 0.0005)} {FINGER_Z - pz - 0.02}" '
         f'rgba="0.85 0.85 0.87 1" contype="0" conaffinity="0" group="1" mass="0"/>'
         f"</body>"
@@ -519,8 +561,49 @@ def _auto_place(names: Sequence[str], layout: Mapping[str, Placement]) -> dict:
     return out
 
 
+def body_names(object_names: Sequence[str]) -> list:
+    """Names of the bodies :func:`scene_xml` makes for these objects: each object, its
+    ``'<object>/inner'`` and ``'<object>/hull'`` bodies (fixtures that have them), its parts
+    ``'<object>/<part>'`` and their inner bodies ``'<object>/<part>/inner'``."""
+    out = []
+    for n in object_names:
+        spec = OBJECTS[n]
+        out.append(n)
+        out += [f"{n}/inner"] * bool(spec.inner) + [f"{n}/hull"] * bool(spec.hull)
+        for p in spec.parts:
+            out.append(f"{n}/{p.name}")
+            if p.inner:
+                out.append(f"{n}/{p.name}/inner")
+    return out
+
+
+def _exclude_xml(names: Sequence[str], exclude) -> str:
+    """``<contact>`` block: the requested exclusions, plus (free object, hull) for every free object
+    that is not excluded from that fixture's inner body."""
+    valid = set(body_names(names))
+    pairs = []
+    for pair in exclude:
+        if not (isinstance(pair, (tuple, list)) and len(pair) == 2 and all(isinstance(b, str) for b in pair)):
+            raise ValueError(f"exclude entries must be (body, body) name pairs, got {pair!r}")
+        bad = [b for b in pair if b not in valid]
+        if bad:
+            raise ValueError(f"exclude names unknown bodies {bad}; valid: {sorted(valid)}")
+        if pair[0] == pair[1]:
+            raise ValueError(f"exclude pair {tuple(pair)!r}: a body never collides with itself")
+        pairs.append(tuple(pair))
+    given = {frozenset(p) for p in pairs}
+    for f in names:
+        if not OBJECTS[f].hull:
+            continue
+        for o in names:
+            if OBJECTS[o].kind == "free" and frozenset((o, f"{f}/inner")) not in given:
+                pairs.append((o, f"{f}/hull"))
+    rows = "".join(f'<exclude body1="{a}" body2="{b}"/>' for a, b in pairs)
+    return f"<contact>{rows}</contact>" if rows else ""
+
+
 def scene_xml(object_names: Sequence[str], layout: Optional[Mapping[str, Placement]] = None,
-              *, max_geom_pairs: int = -1, max_contact_points: int = -1) -> str:
+              *, max_geom_pairs: int = -1, max_contact_points: int = -1, exclude=()) -> str:
     """MJCF text of a scene with the given library objects (see :func:`build_scene`)."""
     names = list(object_names)
     unknown = [n for n in names if n not in OBJECTS]
@@ -528,6 +611,7 @@ def scene_xml(object_names: Sequence[str], layout: Optional[Mapping[str, Placeme
         raise ValueError(f"unknown objects {unknown}; valid: {sorted(OBJECTS)}")
     if len(set(names)) != len(names):
         raise ValueError(f"object names must be unique, got {names}")
+    contact = _exclude_xml(names, exclude)
     layout = dict(layout or {})
     extra = [k for k in layout if k not in names]
     if extra:
@@ -544,14 +628,23 @@ def scene_xml(object_names: Sequence[str], layout: Optional[Mapping[str, Placeme
         inner = []
         if spec.kind == "free":
             inner.append(f'<freejoint name="{n}_free"/>')
-        inner += [_geom_xml(g, role, f"{n}_g{i}") for i, g in enumerate(spec.geoms)]
+        inner += [_geom_xml(g, role, f"{n}_g{i}") for i, g in enumerate(spec.geoms) if i not in spec.inner]
+        if spec.inner:
+            inner.append(f'<body name="{n}/inner">'
+                         + "".join(_geom_xml(spec.geoms[i], role, f"{n}_g{i}") for i in spec.inner) + "</body>")
+        if spec.hull:
+            inner.append(f'<body name="{n}/hull">'
+                         + "".join(_geom_xml(g, "static", f"{n}_hull{i}") for i, g in enumerate(spec.hull)) + "</body>")
         for p in spec.parts:
-            pg = "".join(_geom_xml(g, "part", f"{n}_{p.name}_g{i}") for i, g in enumerate(p.geoms))
+            own = "".join(_geom_xml(g, "part", f"{n}_{p.name}_g{i}") for i, g in enumerate(p.geoms) if i not in p.inner)
+            sub = "".join(_geom_xml(g, "part", f"{n}_{p.name}_g{i}") for i, g in enumerate(p.geoms) if i in p.inner)
+            if sub:
+                sub = f'<body name="{n}/{p.name}/inner">{sub}</body>'
             inner.append(
                 f'<body name="{n}/{p.name}" pos="{_fmt(p.pos)}">'
                 f'<joint name="{n}/{p.name}" type="{p.joint}" axis="{_fmt(p.axis)}" range="{p.range[0]:.6g} {p.range[1]:.6g}" '
                 f'limited="true" damping="{p.damping}" armature="{p.armature}"/>'
-                + pg + "</body>"
+                + own + sub + "</body>"
             )
         bodies.append(f'<body name="{n}" pos="{pl.x:.6g} {pl.y:.6g} {z:.6g}" quat="{_fmt(_quat_yaw(pl.yaw))}">' + "".join(inner) + "</body>")
     legs = "".join(
@@ -583,21 +676,25 @@ def scene_xml(object_names: Sequence[str], layout: Optional[Mapping[str, Placeme
         + _gripper_xml()
         + "".join(bodies)
         + "</worldbody>"
+        + contact
         + _actuators_xml()
         + "</mujoco>"
     )
 
 
 def build_scene(object_names: Sequence[str], layout: Optional[Mapping[str, Placement]] = None,
-                *, max_geom_pairs: int = -1, max_contact_points: int = -1):
+                *, max_geom_pairs: int = -1, max_contact_points: int = -1, exclude=()):
     """Compile a scene: the table, the gripper and the named library objects.
 
     object_names: keys of :data:`OBJECTS`; layout: name -> :class:`Placement`
     (objects without one are put on a grid at the far side of the table).
     max_geom_pairs / max_contact_points: MJX's optional broad-phase caps (-1 = off).
+    exclude: (body, body) name pairs (see :func:`body_names`) that never collide: MuJoCo
+    ``<contact><exclude>``, which MJX drops from its static pair list.
     Returns (mujoco.MjModel, SceneInfo).
     """
-    xml = scene_xml(object_names, layout, max_geom_pairs=max_geom_pairs, max_contact_points=max_contact_points)
+    xml = scene_xml(object_names, layout, max_geom_pairs=max_geom_pairs, max_contact_points=max_contact_points,
+                    exclude=exclude)
     m = mujoco.MjModel.from_xml_string(xml)
     return m, scene_info(m, list(object_names))
 

@@ -5,7 +5,9 @@ ONE scene (the union of their objects, see :data:`SUITE_OBJECTS`): fixtures
 (cabinet, stove, microwave, wine rack) sit at one place for the whole suite,
 free objects a task does not use are parked on the floor behind the camera
 (``PARK_X``), so :func:`make_suite_env` gives one :class:`~.env.Env` (one
-``jit``) with the task index in the state.
+``jit``) with the task index in the state.  Collision pairs that no task can
+bring together (objects never on the table at once, a drawer's inside and the
+objects of tasks that never use it) are excluded (:func:`suite_exclusions`).
 
 A task is declarative: ``poses`` (where its free objects start, jittered from
 a key), ``joints`` (initial articulation values, e.g. an open drawer), the goal
@@ -13,9 +15,10 @@ a key), ``joints`` (initial articulation values, e.g. an open drawer), the goal
 success, and an expert ``plan`` (steps interpreted by :mod:`.expert`):
 
 * ``("pick", obj)`` - grasp ``obj`` and lift it;
-* ``("place", obj, target)`` - carry the held ``obj`` over ``target`` and
-  release; target is a region name (``"plate/top"``) or
-  ``("near", anchor, (dx, dy))`` (a point beside a free object);
+* ``("place", obj, target[, (dx, dy)])`` - carry the held ``obj`` over
+  ``target`` and release; target is a region name (``"plate/top"``, then an
+  optional offset in the region body's frame, m: two items side by side in the
+  basket) or ``("near", anchor, (dx, dy))`` (a point beside a free object);
 * ``("insert", obj, region)`` - like place but entering the region
   horizontally from -x (the microwave);
 * ``("open", part)`` / ``("close", part)`` - pull / push a drawer by its bar,
@@ -299,7 +302,8 @@ def _long() -> tuple:
         wb = "cream cheese box" if b == CC else wb
         return (f"{a}_{b}_in_basket", f"put both the {wa} and the {wb} in the basket", poses,
                 (P.In(a, "basket/inside"), P.In(b, "basket/inside")), (a, b),
-                (("pick", a), ("place", a, "basket/inside"), ("pick", b), ("place", b, "basket/inside")), ())
+                (("pick", a), ("place", a, "basket/inside", (0.055, 0.0)), ("pick", b),
+                 ("place", b, "basket/inside", (-0.055, 0.0))), ())
 
     specs = [
         both_in_basket(AS, TS, (Pose(BK, -0.02, 0.3, jitter=0.01, yaw_jitter=0.0), Pose(AS, -0.15, -0.05),
@@ -366,10 +370,76 @@ def suite_layout(suite: str) -> dict:
     return layout
 
 
+def _referenced(task: Task) -> set:
+    """Names a task's plan and initial joints refer to, with every '/'-prefix (a region
+    ``'wooden_cabinet/drawer_top/inside'`` gives ``'wooden_cabinet'`` and ``'wooden_cabinet/drawer_top'``)."""
+    refs = [k for k, _ in task.joints]
+    for step in task.plan:
+        for arg in step[1:]:
+            if isinstance(arg, str):
+                refs.append(arg)
+            elif isinstance(arg, tuple) and arg and arg[0] == "near":
+                refs.append(arg[1])
+    out = set()
+    for r in refs:
+        bits = r.split("/")
+        out.update("/".join(bits[:i]) for i in range(1, len(bits) + 1))
+    return out
+
+
+def exclusions(objects, tasks) -> tuple:
+    """Body pairs of a scene of ``objects`` shared by ``tasks`` that can never meet, for
+    ``build_scene(exclude=...)``.
+
+    An object is *on the table* in a task when the task poses it (the others stand parked on the
+    floor, 30 cm apart); a fixture or part is *used* by a task whose plan or initial joints name it.
+
+    * two free objects that no task puts on the table together;
+    * a free object and a fixture with a hull (cabinet, microwave) that no task with that object
+      on the table uses: the object meets the fixture's hull box instead of its walls (scene.py),
+      and none of its parts (closed, they lie inside the hull);
+    * a free object and a part's inner body (a drawer's floor and walls) when no task with that
+      object on the table uses that part: a closed drawer's inside is out of reach (its front
+      panel, in the part body, still collides).
+    Sorted tuple of (body, body) name pairs.
+    """
+    free = [n for n in objects if scene_lib.OBJECTS[n].kind == "free"]
+    present = [{p.name for p in t.poses} for t in tasks]
+    used = [_referenced(t) for t in tasks]
+
+    def meets(obj, name):
+        return any(obj in s and name in u for s, u in zip(present, used))
+
+    out = []
+    for i, a in enumerate(free):
+        for b in free[i + 1:]:
+            if not any(a in s and b in s for s in present):
+                out.append((a, b))
+    for fx in objects:
+        spec = scene_lib.OBJECTS[fx]
+        for a in free:
+            coarse = bool(spec.hull) and not meets(a, fx)
+            if coarse:
+                out.append((a, f"{fx}/inner"))
+            for part in spec.parts:
+                pname = f"{fx}/{part.name}"
+                if coarse:
+                    out.append((a, pname))
+                if part.inner and (coarse or not meets(a, pname)):
+                    out.append((a, f"{pname}/inner"))
+    return tuple(sorted(out))
+
+
+def suite_exclusions(suite: str) -> tuple:
+    """:func:`exclusions` of ``suite``'s shared scene and its 10 tasks."""
+    return exclusions(SUITE_OBJECTS[suite], get_suite(suite))
+
+
 def build_suite_scene(suite: str):
-    """(mujoco.MjModel, SceneInfo) of the suite's shared scene."""
+    """(mujoco.MjModel, SceneInfo) of the suite's shared scene (pairs that never meet excluded,
+    see :func:`suite_exclusions`)."""
     layout = suite_layout(suite)
-    return scene_lib.build_scene(list(SUITE_OBJECTS[suite]), layout)
+    return scene_lib.build_scene(list(SUITE_OBJECTS[suite]), layout, exclude=suite_exclusions(suite))
 
 
 def suite_horizon(suite: str) -> int:

@@ -355,3 +355,159 @@ def test_cli(tmp_path, monkeypatch, capsys):
     assert kw["env_cfg"].image_size == 32 and not kw["env_cfg"].render_wrist and kw["env_cfg"].events
     out = capsys.readouterr().out
     assert "demos/s" in out and "4.0 MB" in out
+
+
+# ----------------------------------------------------------------------------- learned event sources (issue #5)
+
+
+def _tiny_sources(size_levels=2):
+    from flax import nnx
+
+    from eventvla_jax.rgb2event import RGB2EventSim, UNetConfig, make_event_source
+
+    sim = RGB2EventSim(UNetConfig(history=2, features=4, levels=size_levels, groups=2), rngs=nnx.Rngs(0))
+    return make_event_source("learned_prei", model=sim), make_event_source("learned_ts", model=sim)
+
+
+class FakeTwoMaps(FakeCollector):
+    """The fake device program of an env with a learned PREI source and an extra time-surface source."""
+
+    def __init__(self):
+        super().__init__()
+        self.outputs = []
+
+    def __call__(self, seeds, ids):
+        rec = super().__call__(seeds, ids)
+        b, n, s = len(seeds), self.steps, CFG.image_size
+        rec["time_surface"] = np.random.default_rng(np.asarray(seeds) % 997).random((b, n, s, s, 2)).astype(np.float16)
+        self.outputs.append((np.asarray(seeds).copy(), rec))
+        return rec
+
+
+def _ref_events(field, start, n, t, history):
+    """Loop reference of an anchor's event history: rows start+t-history+1 .. start+t, zeros before the episode."""
+    c = field.shape[-1]
+    return np.stack([field[start + k].astype(np.float32) if k >= 0 else np.zeros(field.shape[1:3] + (c,), np.float32)
+                     for k in range(t - history + 1, t + 1)])
+
+
+def test_learned_event_sources_are_stored_and_loaded(tmp_path, monkeypatch):
+    sp, st = _tiny_sources()
+    fake, seen = FakeTwoMaps(), []
+
+    def collector(suite, cfg, event_source=None, extra_event_sources=()):
+        seen.append((event_source, extra_event_sources))
+        return fake
+
+    monkeypatch.setattr(G, "_collector", collector)
+    task = NAMES[0]
+    stats = G.generate_demos(SUITE, tmp_path, demos_per_task=2, tasks=[task], env_cfg=CFG, batch_envs=4,
+                             progress=None, event_source=sp, extra_event_sources={"time_surface": st})
+    assert stats["demos"] == 2 and seen == [(sp, (("time_surface", st),))]
+    sh = open_shard(shard_dir(tmp_path, SUITE, task, 0))
+    assert sh.meta["event_sources"] == {"prei": "learned_prei", "time_surface": "learned_ts"}
+    assert sh.meta["event_channels"] == {"prei": 3, "time_surface": 2} and "time_surface" in sh.meta["fields"]
+    assert sh.arrays["time_surface"].shape == (sh.num_steps, 16, 16, 2)
+    seeds, rec = fake.outputs[0]
+    for start, length, seed in sh.episodes:
+        j = int(np.nonzero(seeds == seed)[0][0])
+        rows = np.nonzero(rec["keep"][j])[0]
+        np.testing.assert_array_equal(np.asarray(sh.arrays["time_surface"][start:start + length]),
+                                      rec["time_surface"][j][rows])
+    # the loader reads either field as the event history; the future PREI targets always come from 'prei'
+    ds_ts = DemoDataset(tmp_path, history=3, chunk=2, event_field="time_surface", use_wrist=True)
+    ds_p = DemoDataset(tmp_path, history=3, chunk=2)
+    assert (ds_ts.event_source, ds_ts.event_channels, ds_p.event_source, ds_p.event_channels) == (
+        "learned_ts", 2, "learned_prei", 3)
+    idx = np.arange(len(ds_ts))
+    bt, bp = ds_ts.get(idx), ds_p.get(idx)
+    assert bt.events.shape == (len(idx), 3, 16, 16, 2) and bp.events.shape == (len(idx), 3, 16, 16, 3)
+    np.testing.assert_array_equal(bt.future_prei, bp.future_prei)
+    np.testing.assert_array_equal(bt.rgb, bp.rgb)
+    k = 0
+    for start, length, _ in sh.episodes:
+        for t in range(length):
+            np.testing.assert_array_equal(bt.events[k], _ref_events(sh.arrays["time_surface"], start, length, t, 3))
+            np.testing.assert_array_equal(bp.events[k], _ref_events(sh.arrays["prei"], start, length, t, 3))
+            k += 1
+    # a later run with other event sources must not add to these shards
+    with pytest.raises(ValueError, match="event sources"):
+        G.generate_demos(SUITE, tmp_path, demos_per_task=3, tasks=[task], env_cfg=CFG, batch_envs=4, progress=None)
+    with pytest.raises(ValueError, match="event sources"):
+        G.generate_demos(SUITE, tmp_path, demos_per_task=3, tasks=[task], env_cfg=CFG, batch_envs=4, progress=None,
+                         event_source=sp)
+    with pytest.raises(ValueError, match="event_field must be one of"):
+        DemoDataset(tmp_path, event_field="depth")
+
+
+def test_time_surface_only_shards_have_no_future_prei(tmp_path):
+    from eventvla_jax.data import ShardWriter
+
+    rng = np.random.default_rng(0)
+    w = ShardWriter(tmp_path, SUITE, "t", "pick it", image_size=16, event_sources={"prei": "learned_ts"})
+    ep = {"agentview": rng.integers(0, 256, (5, 16, 16, 3), dtype=np.uint8),
+          "prei": rng.random((5, 16, 16, 2)).astype(np.float16),
+          "proprio": rng.standard_normal((5, 8)).astype(np.float32),
+          "action": rng.uniform(-1, 1, (5, 7)).astype(np.float32)}
+    bad = dict(ep, prei=rng.random((5, 16, 16, 3)).astype(np.float16))
+    with pytest.raises(ValueError, match=r"'prei' has shape \(5, 16, 16, 3\), expected \(5, 16, 16, 2\)"):
+        w.add_episode(bad, 0)
+    with pytest.raises(ValueError, match="do not declare"):
+        w.add_episode(dict(ep, time_surface=ep["prei"]), 0)
+    w.add_episode(ep, 0)
+    w.close()
+    ds = DemoDataset(tmp_path, history=2, chunk=3)
+    b = ds.get(np.arange(5))
+    assert ds.event_channels == 2 and not ds.has_future_prei and b.future_prei is None
+    np.testing.assert_array_equal(b.events[0, 1], ep["prei"][0].astype(np.float32))
+    for bad_src, msg in [({"ts": "learned_ts"}, "'prei' entry"), ({"prei": "learned_ts", "depth": "x"}, "unknown event"),
+                         ({"prei": "learned_ts", "time_surface": "v2e"}, "unknown event source kinds")]:
+        with pytest.raises(ValueError, match=msg):
+            ShardWriter(tmp_path, SUITE, "u", "x", image_size=16, event_sources=bad_src)
+
+
+def test_learned_event_source_arguments(tmp_path):
+    from eventvla_jax.rgb2event import make_event_source
+
+    sp, st = _tiny_sources()
+
+    def gen(**kw):
+        return G.generate_demos(SUITE, tmp_path / "x", demos_per_task=1, tasks=[TASK], env_cfg=CFG, progress=None,
+                                **kw)
+
+    with pytest.raises(ValueError, match="event_source=None"):
+        gen(event_source=make_event_source("dvs_prei"))
+    with pytest.raises(ValueError, match="other than 'prei'"):
+        gen(event_source=sp, extra_event_sources={"prei": st})
+    with pytest.raises(ValueError, match="other than 'prei'"):
+        gen(extra_event_sources={"depth": st})
+    with pytest.raises(ValueError, match="dict field"):
+        gen(extra_event_sources=[st])
+    with pytest.raises(ValueError, match="cannot run on 18x18"):
+        G.generate_demos(SUITE, tmp_path / "x", demos_per_task=1, tasks=[TASK], progress=None,
+                         env_cfg=EnvConfig(image_size=18, history=2), event_source=_tiny_sources(3)[0])
+    with pytest.raises(ValueError, match="EventSource"):
+        G.rollout_batch(SUITE, CFG, [1], [0], event_source="learned_prei")
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_real_generation_with_learned_sources(generated, tmp_path):
+    """The object suite's expert with the learned simulator as event camera: the stored maps are the
+    source's, next to the same episodes as with the DVS (physics and expert do not see the events)."""
+    sp, st = _tiny_sources()
+    root = tmp_path / "learned"
+    stats = G.generate_demos(SUITE, root, demos_per_task=2, tasks=[TASK], env_cfg=CFG, batch_envs=B, progress=None,
+                             event_source=sp, extra_event_sources={"time_surface": st})
+    assert stats["demos"] == 2
+    sh = open_shard(shard_dir(root, SUITE, TASK, 0))
+    dvs = open_shard(shard_dir(generated[0], SUITE, TASK, 0))
+    assert sh.meta["event_sources"] == {"prei": "learned_prei", "time_surface": "learned_ts"}
+    assert list(sh.episodes[:, 2]) == list(dvs.episodes[:, 2])
+    n = min(20, int(sh.episodes[0, 1]))
+    np.testing.assert_allclose(np.asarray(sh.arrays["action"][:n]), np.asarray(dvs.arrays["action"][:n]), atol=1e-4)
+    p, ts = np.asarray(sh.arrays["prei"], np.float32), np.asarray(sh.arrays["time_surface"], np.float32)
+    assert p.shape[-1] == 3 and ts.shape[-1] == 2 and 0 <= p.min() and p.max() <= 1 and p.std() > 1e-3
+    assert not np.allclose(p, np.asarray(dvs.arrays["prei"], np.float32))
+    ds = DemoDataset(root, history=2, chunk=4, event_field="time_surface")
+    assert ds.get(np.arange(4)).events.shape == (4, 2, 16, 16, 2)

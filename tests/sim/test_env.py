@@ -309,3 +309,107 @@ def test_low_light_config_validation(cube_env):
             assert [(x.shape, x.dtype) for x in jax.tree.leaves(st)] == [(x.shape, x.dtype) for x in jax.tree.leaves(base)]
         else:
             assert set(st.obs) == set(base.obs) | {"rgb_clean", "wrist_clean"}
+
+
+# ----------------------------------------------------------------------------- learned event source (issue #5)
+N_LEARNED_STEPS = 5
+
+
+@pytest.fixture(scope="module")
+def learned_run(cube_env):
+    """A 16 px cube env whose event camera is a (randomly initialised) learned simulator: PREI as
+    obs['prei'] and a time surface as an extra source; reset + N steps in one jit (step_trace)."""
+    from flax import nnx
+
+    from eventvla_jax.rgb2event import RGB2EventSim, UNetConfig, make_event_source
+
+    sim = RGB2EventSim(UNetConfig(history=3, features=4, levels=2, groups=2), rngs=nnx.Rngs(3))
+    src_p, src_t = make_event_source("learned_prei", model=sim), make_event_source("learned_ts", model=sim)
+    cfg = dataclasses.replace(cube_env.cfg, image_size=16, history=2, render_wrist=False)
+    base = env_lib.Env(cube_env.mj_model, cube_env.info, cube_env.tasks, cfg)
+    env = base.with_event_source(src_p, {"time_surface": src_t})
+    rng = np.random.default_rng(4)
+    acts = rng.uniform(-1, 1, (N_LEARNED_STEPS, 7)).astype(np.float32)
+    acts[:, 2] = 1.0  # rise: the gripper moves across the view
+
+    def run(key, actions):
+        st0 = env.reset(key, jnp.int32(0))
+
+        def body(st, a):
+            st, q = env.step_trace(st, a)
+            return st, (st.obs, q, st.data.qpos, st.info["frame_t_us"])
+
+        return st0, jax.lax.scan(body, st0, actions)[1]
+
+    st0, out = jax.jit(run)(jax.random.PRNGKey(5), jnp.asarray(acts))
+    return base, env, src_p, src_t, st0, out
+
+
+def _causal_maps(frames, predict, hist_src):
+    """Float64 bookkeeping reference: map k (k >= 1) = predict(frames k-h+1..k, frame 0 repeated before
+    the start); map 0 = zeros (no step yet)."""
+    maps = []
+    for k in range(len(frames)):
+        idx = [max(i, 0) for i in range(k - hist_src + 1, k + 1)]
+        maps.append(np.asarray(predict(jnp.asarray(np.stack([frames[i] for i in idx])))) if k else None)
+    maps[0] = np.zeros_like(maps[1])
+    return maps
+
+
+def test_learned_event_source_maps_are_the_predictor_on_causal_windows(learned_run):
+    base, env, src_p, src_t, st0, (obs, qtrace, qpos, t_us) = learned_run
+    h = env.cfg.history
+    assert set(obs) == {"rgb", "proprio", "prei", "time_surface"} and "dvs" not in st0.info
+    assert obs["prei"].shape == (N_LEARNED_STEPS, h, 16, 16, 3)
+    assert obs["time_surface"].shape == (N_LEARNED_STEPS, h, 16, 16, 2)
+    assert not np.any(np.asarray(st0.obs["prei"])) and not np.any(np.asarray(st0.obs["time_surface"]))
+    frames = [np.asarray(st0.obs["rgb"])] + [np.asarray(obs["rgb"][k]) for k in range(N_LEARNED_STEPS)]
+    assert np.abs(frames[-1] - frames[0]).max() > 0.1  # the scene changed
+    for name, src in (("prei", src_p), ("time_surface", src_t)):
+        maps = _causal_maps(frames, jax.jit(src.predict), src.history)
+        for k in range(1, N_LEARNED_STEPS + 1):
+            want = np.stack([maps[max(k - h + 1 + i, 0)] for i in range(h)])  # maps[0]: the zero history
+            np.testing.assert_allclose(np.asarray(obs[name][k - 1]), want, atol=2e-5, err_msg=f"{name} step {k}")
+        assert np.asarray(obs[name]).std() > 1e-3  # the maps depend on the frames
+    # the carry is the causal frame buffer: the last src.history control frames
+    np.testing.assert_array_equal(np.asarray(st0.info["events"]["prei"]),
+                                  np.broadcast_to(frames[0], (src_p.history,) + frames[0].shape))
+    # step_trace: one qpos per physics sub-step, the last is the new state; frame times as with the DVS
+    assert qtrace.shape == (N_LEARNED_STEPS, env.cfg.n_substeps, env.mj_model.nq)
+    np.testing.assert_array_equal(np.asarray(qtrace[:, -1]), np.asarray(qpos))
+    assert not np.allclose(np.asarray(qtrace[0, 0]), np.asarray(qtrace[0, -1]))
+    np.testing.assert_array_equal(np.asarray(t_us), (np.arange(1, N_LEARNED_STEPS + 1) * 50_000 - 5_000))
+    # the new env shares the compiled models; the original keeps the DVS
+    assert env.mx is base.mx and env.rm is base.rm and base.event_source is None
+    st_b = jax.eval_shape(base.reset, jax.random.PRNGKey(0), jnp.int32(0))
+    assert set(st_b.obs) == {"rgb", "proprio", "prei"} and "dvs" in st_b.info and "events" not in st_b.info
+    assert st_b.obs["prei"].shape == (h, 16, 16, 3)
+
+
+def test_learned_event_source_validation(learned_run, cube_env):
+    from flax import nnx
+
+    from eventvla_jax.rgb2event import RGB2EventSim, UNetConfig, make_event_source
+
+    base, env, src_p, src_t, _, _ = learned_run
+    with pytest.raises(ValueError, match="event_source=None"):
+        base.with_event_source(make_event_source("dvs_prei"))
+    with pytest.raises(ValueError, match="must be an eventvla_jax.rgb2event.EventSource"):
+        base.with_event_source(lambda x: x)
+    with pytest.raises(ValueError, match="identifiers other than"):
+        base.with_event_source(src_p, {"rgb": src_t})
+    with pytest.raises(ValueError, match="mapping"):
+        base.with_event_source(src_p, [src_t])
+    no_ev = env_lib.Env(base.mj_model, base.info, base.tasks, dataclasses.replace(base.cfg, events=False))
+    with pytest.raises(ValueError, match="events=True"):
+        no_ev.with_event_source(src_p)
+    assert set(jax.eval_shape(no_ev.with_event_source(None, {"ts": src_t}).reset, jax.random.PRNGKey(0),
+                              jnp.int32(0)).obs) == {"rgb", "proprio", "ts"}
+    dark = dataclasses.replace(base.cfg, low_light="ll_dark", low_light_events=True)
+    with pytest.raises(ValueError, match="low_light_events"):
+        env_lib.Env(base.mj_model, base.info, base.tasks, dark, event_source=src_p)
+    deep = RGB2EventSim(UNetConfig(history=2, features=4, levels=3, groups=2), rngs=nnx.Rngs(0))
+    odd = dataclasses.replace(base.cfg, image_size=18)  # not divisible by 2**(levels-1) = 4
+    with pytest.raises(ValueError, match="cannot run on 18x18"):
+        env_lib.Env(base.mj_model, base.info, base.tasks, odd, event_source=make_event_source("learned_prei",
+                                                                                               model=deep))

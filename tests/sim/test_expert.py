@@ -1,7 +1,8 @@
 """Scripted experts: the segment tables of all suites (host side), and closed-loop expert rollouts
-(vmapped expert + env in one jit, real contact physics) on a small scene with three tasks built from
+(vmapped expert + env in one jit, real contact physics) on a small scene with five tasks built from
 the suites' primitives: a carton into the basket, the black bowl onto the plate (wall grasp), the
-stove knob turned on."""
+stove knob turned on, the cabinet's middle drawer hooked open (past the top drawer's bar), the
+open bottom drawer pushed shut."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,7 +16,8 @@ from eventvla_jax.sim import tasks as T
 from eventvla_jax.sim.scene import Placement
 
 STEPS = 190
-OBJS = ("flat_stove", "basket", "butter", "black_bowl", "plate")
+OBJS = ("flat_stove", "wooden_cabinet", "basket", "butter", "black_bowl", "plate")
+MID, BOTTOM, TOP = "wooden_cabinet/drawer_middle", "wooden_cabinet/drawer_bottom", "wooden_cabinet/drawer_top"
 
 
 def _mini_tasks():
@@ -27,16 +29,19 @@ def _mini_tasks():
         T.Task("test", "bowl_on_plate", "put the bowl on the plate", (bo, pl),
                (P.On("black_bowl", "plate/top"),), ("black_bowl",), (("pick", "black_bowl"), ("place", "black_bowl", "plate/top"))),
         T.Task("test", "turn_on_stove", "turn on the stove", (bk,), (P.TurnedOn(),), (), (("turn_on", "flat_stove/knob"),)),
+        T.Task("test", "open_middle_drawer", "open the middle drawer", (pl,), (P.Open(MID),), (), (("open", MID),)),
+        T.Task("test", "close_bottom_drawer", "close the bottom drawer", (), (P.Closed(BOTTOM),), (),
+               (("close", BOTTOM),), ((BOTTOM, -0.18),)),
     )
 
 
 @pytest.fixture(scope="module")
 def mini():
-    layout = {"flat_stove": Placement(0.3, -0.3)}
-    for i, n in enumerate(OBJS[1:]):
+    layout = {"flat_stove": Placement(0.3, -0.3), "wooden_cabinet": Placement(0.3, 0.36)}
+    for i, n in enumerate(OBJS[2:]):
         layout[n] = Placement(T.PARK_X, -0.6 + 0.3 * i, dz=scene.FLOOR_Z)
-    m, info = scene.build_scene(list(OBJS), layout)
     tasks = _mini_tasks()
+    m, info = scene.build_scene(list(OBJS), layout, exclude=T.exclusions(OBJS, tasks))
     cfg = env_lib.EnvConfig(image_size=16, render_wrist=False, events=False, horizon=STEPS)
     env = env_lib.Env(m, info, [t.spec(info) for t in tasks], cfg)
     ex = E.Expert(env, [t.plan for t in tasks])
@@ -56,18 +61,23 @@ def mini():
         return st, es, zmax, acts, succ
 
     roll = jax.jit(jax.vmap(one))
-    tids = np.array([0, 1, 2, 0], np.int32)
+    tids = np.array([0, 1, 2, 0, 3, 4], np.int32)
     keys = jax.random.split(jax.random.PRNGKey(3), len(tids))
     out = jax.block_until_ready(roll(keys, jnp.asarray(tids)))
     return env, ex, tids, out
 
 
-def test_expert_solves_pick_place_and_knob(mini):
+def test_expert_solves_pick_place_knob_and_drawers(mini):
     env, ex, tids, (st, es, zmax, acts, succ) = mini
     succ = np.asarray(succ)
     first = [int(np.argmax(s)) if s.any() else -1 for s in succ]
     assert np.all(succ.any(1)), first
     assert np.all(np.asarray(st.success)) and np.all(np.asarray(st.done))  # success ends (freezes) the episode
+    # the hook opened the middle drawer only (the palm passed the top drawer's bar), the push shut the bottom one
+    q = {k: np.asarray(st.data.qpos[:, env.info.parts[k][1]]) for k in (TOP, MID, BOTTOM)}
+    i_open, i_close = int(np.nonzero(tids == 3)[0][0]), int(np.nonzero(tids == 4)[0][0])
+    assert q[MID][i_open] <= -0.09 and abs(q[TOP][i_open]) < 0.005 and abs(q[BOTTOM][i_open]) < 0.005, q
+    assert abs(q[BOTTOM][i_close]) <= 0.02 and abs(q[MID][i_close]) < 0.005, q
     # the carton was lifted clear of the basket's walls by a friction grasp (nothing is welded)
     zmax = np.asarray(zmax)
     assert np.all(zmax[tids == 0] > 0.1), zmax

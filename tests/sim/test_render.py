@@ -1,5 +1,8 @@
-"""Ray caster: intersections and normals vs a float64 sphere-tracing reference, depth vs
-``mjx.ray``, shading/texture/shadow/burner behaviour, vmap, input validation."""
+"""Ray caster: intersections and normals vs a float64 sphere-tracing reference (exact and fast
+division), depth vs ``mjx.ray``, shading/texture/shadow/burner behaviour, vmap, input validation;
+the tiled method: its culling vs a float64 corner-based reference and the hits it must keep, and
+its images vs the dense method on every suite scene (agentview and wrist, shadows on and off)."""
+import math
 from types import SimpleNamespace
 
 import jax
@@ -9,7 +12,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from eventvla_jax.sim import render, scene
+from eventvla_jax.sim import render, scene, tasks
 from eventvla_jax.sim.scene import Placement as P
 
 
@@ -66,20 +69,22 @@ def random_rays(rng, n, s):
     return o, d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
+@pytest.mark.parametrize("fast", [False, True])
 @pytest.mark.parametrize("typ,size", [
     (render.SPHERE, (0.07, 0.0, 0.0)),
     (render.BOX, (0.05, 0.02, 0.08)),
     (render.CAPSULE, (0.03, 0.06, 0.0)),
     (render.CYLINDER, (0.05, 0.02, 0.0)),
 ])
-def test_intersections_and_normals_match_sphere_tracing(typ, size):
+def test_intersections_and_normals_match_sphere_tracing(typ, size, fast):
     rng = np.random.default_rng(typ)
     s = np.array(size, np.float64)
     o, d = random_rays(rng, 600, s)
     outside = sdf(typ, o, s) > 0.01
     o, d = o[outside], d[outside]
     t_ref, closest, conv = trace(typ, o, d, s)
-    t = np.asarray(render._HIT[typ](jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32), jnp.asarray(s, jnp.float32)), np.float64)
+    t = np.asarray(render._HIT[typ](jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32), jnp.asarray(s, jnp.float32),
+                                    fast=fast), np.float64)
     hit_ref = np.isfinite(t_ref)
     clear = conv & (hit_ref | (closest > 1e-4))  # drop grazing rays
     assert clear.mean() > 0.9 and hit_ref[clear].mean() > 0.2
@@ -97,14 +102,16 @@ def test_intersections_and_normals_match_sphere_tracing(typ, size):
     assert np.mean(cos > 0.999) > 0.99, np.sort(cos)[:5]
 
 
-def test_ellipsoid_and_plane():
+@pytest.mark.parametrize("fast", [False, True])
+def test_ellipsoid_and_plane(fast):
     rng = np.random.default_rng(7)
     s = np.array([0.05, 0.03, 0.08])
     o, d = random_rays(rng, 300, s)
     keep = np.sum((o / s) ** 2, -1) > 1.2
     o, d = o[keep], d[keep]
     t_ref = ellipsoid_ref(o, d, s)
-    t = np.asarray(render._hit_ellipsoid(jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32), jnp.asarray(s, jnp.float32)), np.float64)
+    t = np.asarray(render._hit_ellipsoid(jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32), jnp.asarray(s, jnp.float32),
+                                         fast=fast), np.float64)
     hit_ref = np.isfinite(t_ref)
     assert 0.2 < hit_ref.mean() < 0.9
     np.testing.assert_array_equal(t < render._FAR * 0.5, hit_ref)
@@ -112,7 +119,8 @@ def test_ellipsoid_and_plane():
     # finite one-sided plane z = 0, |x| <= 0.3, |y| <= 0.2
     sp = np.array([0.3, 0.2, 0.1])
     o, d = random_rays(rng, 400, sp)
-    t = np.asarray(render._hit_plane(jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32), jnp.asarray(sp, jnp.float32)), np.float64)
+    t = np.asarray(render._hit_plane(jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32), jnp.asarray(sp, jnp.float32),
+                                     fast=fast), np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         tr = -o[:, 2] / d[:, 2]
     pr = o + tr[:, None] * d
@@ -155,12 +163,14 @@ def fns(rich):
         "rgb": jax.jit(lambda dd: render.render(rm, ns(dd), "agentview", SIZE, SIZE, False)),
         "rgb_shadow": jax.jit(lambda dd: render.render(rm, ns(dd), "agentview", SIZE, SIZE, True)),
         "depth": jax.jit(lambda dd: render.cast_depth(rm, ns(dd), "agentview", SIZE, SIZE)),
+        "depth_dense": jax.jit(lambda dd: render.cast_depth(rm, ns(dd), "agentview", SIZE, SIZE, method="dense")),
     }
 
 
-def test_depth_matches_mjx_ray(rich, fns):
+@pytest.mark.parametrize("method", ["tiled", "dense"])
+def test_depth_matches_mjx_ray(rich, fns, method):
     m, _, d, rm = rich
-    depth, gid = (np.asarray(x) for x in fns["depth"](_jdata(d)))
+    depth, gid = (np.asarray(x) for x in fns["depth" if method == "tiled" else "depth_dense"](_jdata(d)))
     mx, dx = mjx.put_model(m), mjx.put_data(m, d)
     o, dirs = render.camera_rays(rm, SimpleNamespace(**_jdata(d)), "agentview", SIZE, SIZE)
     groups = tuple(int(g != scene.HIDDEN_GROUP) for g in range(6))
@@ -236,3 +246,188 @@ def test_render_validation(rich):
                                          '<asset><hfield name="h" nrow="2" ncol="2" size="1 1 1 1"/></asset></mujoco>')
     with pytest.raises(ValueError, match="type"):
         render.make_render_model(bad)
+    with pytest.raises(ValueError, match="method"):
+        render.render(rm, dd, "agentview", 16, 16, method="bvh")
+    with pytest.raises(ValueError, match="tiling"):
+        render.cast_depth(rm, dd, "agentview", 16, 16, tiling=(8, 4))
+    for bad in ({"tile": 0}, {"tile": 65}, {"k_first": -1}, {"k_more": 0}, {"k_more": 2.0}, {"heavy_frac": 0.0},
+                {"heavy_frac": 1.5}):
+        with pytest.raises(ValueError, match="Tiling"):
+            render.Tiling(**bad)
+    with pytest.raises(ValueError, match="unsupported"):
+        render.local_extent([mujoco.mjtGeom.mjGEOM_MESH], [(0.1, 0.1, 0.1)])
+
+
+# ------------------------------------------------------------ tiled method
+def frustum_cull_ref(rm, d, camera, height, width, tile, margin):
+    """float64 reference of the tile culling: tile t keeps geom g iff, for each half-space bounding the
+    cone of the tile's pixel-centre rays (and the camera's front half-space), some corner of g's
+    local box lies inside (signed distance >= -margin * |normal|).  Returns (tiles, G) bool."""
+    cid = dict(rm.cam_ids)[camera]
+    tan = math.tan(math.radians(dict(rm.cam_fovy)[camera]) / 2)
+    u = ((np.arange(width) + 0.5) * 2.0 / width - 1.0) * tan * width / height
+    v = (1.0 - (np.arange(height) + 0.5) * 2.0 / height) * tan
+    g = np.asarray(rm.geom)
+    e = render.local_extent(np.asarray(render._types(rm)), np.asarray(rm.size))
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, 8).T  # (8, 3)
+    R = d.cam_xmat[cid].reshape(3, 3)
+    corners_w = d.geom_xpos[g][:, None] + np.einsum("gij,cj->gci", d.geom_xmat[g].reshape(-1, 3, 3), signs * e[:, None])
+    x = (corners_w - d.cam_xpos[cid]) @ R  # (G, 8, 3) camera frame
+    out = []
+    for y0 in range(0, height, tile):
+        for x0 in range(0, width, tile):
+            us, vs = u[x0:x0 + tile], v[y0:y0 + tile]
+            depth = -x[..., 2]
+            halfs = [x[..., 0] - us.min() * depth, us.max() * depth - x[..., 0],
+                     x[..., 1] - vs.min() * depth, vs.max() * depth - x[..., 1], depth]
+            norms = [math.hypot(1, us.min()), math.hypot(1, us.max()), math.hypot(1, vs.min()), math.hypot(1, vs.max()), 1.0]
+            out.append(np.all([h.max(1) >= -margin * nn for h, nn in zip(halfs, norms)], 0))
+    return np.stack(out)
+
+
+def suite_states(suite, n, seed):
+    """n host MjData of a suite scene: random tasks' initial objects, random gripper poses, fingers,
+    drawers, doors and knobs (after mj_forward)."""
+    m, info = tasks.build_suite_scene(suite)
+    ts = tasks.get_suite(suite)
+    rng = np.random.default_rng(seed)
+    qpos0 = jnp.asarray(m.qpos0, jnp.float32)
+    out = []
+    for i in range(n):
+        q = np.asarray(ts[int(rng.integers(len(ts)))].init_fn(info)(jax.random.PRNGKey(int(rng.integers(1 << 30))), qpos0),
+                       np.float64)
+        q[info.ee_qpos_adr] = rng.uniform(info.ee_low, info.ee_high)
+        q[info.finger_qpos_adr] = rng.uniform(0, scene.FINGER_OPEN, 2)
+        for _, adr, _, (lo, hi) in info.parts.values():
+            q[adr] = rng.uniform(lo, hi)
+        d = mujoco.MjData(m)
+        d.qpos[:] = q
+        mujoco.mj_forward(m, d)
+        out.append(d)
+    return m, info, out
+
+
+def _stack(ds):
+    return jax.tree.map(lambda *x: jnp.stack(x), *[_jdata(d) for d in ds])
+
+
+TSIZE = 20  # not a multiple of the 8-pixel tile: the edge tiles repeat the last row / column
+
+
+def test_culling_is_conservative_and_matches_reference():
+    m, _, ds = suite_states("goal", 2, seed=3)
+    rm = render.make_render_model(m)
+    tiling = render.Tiling()
+    dense = jax.jit(jax.vmap(lambda dd: render.cast_depth(rm, SimpleNamespace(**dd), "agentview", TSIZE, TSIZE,
+                                                          method="dense")))
+    _, gid = (np.asarray(x) for x in dense(_stack(ds)))
+    pos = {int(g): k for k, g in enumerate(np.asarray(rm.geom))}
+    lay = render._view_layout(rm, "agentview", TSIZE, TSIZE, tiling)
+    for d, ids in zip(ds, gid):
+        dd = SimpleNamespace(**_jdata(d))
+        gpos, gmat = dd.geom_xpos[rm.geom], dd.geom_xmat[rm.geom]
+        cand, t_lb = render._cull_camera(rm, gpos, gmat, dd.cam_xpos[0], dd.cam_xmat[0], lay)
+        cand = np.asarray(cand)
+        assert cand.shape == (9, rm.geom.shape[0])
+        inner = frustum_cull_ref(rm, d, "agentview", TSIZE, TSIZE, 8, -1e-5)
+        outer = frustum_cull_ref(rm, d, "agentview", TSIZE, TSIZE, 8, 1e-3)
+        assert np.all(cand >= inner) and np.all(cand <= outer)
+        assert 0.02 < cand.mean() < 0.5  # it culls, and keeps something
+        # every geom the dense caster hits through a pixel is a candidate of that pixel's tile
+        yy, xx = np.nonzero(ids >= 0)
+        tile_of = (yy // 8) * 3 + xx // 8
+        assert np.all(cand[tile_of, [pos[int(g)] for g in ids[yy, xx]]])
+        # the distance bound: no hit nearer than t_lb of the hit geom (float64 distance to its box)
+        e = render.local_extent(np.asarray(render._types(rm)), np.asarray(rm.size))
+        o_l = np.einsum("gji,gj->gi", d.geom_xmat[np.asarray(rm.geom)].reshape(-1, 3, 3), d.cam_xpos[0] - d.geom_xpos[np.asarray(rm.geom)])
+        np.testing.assert_allclose(np.asarray(t_lb), np.linalg.norm(np.maximum(np.abs(o_l) - e - render._SLACK, 0), axis=-1),
+                                   atol=1e-5)
+
+
+def test_light_culling_is_conservative():
+    """Shadow-ray culling keeps every geom that a ray from an active origin towards the light hits."""
+    m, _, ds = suite_states("long", 1, seed=5)
+    rm = render.make_render_model(m)
+    d = ds[0]
+    rng = np.random.default_rng(0)
+    T, Q = 12, 16
+    # clustered origins above the table, one tile inactive, one tile with a single active pixel
+    centre = rng.uniform([-0.3, -0.4, 0.0], [0.3, 0.4, 0.15], (T, 1, 3))
+    q = centre + rng.normal(0.0, 0.03, (T, Q, 3))
+    active = rng.random((T, Q)) < 0.8
+    active[0] = False
+    active[1] = False
+    active[1, 3] = True
+    dd = SimpleNamespace(**_jdata(d))
+    gpos, gmat = dd.geom_xpos[rm.geom], dd.geom_xmat[rm.geom]
+    cand, _ = render._cull_light(rm, gpos, gmat, jnp.asarray(q, jnp.float32), jnp.asarray(active))
+    cand = np.asarray(cand)
+    assert not cand[0].any()
+    # per-geom hits of the float32 intersections (all geoms, not just the nearest)
+    L = -np.asarray(rm.light_dir, np.float64)
+    types = np.asarray(render._types(rm))
+    hits = np.zeros((T, Q, rm.geom.shape[0]), bool)
+    for k in range(rm.geom.shape[0]):
+        R = np.asarray(gmat[k], np.float64)
+        o_l = (q - np.asarray(gpos[k], np.float64)) @ R
+        t = np.asarray(render._HIT[int(types[k])](jnp.asarray(o_l, jnp.float32), jnp.asarray(np.broadcast_to(L @ R, o_l.shape), jnp.float32),
+                                                   rm.size[k]))
+        hits[:, :, k] = t < render._FAR * 0.5
+    blocked = np.any(hits & active[..., None], axis=1)  # (T, G)
+    assert blocked.sum() >= 5
+    assert np.all(cand[blocked])
+    assert cand.mean() < 0.5
+
+
+def _pair(rm, camera, shadows, size=TSIZE, tiling=None):
+    """jit(vmap) of (tiled, dense) images and (tiled, dense) depth + ids of one view."""
+    def f(dd):
+        x = SimpleNamespace(**dd)
+        return (render.render(rm, x, camera, size, size, shadows, tiling=tiling),
+                render.render(rm, x, camera, size, size, shadows, method="dense"),
+                render.cast_depth(rm, x, camera, size, size, tiling=tiling),
+                render.cast_depth(rm, x, camera, size, size, method="dense"))
+    return jax.jit(jax.vmap(f))
+
+
+def assert_same_view(out, min_hit=0.1):
+    """Tiled == dense: the same hits and depths, the same geom except where two are equally near
+    (coplanar faces: z-fighting), so the same image everywhere else."""
+    img_t, img_d, (dep_t, id_t), (dep_d, id_d) = (jax.tree.map(np.asarray, x) for x in out)
+    hit = id_d >= 0
+    assert hit.mean() > min_hit
+    np.testing.assert_array_equal(id_t >= 0, hit)
+    np.testing.assert_allclose(dep_t, dep_d, atol=2e-5)
+    tie = id_t != id_d
+    assert tie.mean() < 0.01
+    np.testing.assert_allclose(img_t[~tie], img_d[~tie], atol=2e-5)
+    return tie
+
+
+# one suite and view setting per test: agentview with shadows on / off and the wrist with the other
+VIEWS = {"spatial": ("agentview", True), "object": ("wrist", False), "goal": ("wrist", True), "long": ("agentview", False)}
+
+
+@pytest.mark.parametrize("suite", tasks.SUITE_NAMES)
+def test_tiled_equals_dense_on_suite_scenes(suite):
+    m, _, ds = suite_states(suite, 3, seed=11)
+    rm = render.make_render_model(m)
+    camera, shadows = VIEWS[suite]
+    assert_same_view(_pair(rm, camera, shadows)(_stack(ds)))
+
+
+def test_tiled_heavy_passes_tiles_and_stats(rich):
+    """Tiny candidate budgets force many while-loop passes; odd tile sizes and image shapes; the
+    stats count the work; the result never changes."""
+    m, info, d, rm = rich
+    dd = _stack([d])
+    tight = render.Tiling(tile=5, k_first=0, k_more=1, heavy_frac=0.05)
+    assert_same_view(_pair(rm, "agentview", True, 22, tight)(dd))
+    stats = jax.jit(jax.vmap(lambda x: (render.tile_stats(rm, SimpleNamespace(**x), "agentview", 22, 22, tight),
+                                        render.tile_stats(rm, SimpleNamespace(**x), "agentview", 22, 22))))(dd)
+    s_tight, s_def = jax.tree.map(lambda x: np.asarray(x[0]), stats)
+    assert s_tight["candidates"].shape == (5, 5) and s_def["candidates"].shape == (3, 3)
+    ref = frustum_cull_ref(rm, d, "agentview", 22, 22, 5, 1e-3).sum(1).reshape(5, 5)
+    assert np.all(s_tight["candidates"] <= ref) and s_tight["candidates"].max() >= 5
+    G = rm.geom.shape[0]
+    assert 1.0 < float(s_def["tests"]) < G and float(s_tight["tests"]) < G

@@ -169,7 +169,7 @@ def test_articulations_move_by_gripper_contact():
         go(bar + [-0.005 * (k + 1), 0, 0], math.pi / 2, -0.005, 10)
     q_drawer = d.qpos[info.parts["wooden_cabinet/drawer_top"][1]]
     assert q_drawer < -0.1, q_drawer
-    go(bar + [-0.15, 0, 0.12], 0.0, 0.04, 200)
+    go(bar + [-0.15, 0, 0.2], 0.0, 0.04, 200)  # straight up, clear of the pulled-out bar
     # knob: push the lever sideways
     knob = d.xpos[info.parts["flat_stove/knob"][0]].copy()
     lever = d.geom_xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "flat_stove_knob_g1")].copy()
@@ -192,3 +192,65 @@ def test_articulations_move_by_gripper_contact():
     q_door = d.qpos[info.parts["microwave/door"][1]]
     assert q_door < -0.4, q_door
     assert np.all(np.isfinite(d.qpos))
+
+
+def _pairs(m):
+    from mujoco.mjx._src import collision_driver as cd
+
+    return {tuple(sorted(p[:2])) for p in cd.geom_pairs(m)}
+
+
+def test_exclusions_hull_and_inner_bodies():
+    """Body exclusions reach MJX's pair list; a fixture's hull replaces its walls only for objects
+    excluded from its inner body; a drawer's inner body (floor, walls) excludes apart from its panel."""
+    layout = {"wooden_cabinet": P(0.3, 0.3), "microwave": P(0.3, -0.3), "cube": P(0.0, 0.0), "butter": P(0.0, 0.2)}
+    names = list(layout)
+    gid = lambda m, n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
+    key = lambda a, b: tuple(sorted((a, b)))  # noqa: E731
+    m0, _ = scene.build_scene(names, layout)
+    ex = (("cube", "wooden_cabinet/inner"), ("cube", "wooden_cabinet/drawer_top/inner"), ("cube", "butter"))
+    m1, info1 = scene.build_scene(names, layout, exclude=ex)
+    for m in (m0, m1):
+        assert scene.collision_pairs_without_function(m) == []
+    p0, p1 = _pairs(m0), _pairs(m1)
+    cube0, cube1 = gid(m0, "cube_g0"), gid(m1, "cube_g0")
+    top, hull, floor, panel = "wooden_cabinet_g0", "wooden_cabinet_hull0", "wooden_cabinet_drawer_top_g0", "wooden_cabinet_drawer_top_g1"
+    # default: walls, not the hull
+    assert key(cube0, gid(m0, top)) in p0 and key(cube0, gid(m0, hull)) not in p0
+    assert key(cube0, gid(m0, floor)) in p0 and key(cube0, gid(m0, panel)) in p0
+    assert key(cube0, gid(m0, "microwave_hull0")) not in p0 and key(cube0, gid(m0, "microwave_g0")) in p0
+    # excluded from the inner body: the hull instead; the drawer floor goes, its panel stays
+    assert key(cube1, gid(m1, top)) not in p1 and key(cube1, gid(m1, hull)) in p1
+    assert key(cube1, gid(m1, floor)) not in p1 and key(cube1, gid(m1, panel)) in p1
+    assert key(cube1, gid(m1, "butter_g0")) not in p1
+    # the butter keeps the detailed cabinet; hulls are collision-only and never drawn
+    b1 = gid(m1, "butter_g0")
+    assert key(b1, gid(m1, top)) in p1 and key(b1, gid(m1, hull)) not in p1 and key(b1, gid(m1, floor)) in p1
+    assert m1.geom_group[gid(m1, hull)] == scene.HIDDEN_GROUP
+    assert len(p1) < len(p0)
+    # the part and its inner body move together: the drawer region is in the part frame
+    d = mujoco.MjData(m1)
+    d.qpos[info1.parts["wooden_cabinet/drawer_top"][1]] = -0.1
+    mujoco.mj_kinematics(m1, d)
+    b_part = info1.parts["wooden_cabinet/drawer_top"][0]
+    b_inner = mujoco.mj_name2id(m1, mujoco.mjtObj.mjOBJ_BODY, "wooden_cabinet/drawer_top/inner")
+    np.testing.assert_allclose(d.xpos[b_inner], d.xpos[b_part])
+    np.testing.assert_allclose(d.xpos[b_part][0], 0.3 - 0.1)
+    # (C) MuJoCo honours the same exclusions: the cube dropped onto the cabinet rests on the hull
+    d = mujoco.MjData(m1)
+    d.qpos[info1.qpos_adr["cube"]:info1.qpos_adr["cube"] + 3] = (0.3, 0.3, 0.359)  # 1 mm into the top
+    mujoco.mj_forward(m1, d)
+    touched = {mujoco.mj_id2name(m1, mujoco.mjtObj.mjOBJ_GEOM, int(g)) for c in d.contact[:d.ncon] for g in (c.geom1, c.geom2)}
+    assert hull in touched and top not in touched, touched
+
+
+def test_exclude_validation():
+    names = ["wooden_cabinet", "cube"]
+    with pytest.raises(ValueError, match="unknown bodies"):
+        scene.build_scene(names, exclude=(("cube", "wooden_cabinet/drawer_fourth"),))
+    with pytest.raises(ValueError, match="name pairs"):
+        scene.build_scene(names, exclude=(("cube",),))
+    with pytest.raises(ValueError, match="never collides with itself"):
+        scene.build_scene(names, exclude=(("cube", "cube"),))
+    assert "wooden_cabinet/drawer_top/inner" in scene.body_names(names)
+    assert scene.body_names(["cube"]) == ["cube"]

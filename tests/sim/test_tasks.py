@@ -64,6 +64,42 @@ def test_suite_scenes_collide_in_mjx(scenes):
     mjx.put_model(scenes["long"][0])  # the largest suite scene passes MJX's own checks
 
 
+def _body_pairs(m):
+    from mujoco.mjx._src import collision_driver as cd
+
+    name = lambda g: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g])) or "world"  # noqa: E731
+    return {frozenset((name(a), name(b))) for a, b, _ in cd.geom_pairs(m)}
+
+
+def test_suite_exclusions_drop_only_pairs_that_never_meet(scenes):
+    """Objects posed together in some task collide; objects never together do not; a fixture's walls
+    and drawers' insides collide only with objects of tasks that use them (the rest meet the hull);
+    every free object keeps the table and the floor; the long suite loses most of its pairs."""
+    from mujoco.mjx._src import collision_driver as cd
+
+    for s, (m, info) in scenes.items():
+        pairs = _body_pairs(m)
+        free = [n for n in T.SUITE_OBJECTS[s] if scene.OBJECTS[n].kind == "free"]
+        together = {frozenset((a, b)) for t in T.SUITES[s] for a in (p.name for p in t.poses)
+                    for b in (p.name for p in t.poses) if a != b}
+        for i, a in enumerate(free):
+            assert frozenset((a, "world")) in pairs, (s, a)
+            for b in free[i + 1:]:
+                assert (frozenset((a, b)) in pairs) == (frozenset((a, b)) in together), (s, a, b)
+    m, info = scenes["long"]
+    pairs = _body_pairs(m)
+    top, cab, mw = "wooden_cabinet/drawer_top", "wooden_cabinet", "microwave"
+    assert frozenset(("butter", f"{top}/inner")) in pairs and frozenset(("butter", f"{cab}/inner")) in pairs
+    assert frozenset(("butter", top)) in pairs and frozenset(("butter", f"{cab}/hull")) not in pairs
+    assert frozenset(("alphabet_soup", f"{top}/inner")) not in pairs and frozenset(("alphabet_soup", top)) not in pairs
+    assert frozenset(("alphabet_soup", f"{cab}/hull")) in pairs and frozenset(("alphabet_soup", f"{cab}/inner")) not in pairs
+    assert frozenset(("mug_yellow_white", f"{mw}/inner")) in pairs and frozenset(("mug_yellow_white", "microwave/door")) in pairs
+    assert frozenset(("black_bowl", f"{mw}/hull")) in pairs and frozenset(("black_bowl", "microwave/door")) not in pairs
+    full, _ = scene.build_scene(list(T.SUITE_OBJECTS["long"]), T.suite_layout("long"))
+    n_full, n_cut = len(list(cd.geom_pairs(full))), len(list(cd.geom_pairs(m)))
+    assert n_cut < 0.5 * n_full, (n_cut, n_full)
+
+
 def test_initial_states_are_jittered_settled_and_not_solved(scenes):
     """Every task: poses within the jitter box of its spec (NumPy reading), unused objects parked
     off the table, nothing moves more than 1 cm in 0.3 s of physics (no overlaps), success false."""

@@ -1,0 +1,176 @@
+"""Success rates of the scripted experts, per task, with Wilson 95 % intervals.
+
+    python experiments/eval_experts.py --suite all --seeds 50 --json expert_rates.json   # GPU
+    python experiments/eval_experts.py --suite goal --seeds 4 --tasks 0,wine_on_cabinet  # CPU check
+    python experiments/eval_experts.py --suite long --seeds 50 --batch 128                # chunked
+
+Each suite is ONE jitted, vmapped rollout (``expert.make_rollout``: env + expert, ``lax.scan`` over
+the suite's horizon); all ``tasks x seeds`` episodes of a suite go through it, in chunks of
+``--batch`` episodes when given (the last chunk is padded, so one compile serves all chunks).
+Episode (task i, seed j) starts from ``fold_in(fold_in(PRNGKey(--seed), i), j)``: a subset of tasks
+or a different chunking replays the same episodes.  Rendering is 16 px agentview only, no events
+(the expert is privileged: it reads the MJX state).
+
+The table gives per task: successes / N, the rate, its Wilson 95 % interval and, for the failed
+episodes, a histogram of the segment the expert was in at the end (``'1:place/lower'``: plan step
+1, a place, its lowering segment; see ``expert.segment_labels``).  The exit status is 1 when any
+task's rate is below ``--min-rate`` (default 0.95), 0 otherwise.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from eventvla_jax.eval.stats import wilson  # noqa: E402
+from eventvla_jax.sim import expert as expert_lib  # noqa: E402
+from eventvla_jax.sim import tasks as tasks_lib  # noqa: E402
+from eventvla_jax.sim.env import EnvConfig  # noqa: E402
+
+
+def select_tasks(suite: str, spec: str) -> list:
+    """Task indices of ``suite`` named by ``spec``: comma-separated indices or task names ('' = all).
+    Names that belong to no task of this suite are skipped (a name may target another suite)."""
+    names = [t.name for t in tasks_lib.get_suite(suite)]
+    if not spec:
+        return list(range(len(names)))
+    out = []
+    for item in spec.split(","):
+        item = item.strip()
+        if item.isdigit():
+            i = int(item)
+            if not 0 <= i < len(names):
+                raise ValueError(f"task index {i} out of range for suite {suite!r} (0..{len(names) - 1})")
+            out.append(i)
+        elif item in names:
+            out.append(names.index(item))
+    return sorted(set(out))
+
+
+def episode_keys(seed: int, task_ids, seeds: int) -> tuple:
+    """(keys (E, 2) uint32, tasks (E,) int32) for every (task, seed index) pair, task-major."""
+    tasks = np.repeat(np.asarray(task_ids, np.int32), seeds)
+    reps = np.tile(np.arange(seeds, dtype=np.int32), len(task_ids))
+    base = jax.random.PRNGKey(seed)
+    keys = jax.vmap(lambda t, r: jax.random.fold_in(jax.random.fold_in(base, t), r))(jnp.asarray(tasks), jnp.asarray(reps))
+    return np.asarray(keys), tasks
+
+
+def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int = 0, seed: int = 0) -> dict:
+    """Roll the suite's expert over ``seeds`` episodes of each task in ``task_ids``.
+
+    Returns {'ok': (E,) bool, 'tasks': (E,) int32, 'phase': (E,) int32 final segment index,
+    'labels': labels[task][phase], 'names': task names, 'seconds': wall time incl. compile,
+    'compile_seconds': the first chunk's time}.
+    """
+    cfg = EnvConfig(image_size=image_size, render_wrist=False, events=False)
+    env = tasks_lib.make_suite_env(suite, cfg)
+    ex = expert_lib.make_expert(env, suite)
+    roll = expert_lib.make_rollout(env, ex, tasks_lib.suite_horizon(suite))
+    keys, tasks = episode_keys(seed, task_ids, seeds)
+    n = len(tasks)
+    size = n if batch <= 0 else min(batch, n)
+    oks, phases = [], []
+    t0 = time.time()
+    first = None
+    for lo in range(0, n, size):
+        idx = np.arange(lo, lo + size)
+        idx = np.where(idx < n, idx, 0)  # pad the last chunk with episode 0 (dropped below)
+        ok, _, es = roll(jnp.asarray(keys[idx]), jnp.asarray(tasks[idx]))
+        ok, ph = np.asarray(ok), np.asarray(es.phase)
+        keep = np.arange(lo, lo + size) < n
+        oks.append(ok[keep])
+        phases.append(ph[keep])
+        if first is None:
+            first = time.time() - t0
+    return {"ok": np.concatenate(oks), "tasks": tasks, "phase": np.concatenate(phases), "labels": ex.labels,
+            "names": [t.name for t in tasks_lib.get_suite(suite)], "seconds": time.time() - t0,
+            "compile_seconds": first}
+
+
+def summarize(res: dict, task_ids) -> list:
+    """Per-task rows: name, successes, n, rate, wilson lo/hi, failure phase histogram {label: count}."""
+    rows = []
+    for i in task_ids:
+        m = res["tasks"] == i
+        ok = res["ok"][m]
+        s, n = int(ok.sum()), int(m.sum())
+        lo, hi = wilson(s, n)
+        fails = collections.Counter(res["labels"][i][int(p)] for p in res["phase"][m][~ok])
+        rows.append({"task": res["names"][i], "index": int(i), "successes": s, "n": n, "rate": s / n if n else 0.0,
+                     "wilson_lo": float(lo), "wilson_hi": float(hi), "failure_phases": dict(fails.most_common())})
+    return rows
+
+
+def print_table(suite: str, rows: list, seconds: float, compile_seconds: float) -> None:
+    print(f"\n== {suite}: {sum(r['n'] for r in rows)} episodes in {seconds:.1f} s "
+          f"(first chunk, compile included: {compile_seconds:.1f} s)")
+    print(f"  {'#':>2} {'task':44s} {'succ':>7} {'rate':>6}  {'wilson 95 %':13s}  failures: final segment")
+    for r in rows:
+        fails = ", ".join(f"{k} x{v}" for k, v in r["failure_phases"].items())
+        print(f"  {r['index']:2d} {r['task']:44s} {r['successes']:3d}/{r['n']:<3d} {r['rate'] * 100:5.1f}%  "
+              f"[{r['wilson_lo'] * 100:5.1f}, {r['wilson_hi'] * 100:5.1f}]  {fails}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--suite", default="all", help=f"one of {list(tasks_lib.SUITE_NAMES)} or 'all'")
+    ap.add_argument("--seeds", type=int, default=50, help="episodes per task")
+    ap.add_argument("--tasks", default="", help="comma-separated task indices or names (default: all)")
+    ap.add_argument("--image-size", type=int, default=16, help="agentview render size (16..256)")
+    ap.add_argument("--batch", type=int, default=0, help="episodes per jitted call (0: a suite at once)")
+    ap.add_argument("--seed", type=int, default=0, help="base PRNG seed of the episodes")
+    ap.add_argument("--min-rate", type=float, default=0.95, help="exit 1 if a task's rate is below this")
+    ap.add_argument("--json", default="", help="write the per-task results here")
+    args = ap.parse_args(argv)
+    if args.suite != "all" and args.suite not in tasks_lib.SUITE_NAMES:
+        raise ValueError(f"--suite must be one of {list(tasks_lib.SUITE_NAMES)} or 'all', got {args.suite!r}")
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.batch < 0:
+        raise ValueError(f"--batch must be >= 0, got {args.batch}")
+    if not 0.0 <= args.min_rate <= 1.0:
+        raise ValueError(f"--min-rate must be in [0, 1], got {args.min_rate}")
+    suites = list(tasks_lib.SUITE_NAMES) if args.suite == "all" else [args.suite]
+    selected = {s: select_tasks(s, args.tasks) for s in suites}
+    if args.tasks:
+        wanted = {x.strip() for x in args.tasks.split(",") if not x.strip().isdigit()}
+        known = {t.name for s in suites for t in tasks_lib.get_suite(s)}
+        if wanted - known:
+            raise ValueError(f"unknown task names {sorted(wanted - known)} in suites {suites}; valid: {sorted(known)}")
+    print(f"device: {jax.devices()[0].device_kind} ({jax.default_backend()}), jax {jax.__version__}; "
+          f"{args.seeds} seeds per task, image {args.image_size} px, batch {args.batch or 'all'}")
+    report = {"config": vars(args), "device": jax.devices()[0].device_kind, "suites": {}}
+    below = []
+    for s in suites:
+        if not selected[s]:
+            continue
+        res = run_suite(s, selected[s], args.seeds, args.image_size, args.batch, args.seed)
+        rows = summarize(res, selected[s])
+        print_table(s, rows, res["seconds"], res["compile_seconds"])
+        report["suites"][s] = {"seconds": res["seconds"], "compile_seconds": res["compile_seconds"], "tasks": rows}
+        below += [f"{s}/{r['task']} ({r['rate'] * 100:.1f} %)" for r in rows if r["rate"] < args.min_rate]
+    report["below_min_rate"] = below
+    if args.json:
+        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=1)
+        print(f"wrote {args.json}")
+    if below:
+        print(f"\n{len(below)} task(s) below {args.min_rate * 100:.0f} %: " + ", ".join(below))
+        return 1
+    print(f"\nall tasks at or above {args.min_rate * 100:.0f} %")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
