@@ -68,8 +68,8 @@ class Tiling:
     """
 
     tile: int = 8
-    k_first: int = 8
-    k_more: int = 8
+    k_first: int = 4
+    k_more: int = 4
     heavy_frac: float = 0.125
 
     def __post_init__(self):
@@ -492,10 +492,19 @@ def _cull_light(rm: RenderModel, gpos, gmat, q, active):
 
 
 # ---------------------------------------------------------------- tiled casting
-def _to_local(gm, x):
-    """x (M, Q|1, 3) world vectors -> (M, Q|1, 3) in the frames gm (M, 3, 3) (columns = local axes)."""
-    g = gm[:, None]
-    return x[..., 0:1] * g[..., 0, :] + x[..., 1:2] * g[..., 1, :] + x[..., 2:3] * g[..., 2, :]
+def _to_local(m, x):
+    """World vectors x (..., 3) in the frames m (..., 3, 3) (columns = local axes; broadcast with x)."""
+    return x[..., 0:1] * m[..., 0, :] + x[..., 1:2] * m[..., 1, :] + x[..., 2:3] * m[..., 2, :]
+
+
+_NO_GEOM = np.iinfo(np.int32).max
+
+
+def _lex_min(x, y):
+    """Reduction of (t, k) pairs: the nearer hit, equal distances to the lower draw index."""
+    (t1, k1), (t2, k2) = x, y
+    first = (t1 < t2) | ((t1 == t2) & (k1 < k2))
+    return jnp.where(first, t1, t2), jnp.where(first, k1, k2)
 
 
 def _group_plan(n: int, tiling: Tiling):
@@ -525,6 +534,48 @@ def _dense_group(typ, gp, gm, s, o, d):
     return jnp.min(t, 0), jnp.argmin(t, 0).astype(jnp.int32)
 
 
+class _Group(NamedTuple):
+    """One tiled type group: draw slice [a, b), candidate counts per pass, candidates in key order."""
+
+    typ: int
+    a: int
+    b: int
+    k1: int
+    k2: int
+    perm: jax.Array  # (n,) int32 local geom index of each key-order position
+    key_s: jax.Array  # (n,) keys in that order
+    csum: jax.Array  # (T, n) int32 candidates at key-order positions <= j
+    total: jax.Array  # (T,) int32 candidates per tile
+
+
+def _slots(grp: _Group, rows, r0, K):
+    """Candidates of key ranks r0 .. r0+K-1 of tiles ``rows`` (R,) (r0 (R,) int32).
+
+    Returns local geom index (R, K) int32, valid (R, K) bool and the key of rank r0+K (R,) (inf if none)."""
+    cs, tot = grp.csum[rows], grp.total[rows]
+    want = r0[:, None] + jnp.arange(K + 1, dtype=jnp.int32)  # (R, K+1)
+    pos = jnp.minimum(jnp.sum(cs[:, None, :] <= want[:, :, None], -1), grp.b - grp.a - 1).astype(jnp.int32)
+    valid = want < tot[:, None]
+    nxt = jnp.where(valid[:, K], grp.key_s[pos[:, K]], jnp.inf)
+    return grp.perm[pos[:, :K]], valid[:, :K], nxt
+
+
+def _run_slots(grp: _Group, gpos, gmat, size, o_r, d_r, gi, valid, t_r, k_r):
+    """Rays of R tiles (o_r (3,) | (R, Q, 3), d_r (R, Q, 3) | (3,)) against their slot geoms gi (R, K)
+    (local indices into the group); merges into the hits t_r, k_r (R, Q).  One (R, K, Q) intersection
+    reduced over K (XLA fuses it into a single pass over the pixels)."""
+    gp, gm, sz = gpos[grp.a:grp.b], gmat[grp.a:grp.b], size[grp.a:grp.b]
+    m = gm[gi][:, :, None]  # (R, K, 1, 3, 3)
+    rel = (o_r[None, None, None] if o_r.ndim == 1 else o_r[:, None]) - gp[gi][:, :, None, :]
+    dj = d_r[None, None, None] if d_r.ndim == 1 else d_r[:, None]
+    t = _HIT[grp.typ](_to_local(m, rel), _to_local(m, dj), sz[gi][:, :, None, :], fast=True)
+    shape = (gi.shape[0], gi.shape[1], t_r.shape[1])
+    t = jnp.broadcast_to(jnp.where(valid[:, :, None], t, _FAR), shape)
+    k = jnp.broadcast_to(jnp.where(valid, gi + grp.a, _NO_GEOM)[:, :, None], shape)
+    t, k = jax.lax.reduce((t, k), (jnp.float32(_FAR), jnp.int32(_NO_GEOM)), _lex_min, (1,))
+    return _merge(t_r, k_r, t, k)
+
+
 def _cast_tiled(rm: RenderModel, gpos, gmat, o, d, cand, key, tiling: Tiling, active=None):
     """Nearest hit per tile slot, culled by ``cand``.
 
@@ -532,88 +583,73 @@ def _cast_tiled(rm: RenderModel, gpos, gmat, o, d, cand, key, tiling: Tiling, ac
     key (G,): candidates are tried in increasing key order.  ``active`` None: primary rays, a tile
     stops when its hits are all nearer than the next candidate's key (key = a lower bound on the
     hit distance); ``active`` (T, Q) bool: any-hit rays (shadows), a tile stops when every active
-    pixel has a hit.  Returns t (T, Q) float32 (``_FAR`` = miss), k (T, Q) int32 draw index and the
-    ray-geom tests evaluated per pixel () float32.
+    pixel has a hit.  The further passes of all tiled groups share one ``lax.while_loop``.
+    Returns t (T, Q) float32 (``_FAR`` = miss), k (T, Q) int32 draw index and the ray-geom tests
+    evaluated per pixel () float32.
     """
     T, Q = (d if d.ndim == 3 else o).shape[:2]
-    any_hit = active is not None
     act = jnp.ones((T, Q), bool) if active is None else active
     bt = jnp.full((T, Q), _FAR, jnp.float32)
     bk = jnp.zeros((T, Q), jnp.int32)
-    tests = jnp.float32(0.0)
+    tests = 0.0
     o_flat = o if o.ndim == 1 else o.reshape(-1, 3)
     d_flat = d if d.ndim == 1 else d.reshape(-1, 3)
-    for typ, a, b in rm.groups:  # small groups densely (they also tighten the early stop)
-        if _group_plan(b - a, tiling) is not None:
-            continue
-        t, k = _dense_group(typ, gpos[a:b], gmat[a:b], rm.size[a:b], o_flat, d_flat)
-        bt, bk = _merge(bt, bk, t.reshape(T, Q), (k + a).reshape(T, Q))
-        tests = tests + (b - a)
-    M = max(1, min(T, math.ceil(tiling.heavy_frac * T)))
+    groups = []
     for typ, a, b in rm.groups:
-        n = b - a
-        if _group_plan(n, tiling) is None:
+        plan = _group_plan(b - a, tiling)
+        if plan is None:  # a single geom: densely (first, so that it tightens the stops)
+            t, k = _dense_group(typ, gpos[a:b], gmat[a:b], rm.size[a:b], o_flat, d_flat)
+            bt, bk = _merge(bt, bk, t.reshape(T, Q), (k + a).reshape(T, Q))
+            tests += b - a
             continue
-        k1, k2 = _group_plan(n, tiling)
-        perm = jnp.argsort(key[a:b]).astype(jnp.int32)  # candidates in key order
-        key_s = key[a:b][perm]
-        csum = jnp.cumsum(cand[:, a:b][:, perm].astype(jnp.int32), axis=1)  # (T, n)
-        total = csum[:, -1]
-        gp, gm, sz = gpos[a:b], gmat[a:b], rm.size[a:b]
+        perm = jnp.argsort(key[a:b]).astype(jnp.int32)
+        csum = jnp.cumsum(cand[:, a:b][:, perm].astype(jnp.int32), axis=1)
+        groups.append(_Group(typ, a, b, plan[0], plan[1], perm, key[a:b][perm], csum, csum[:, -1]))
 
-        def slots(cs, r0, K, cs_total):
-            """Local geom of candidate ranks r0 .. r0+K-1 of rows cs (R, n): (R, K), valid (R, K),
-            and the key of rank r0+K (inf if none)."""
-            want = r0[:, None] + jnp.arange(K + 1, dtype=jnp.int32)  # (R, K+1)
-            pos = jnp.minimum(jnp.sum(cs[:, None, :] <= want[:, :, None], -1), n - 1).astype(jnp.int32)
-            valid = want < cs_total[:, None]
-            nxt = jnp.where(valid[:, K], key_s[pos[:, K]], jnp.inf)
-            return perm[pos[:, :K]], valid[:, :K], nxt
+    def stop(t_r, act_r, r, tot, nxt):
+        if active is not None:
+            return (r >= tot) | ~jnp.any(act_r & (t_r >= _FAR * 0.5), axis=1)
+        return (r >= tot) | (jnp.max(jnp.where(act_r, t_r, -jnp.inf), axis=1) < nxt)
 
-        def run(o_r, d_r, gi, valid, t_r, k_r, typ=typ, a=a, gp=gp, gm=gm, sz=sz):
-            """Rays of R tiles (o_r (3,) | (R, Q, 3), d_r (R, Q, 3) | (3,)) against their slots gi (R, K)."""
-            for j in range(gi.shape[1]):
-                g = gi[:, j]
-                m_j = gm[g]  # (R, 3, 3)
-                rel = (o_r[None, None] if o_r.ndim == 1 else o_r) - gp[g][:, None, :]
-                d_j = d_r[None, None] if d_r.ndim == 1 else d_r
-                t = _HIT[typ](_to_local(m_j, rel), _to_local(m_j, d_j), sz[g][:, None, :], fast=True)
-                t = jnp.where(valid[:, j:j + 1], t, _FAR)
-                t_r, k_r = _merge(t_r, k_r, t, (g + a)[:, None])
-            return t_r, k_r
-
-        def stop(t_r, act_r, r, tot, nxt):
-            if any_hit:
-                open_px = act_r & (t_r >= _FAR * 0.5)
-                return (r >= tot) | ~jnp.any(open_px, axis=1)
-            return (r >= tot) | (jnp.max(jnp.where(act_r, t_r, -jnp.inf), axis=1) < nxt)
-
-        r = jnp.full((T,), k1, jnp.int32)
-        if k1:
-            gi, valid, nxt = slots(csum, r - k1, k1, total)
-            bt, bk = run(o, d, gi, valid, bt, bk)
-            done = stop(bt, act, r, total, nxt)
+    all_tiles = jnp.arange(T)
+    rs, dones = [], []
+    for grp in groups:  # first pass: every tile, the k1 nearest candidates
+        r = jnp.full((T,), grp.k1, jnp.int32)
+        if grp.k1:
+            gi, valid, nxt = _slots(grp, all_tiles, r - grp.k1, grp.k1)
+            bt, bk = _run_slots(grp, gpos, gmat, rm.size, o, d, gi, valid, bt, bk)
+            done = stop(bt, act, r, grp.total, nxt)
         else:
-            done = total == 0
+            done = grp.total == 0
+        tests += grp.k1
+        rs.append(r)
+        dones.append(done)
+    if not groups:
+        return bt, bk, jnp.float32(tests)
+    M = max(1, min(T, math.ceil(tiling.heavy_frac * T)))
 
-        def body(c, k2=k2, slots=slots, run=run, stop=stop, total=total, csum=csum):
-            t_c, k_c, r_c, done_c, it = c
-            prio = jnp.where(done_c, -1.0, (total - r_c).astype(jnp.float32))
-            _, ids = jax.lax.top_k(prio, M)
+    def body(c):
+        t_c, k_c, rs_c, dones_c, it = c
+        rs_c, dones_c = list(rs_c), list(dones_c)
+        for i, grp in enumerate(groups):  # each group: the M tiles with the most candidates left
+            r_c, done_c = rs_c[i], dones_c[i]
+            _, ids = jax.lax.top_k(jnp.where(done_c, -1.0, (grp.total - r_c).astype(jnp.float32)), M)
             sel_done = done_c[ids]
-            gi, valid, nxt = slots(csum[ids], r_c[ids], k2, total[ids])
-            valid = valid & ~sel_done[:, None]
-            o_r = o if o.ndim == 1 else o[ids]
-            d_r = d if d.ndim == 1 else d[ids]
-            t_s, k_s = run(o_r, d_r, gi, valid, t_c[ids], k_c[ids])
-            r_s = jnp.where(sel_done, r_c[ids], r_c[ids] + k2)
-            d_s = sel_done | stop(t_s, act[ids], r_s, total[ids], nxt)
-            return (t_c.at[ids].set(t_s), k_c.at[ids].set(k_s), r_c.at[ids].set(r_s),
-                    done_c.at[ids].set(d_s), it + 1)
+            gi, valid, nxt = _slots(grp, ids, r_c[ids], grp.k2)
+            t_s, k_s = _run_slots(grp, gpos, gmat, rm.size, o if o.ndim == 1 else o[ids], d if d.ndim == 1 else d[ids],
+                                  gi, valid & ~sel_done[:, None], t_c[ids], k_c[ids])
+            r_s = jnp.where(sel_done, r_c[ids], r_c[ids] + grp.k2)
+            d_s = sel_done | stop(t_s, act[ids], r_s, grp.total[ids], nxt)
+            t_c, k_c = t_c.at[ids].set(t_s), k_c.at[ids].set(k_s)
+            rs_c[i], dones_c[i] = r_c.at[ids].set(r_s), done_c.at[ids].set(d_s)
+        return t_c, k_c, tuple(rs_c), tuple(dones_c), it + 1
 
-        bt, bk, r, done, it = jax.lax.while_loop(lambda c: jnp.any(~c[3]), body, (bt, bk, r, done, jnp.int32(0)))
-        tests = tests + k1 + it.astype(jnp.float32) * (M * k2 / T)
-    return bt, bk, tests
+    def more(c):
+        return jnp.any(jnp.stack([~x for x in c[3]]))
+
+    bt, bk, _, _, it = jax.lax.while_loop(more, body, (bt, bk, tuple(rs), tuple(dones), jnp.int32(0)))
+    per_pass = sum(M * grp.k2 for grp in groups) / T
+    return bt, bk, tests + it.astype(jnp.float32) * per_pass
 
 
 # ---------------------------------------------------------------- shading
@@ -708,6 +744,13 @@ def render(rm: RenderModel, data, camera: str = "agentview", height: int = 128, 
     """
     _check_view(rm, camera, height, width)
     tiling = _check_method(method, tiling)
+    return _render(rm, data, camera, height, width, shadows, method, tiling)[0]
+
+
+def _render(rm: RenderModel, data, camera: str, height: int, width: int, shadows: bool, method: str,
+            tiling: Tiling):
+    """:func:`render` (validated arguments) and its primary hits: rgb (H, W, 3) float32, hit distance
+    t (H, W) float32 m (``_FAR`` = miss) and draw index k (H, W) int32."""
     if method == "dense":
         o, d = camera_rays(rm, data, camera, height, width)
         gpos, gmat = data.geom_xpos[rm.geom], data.geom_xmat[rm.geom]
@@ -720,7 +763,9 @@ def render(rm: RenderModel, data, camera: str = "agentview", height: int = 128, 
         lay, o, d, gpos, gmat, _, t, k, _ = _tiled_primary(rm, data, camera, height, width, tiling)
         shadow_fn = _tiled_shadow(rm, gpos, gmat, tiling, t.shape) if shadows else None
         rgb = _shade(rm, data, o, d.reshape(-1, 3), t.reshape(-1), k.reshape(-1), gpos, gmat, shadow_fn)[lay.inv]
-    return rgb.reshape(height, width, 3).astype(jnp.float32)
+        t, k = t.reshape(-1)[lay.inv], k.reshape(-1)[lay.inv]
+    return (rgb.reshape(height, width, 3).astype(jnp.float32), t.reshape(height, width),
+            k.astype(jnp.int32).reshape(height, width))
 
 
 def tile_stats(rm: RenderModel, data, camera: str = "agentview", height: int = 128, width: int = 128,

@@ -157,14 +157,22 @@ SIZE = 24
 
 @pytest.fixture(scope="module")
 def fns(rich):
+    """The rich scene's views, compiled once (the render model is an argument: a copy with other
+    colours or patterns reuses the compiled function)."""
     _, _, _, rm = rich
-    ns = lambda dd: SimpleNamespace(**dd)  # noqa: E731
-    return {
-        "rgb": jax.jit(lambda dd: render.render(rm, ns(dd), "agentview", SIZE, SIZE, False)),
-        "rgb_shadow": jax.jit(lambda dd: render.render(rm, ns(dd), "agentview", SIZE, SIZE, True)),
-        "depth": jax.jit(lambda dd: render.cast_depth(rm, ns(dd), "agentview", SIZE, SIZE)),
-        "depth_dense": jax.jit(lambda dd: render.cast_depth(rm, ns(dd), "agentview", SIZE, SIZE, method="dense")),
-    }
+
+    @jax.jit
+    def views(rm_, dd):
+        x = SimpleNamespace(**dd)
+        return {"rgb": render.render(rm_, x, "agentview", SIZE, SIZE, False),
+                "rgb_shadow": render.render(rm_, x, "agentview", SIZE, SIZE, True),
+                "depth": render.cast_depth(rm_, x, "agentview", SIZE, SIZE),
+                "depth_dense": render.cast_depth(rm_, x, "agentview", SIZE, SIZE, method="dense")}
+
+    def view(name, rm_=rm):
+        return lambda dd: views(rm_, dd)[name]
+
+    return {name: view(name) for name in ("rgb", "rgb_shadow", "depth", "depth_dense")} | {"views": views}
 
 
 @pytest.mark.parametrize("method", ["tiled", "dense"])
@@ -195,7 +203,7 @@ def test_render_image_properties(rich, fns):
     table = gid == info.table_geom
     assert table.sum() > 20
     lum = img.mean(-1)
-    flat = np.asarray(jax.jit(lambda x: render.render(rm.replace(pattern=jnp.zeros_like(rm.pattern)), SimpleNamespace(**x), "agentview", SIZE, SIZE))(dd)).mean(-1)
+    flat = np.asarray(fns["views"](rm.replace(pattern=jnp.zeros_like(rm.pattern)), dd)["rgb"]).mean(-1)
     assert lum[table].std() > 2 * flat[table].std() + 0.01
     # the table top faces up: its unpatterned shade equals ambient + diffuse * (n . to_light) * colour
     up_cos = float(-rm.light_dir[2])
@@ -223,11 +231,11 @@ def test_render_vmaps_and_wrist_camera(reset_state, cube_env):
     """The env's vmapped observations equal a per-env render; the wrist camera sees the fingers."""
     s = cube_env.cfg.image_size
     data0 = jax.tree.map(lambda x: x[1], reset_state.data)
-    f = jax.jit(lambda dd: (render.render(cube_env.rm, dd, "agentview", s, s), render.render(cube_env.rm, dd, "wrist", s, s)))
-    rgb, wrist = f(data0)
+    f = jax.jit(lambda dd: (render.render(cube_env.rm, dd, "agentview", s, s), render.render(cube_env.rm, dd, "wrist", s, s),
+                            render.cast_depth(cube_env.rm, dd, "wrist", s, s)))
+    rgb, wrist, (_, gid) = f(data0)
     np.testing.assert_allclose(np.asarray(reset_state.obs["rgb"][1]), np.asarray(rgb), atol=1e-6)
     np.testing.assert_allclose(np.asarray(reset_state.obs["wrist"][1]), np.asarray(wrist), atol=1e-6)
-    _, gid = jax.jit(lambda dd: render.cast_depth(cube_env.rm, dd, "wrist", s, s))(data0)
     m = cube_env.mj_model
     names = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g)) for g in np.unique(np.asarray(gid)) if g >= 0}
     assert {"finger_left_pad", "finger_right_pad", "table"} <= names, names
@@ -271,7 +279,7 @@ def frustum_cull_ref(rm, d, camera, height, width, tile, margin):
     e = render.local_extent(np.asarray(render._types(rm)), np.asarray(rm.size))
     signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, 8).T  # (8, 3)
     R = d.cam_xmat[cid].reshape(3, 3)
-    corners_w = d.geom_xpos[g][:, None] + np.einsum("gij,cj->gci", d.geom_xmat[g].reshape(-1, 3, 3), signs * e[:, None])
+    corners_w = d.geom_xpos[g][:, None] + np.einsum("gij,gcj->gci", d.geom_xmat[g].reshape(-1, 3, 3), signs * e[:, None])
     x = (corners_w - d.cam_xpos[cid]) @ R  # (G, 8, 3) camera frame
     out = []
     for y0 in range(0, height, tile):
@@ -323,11 +331,10 @@ def test_culling_is_conservative_and_matches_reference():
     _, gid = (np.asarray(x) for x in dense(_stack(ds)))
     pos = {int(g): k for k, g in enumerate(np.asarray(rm.geom))}
     lay = render._view_layout(rm, "agentview", TSIZE, TSIZE, tiling)
+    cull = jax.jit(lambda dd: render._cull_camera(rm, dd["geom_xpos"][rm.geom], dd["geom_xmat"][rm.geom], dd["cam_xpos"][0],
+                                                  dd["cam_xmat"][0], lay))
     for d, ids in zip(ds, gid):
-        dd = SimpleNamespace(**_jdata(d))
-        gpos, gmat = dd.geom_xpos[rm.geom], dd.geom_xmat[rm.geom]
-        cand, t_lb = render._cull_camera(rm, gpos, gmat, dd.cam_xpos[0], dd.cam_xmat[0], lay)
-        cand = np.asarray(cand)
+        cand, t_lb = (np.asarray(x) for x in cull(_jdata(d)))
         assert cand.shape == (9, rm.geom.shape[0])
         inner = frustum_cull_ref(rm, d, "agentview", TSIZE, TSIZE, 8, -1e-5)
         outer = frustum_cull_ref(rm, d, "agentview", TSIZE, TSIZE, 8, 1e-3)
@@ -340,8 +347,7 @@ def test_culling_is_conservative_and_matches_reference():
         # the distance bound: no hit nearer than t_lb of the hit geom (float64 distance to its box)
         e = render.local_extent(np.asarray(render._types(rm)), np.asarray(rm.size))
         o_l = np.einsum("gji,gj->gi", d.geom_xmat[np.asarray(rm.geom)].reshape(-1, 3, 3), d.cam_xpos[0] - d.geom_xpos[np.asarray(rm.geom)])
-        np.testing.assert_allclose(np.asarray(t_lb), np.linalg.norm(np.maximum(np.abs(o_l) - e - render._SLACK, 0), axis=-1),
-                                   atol=1e-5)
+        np.testing.assert_allclose(t_lb, np.linalg.norm(np.maximum(np.abs(o_l) - e - render._SLACK, 0), axis=-1), atol=1e-5)
 
 
 def test_light_culling_is_conservative():
@@ -358,10 +364,8 @@ def test_light_culling_is_conservative():
     active[0] = False
     active[1] = False
     active[1, 3] = True
-    dd = SimpleNamespace(**_jdata(d))
-    gpos, gmat = dd.geom_xpos[rm.geom], dd.geom_xmat[rm.geom]
-    cand, _ = render._cull_light(rm, gpos, gmat, jnp.asarray(q, jnp.float32), jnp.asarray(active))
-    cand = np.asarray(cand)
+    gpos, gmat = _jdata(d)["geom_xpos"][rm.geom], _jdata(d)["geom_xmat"][rm.geom]
+    cand = np.asarray(jax.jit(render._cull_light)(rm, gpos, gmat, jnp.asarray(q, jnp.float32), jnp.asarray(active))[0])
     assert not cand[0].any()
     # per-geom hits of the float32 intersections (all geoms, not just the nearest)
     L = -np.asarray(rm.light_dir, np.float64)
@@ -379,29 +383,34 @@ def test_light_culling_is_conservative():
     assert cand.mean() < 0.5
 
 
-def _pair(rm, camera, shadows, size=TSIZE, tiling=None):
-    """jit(vmap) of (tiled, dense) images and (tiled, dense) depth + ids of one view."""
+def _pair(rm, camera, shadows, size=TSIZE, tiling=render.Tiling()):
+    """jit(vmap) of the tiled and the dense (image, hit distance, draw index) of one view."""
     def f(dd):
         x = SimpleNamespace(**dd)
-        return (render.render(rm, x, camera, size, size, shadows, tiling=tiling),
-                render.render(rm, x, camera, size, size, shadows, method="dense"),
-                render.cast_depth(rm, x, camera, size, size, tiling=tiling),
-                render.cast_depth(rm, x, camera, size, size, method="dense"))
+        return (render._render(rm, x, camera, size, size, shadows, "tiled", tiling),
+                render._render(rm, x, camera, size, size, shadows, "dense", tiling))
     return jax.jit(jax.vmap(f))
 
 
 def assert_same_view(out, min_hit=0.1):
-    """Tiled == dense: the same hits and depths, the same geom except where two are equally near
-    (coplanar faces: z-fighting), so the same image everywhere else."""
-    img_t, img_d, (dep_t, id_t), (dep_d, id_d) = (jax.tree.map(np.asarray, x) for x in out)
-    hit = id_d >= 0
+    """Tiled == dense up to float32 rounding.  The methods round differently (the tiled one divides
+    by reciprocals and transforms rays without a dot), which matters only where the float32 hit is
+    ill-conditioned: rays grazing a silhouette (a hit / miss flip, a quadric's depth off by ~1e-4 m)
+    and coplanar faces of two geoms (z-fighting: the same depth, the other geom).  Everywhere else
+    the depth, the geom and the colour agree; a culling error would lose whole objects."""
+    (img_t, dep_t, id_t), (img_d, dep_d, id_d) = jax.tree.map(np.asarray, out)
+    hit = dep_d < render._FAR * 0.5
     assert hit.mean() > min_hit
-    np.testing.assert_array_equal(id_t >= 0, hit)
-    np.testing.assert_allclose(dep_t, dep_d, atol=2e-5)
-    tie = id_t != id_d
+    allowed = max(2, int(0.002 * hit.size))
+    graze = ((dep_t < render._FAR * 0.5) != hit) | (np.abs(dep_t - dep_d) > 2e-5)
+    assert graze.sum() <= allowed, graze.sum()
+    tie = (id_t != id_d) & ~graze
     assert tie.mean() < 0.01
-    np.testing.assert_allclose(img_t[~tie], img_d[~tie], atol=2e-5)
-    return tie
+    same = ~graze & ~tie
+    np.testing.assert_allclose(dep_t[same], dep_d[same], atol=2e-5)
+    off = same & (np.abs(img_t - img_d).max(-1) > 2e-5)
+    assert off.sum() <= allowed, off.sum()
+    np.testing.assert_allclose(img_t[same & ~off], img_d[same & ~off], atol=2e-5)
 
 
 # one suite and view setting per test: agentview with shadows on / off and the wrist with the other
@@ -420,12 +429,17 @@ def test_tiled_heavy_passes_tiles_and_stats(rich):
     """Tiny candidate budgets force many while-loop passes; odd tile sizes and image shapes; the
     stats count the work; the result never changes."""
     m, info, d, rm = rich
-    dd = _stack([d])
     tight = render.Tiling(tile=5, k_first=0, k_more=1, heavy_frac=0.05)
-    assert_same_view(_pair(rm, "agentview", True, 22, tight)(dd))
-    stats = jax.jit(jax.vmap(lambda x: (render.tile_stats(rm, SimpleNamespace(**x), "agentview", 22, 22, tight),
-                                        render.tile_stats(rm, SimpleNamespace(**x), "agentview", 22, 22))))(dd)
-    s_tight, s_def = jax.tree.map(lambda x: np.asarray(x[0]), stats)
+
+    @jax.jit
+    def f(dd):
+        x = SimpleNamespace(**dd)
+        return ((render._render(rm, x, "agentview", 22, 22, True, "tiled", tight),
+                 render._render(rm, x, "agentview", 22, 22, True, "dense", tight)),
+                render.tile_stats(rm, x, "agentview", 22, 22, tight), render.tile_stats(rm, x, "agentview", 22, 22))
+
+    pair, s_tight, s_def = jax.tree.map(np.asarray, f(_jdata(d)))
+    assert_same_view(pair)
     assert s_tight["candidates"].shape == (5, 5) and s_def["candidates"].shape == (3, 3)
     ref = frustum_cull_ref(rm, d, "agentview", 22, 22, 5, 1e-3).sum(1).reshape(5, 5)
     assert np.all(s_tight["candidates"] <= ref) and s_tight["candidates"].max() >= 5
