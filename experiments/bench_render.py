@@ -124,14 +124,17 @@ def main(argv=None):
                                  "cand_per_tile_mean": float(cands.mean()), "cand_per_tile_max": int(cands.max())})
                     print(f"  done {suite} {size} {cam} {method}", file=sys.stderr, flush=True)
                 if len(images) == 2:
-                    diff = float(np.abs(images["dense"] - images["tiled"]).max())
+                    diff = np.abs(images["dense"] - images["tiled"]).max(-1)
                     for r in rows[-2:]:
-                        r["max_abs_diff"] = diff
+                        r["max_abs_diff"] = float(diff.max())
+                        r["px_differ_pct"] = 100.0 * float(np.mean(diff > 1e-3))
     dev = jax.devices()[0].device_kind
     print(f"\n## Ray caster images/s — {dev}, jax {jax.__version__}, {a.envs} envs per batch, "
           f"shadows {'on' if a.shadows else 'off'}, {tiling}\n")
+    print("px differ: pixels whose colour differs by > 1e-3 between the methods (coplanar faces of two "
+          "geoms and grazing rays, where float32 rounding picks the surface)\n")
     print("| suite (G) | size | camera | method | images/s | speed-up | tests/px (batched) | tests/px (mean) "
-          "| cand/tile mean, max | max diff | compile (s) |")
+          "| cand/tile mean, max | px differ | compile (s) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     base = {}
     for r in rows:
@@ -141,7 +144,7 @@ def main(argv=None):
         sp = r["images_per_s"] / base[k] if k in base else float("nan")
         print(f"| {r['suite']} ({r['geoms']}) | {r['size']} | {r['camera']} | {r['method']} | "
               f"{r['images_per_s']:,.0f} | {sp:.2f}x | {r['tests_per_px']:.1f} | {r['tests_per_px_mean']:.1f} | "
-              f"{r['cand_per_tile_mean']:.1f}, {r['cand_per_tile_max']} | {r.get('max_abs_diff', float('nan')):.1e} | "
+              f"{r['cand_per_tile_mean']:.1f}, {r['cand_per_tile_max']} | {r.get('px_differ_pct', float('nan')):.2f}% | "
               f"{r['compile_s']:.1f} |")
     if a.json:
         a.json.write_text(json.dumps({"device": dev, "jax": jax.__version__, "tiling": vars(a), "rows": rows},

@@ -11,8 +11,9 @@ Episode (task i, seed j) starts from ``fold_in(fold_in(PRNGKey(--seed), i), j)``
 or a different chunking replays the same episodes.  Rendering is 16 px agentview only, no events
 (the expert is privileged: it reads the MJX state).
 
-The table gives per task: successes / N, the rate, its Wilson 95 % interval and, for the failed
-episodes, a histogram of the segment the expert was in at the end (``'1:place/lower'``: plan step
+The table gives per task: successes / N, the rate, its Wilson 95 % interval, the median / max
+control step at which the solved episodes succeeded (the margin to the suite's horizon) and, for
+the failed episodes, a histogram of the segment the expert was in at the end (``'1:place/lower'``: plan step
 1, a place, its lowering segment; see ``expert.segment_labels``).  The exit status is 1 when any
 task's rate is below ``--min-rate`` (default 0.95), 0 otherwise.
 """
@@ -69,8 +70,9 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
     """Roll the suite's expert over ``seeds`` episodes of each task in ``task_ids``.
 
     Returns {'ok': (E,) bool, 'tasks': (E,) int32, 'phase': (E,) int32 final segment index,
-    'labels': labels[task][phase], 'names': task names, 'seconds': wall time incl. compile,
-    'compile_seconds': the first chunk's time}.
+    'steps': (E,) int32 control steps taken (a solved episode stops at its success step),
+    'horizon': control steps per episode, 'labels': labels[task][phase], 'names': task names,
+    'seconds': wall time incl. compile, 'compile_seconds': the first chunk's time}.
     """
     cfg = EnvConfig(image_size=image_size, render_wrist=False, events=False)
     env = tasks_lib.make_suite_env(suite, cfg)
@@ -79,26 +81,29 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
     keys, tasks = episode_keys(seed, task_ids, seeds)
     n = len(tasks)
     size = n if batch <= 0 else min(batch, n)
-    oks, phases = [], []
+    oks, phases, steps = [], [], []
     t0 = time.time()
     first = None
     for lo in range(0, n, size):
         idx = np.arange(lo, lo + size)
         idx = np.where(idx < n, idx, 0)  # pad the last chunk with episode 0 (dropped below)
-        ok, _, es = roll(jnp.asarray(keys[idx]), jnp.asarray(tasks[idx]))
-        ok, ph = np.asarray(ok), np.asarray(es.phase)
+        ok, st, es = roll(jnp.asarray(keys[idx]), jnp.asarray(tasks[idx]))
+        ok, ph, t = np.asarray(ok), np.asarray(es.phase), np.asarray(st.t)
         keep = np.arange(lo, lo + size) < n
         oks.append(ok[keep])
         phases.append(ph[keep])
+        steps.append(t[keep])
         if first is None:
             first = time.time() - t0
-    return {"ok": np.concatenate(oks), "tasks": tasks, "phase": np.concatenate(phases), "labels": ex.labels,
+    return {"ok": np.concatenate(oks), "tasks": tasks, "phase": np.concatenate(phases),
+            "steps": np.concatenate(steps), "horizon": tasks_lib.suite_horizon(suite), "labels": ex.labels,
             "names": [t.name for t in tasks_lib.get_suite(suite)], "seconds": time.time() - t0,
             "compile_seconds": first}
 
 
 def summarize(res: dict, task_ids) -> list:
-    """Per-task rows: name, successes, n, rate, wilson lo/hi, failure phase histogram {label: count}."""
+    """Per-task rows: name, successes, n, rate, wilson lo/hi, median / max control steps of the solved
+    episodes (how close to the horizon), failure phase histogram {label: count}."""
     rows = []
     for i in task_ids:
         m = res["tasks"] == i
@@ -106,19 +111,25 @@ def summarize(res: dict, task_ids) -> list:
         s, n = int(ok.sum()), int(m.sum())
         lo, hi = wilson(s, n)
         fails = collections.Counter(res["labels"][i][int(p)] for p in res["phase"][m][~ok])
+        t = res["steps"][m][ok]
         rows.append({"task": res["names"][i], "index": int(i), "successes": s, "n": n, "rate": s / n if n else 0.0,
-                     "wilson_lo": float(lo), "wilson_hi": float(hi), "failure_phases": dict(fails.most_common())})
+                     "wilson_lo": float(lo), "wilson_hi": float(hi),
+                     "steps_median": float(np.median(t)) if s else None, "steps_max": int(t.max()) if s else None,
+                     "horizon": int(res["horizon"]), "failure_phases": dict(fails.most_common())})
     return rows
 
 
 def print_table(suite: str, rows: list, seconds: float, compile_seconds: float) -> None:
     print(f"\n== {suite}: {sum(r['n'] for r in rows)} episodes in {seconds:.1f} s "
           f"(first chunk, compile included: {compile_seconds:.1f} s)")
-    print(f"  {'#':>2} {'task':44s} {'succ':>7} {'rate':>6}  {'wilson 95 %':13s}  failures: final segment")
+    h = rows[0]["horizon"] if rows else 0
+    print(f"  {'#':>2} {'task':44s} {'succ':>7} {'rate':>6}  {'wilson 95 %':14s} {'steps med/max':>13} (of {h})"
+          f"  failures: final segment")
     for r in rows:
         fails = ", ".join(f"{k} x{v}" for k, v in r["failure_phases"].items())
+        st = f"{r['steps_median']:.0f}/{r['steps_max']}" if r["successes"] else "-"
         print(f"  {r['index']:2d} {r['task']:44s} {r['successes']:3d}/{r['n']:<3d} {r['rate'] * 100:5.1f}%  "
-              f"[{r['wilson_lo'] * 100:5.1f}, {r['wilson_hi'] * 100:5.1f}]  {fails}")
+              f"[{r['wilson_lo'] * 100:5.1f}, {r['wilson_hi'] * 100:5.1f}] {st:>13}         {fails}")
 
 
 def main(argv=None) -> int:

@@ -368,8 +368,9 @@ class Env:
         self.event_source, self.extra_event_sources = main, extras
         # learned sources: (obs key, source), the main one first
         self._learned = ((("prei", main),) if main is not None else ()) + tuple(extras.items())
-        # every DVS-rate frame is rendered only for the DVS (or when nothing else changed: the default)
-        self._all_frames = main is None
+        # every DVS-rate frame is rendered only for the DVS emulator; a learned source or no event
+        # camera at all needs only the control-rate frame (the last sub-step's)
+        self._all_frames = main is None and self.cfg.events
         self._reset_b = jax.jit(jax.vmap(self.reset))
         self._step_b = jax.jit(jax.vmap(self.step))
 

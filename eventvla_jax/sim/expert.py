@@ -105,11 +105,6 @@ class ExpertState:
     grasp_yaw: jax.Array
 
 
-def _carry_speed(name: str) -> float:
-    """Max action (fraction of pos_scale) while carrying: containers hang from one wall, so slower."""
-    return 0.7 if name in _WALL_GRASPED else 1.0
-
-
 _WALL_GRASPED = {n for n, s in scene_lib.OBJECTS.items() if any(r[0] == "inside" for r in s.regions)}
 
 
@@ -173,13 +168,13 @@ class _Builder:
         gp, yo = _grasp_spec(obj)
         b = self.info.body_id[obj]
         carry = gp[2] + CARRY_MIN
-        g, v = _grip(obj), _carry_speed(obj)
+        g = _grip(obj)
         return [
             Seg(b, gp, (0, 0, 0.10), yaw_mode=YAW_BODY, yaw=yo, tol=0.02, max_steps=80, keep_z=1, label="above"),
             Seg(b, gp, (0, 0, 0.03), yaw_mode=YAW_BODY, yaw=yo, tol=0.01, max_steps=60, label="descend"),
             Seg(b, gp, yaw_mode=YAW_BODY, yaw=yo, tol=0.006, min_steps=3, max_steps=40, speed=0.5, label="reach"),
             Seg(START, grip=g, grip0=OPEN, ramp=5, min_steps=8, max_steps=8, tol=1.0, record=b, label="close"),
-            Seg(START, (0, 0, 0), (0, 0, 0.12), zabs=carry, grip=g, tol=0.03, max_steps=40, speed=v, label="lift"),
+            Seg(START, (0, 0, 0), (0, 0, 0.12), zabs=carry, grip=g, tol=0.03, max_steps=40, label="lift"),
         ]
 
     def _carry_z(self, obj, top_z):
@@ -196,13 +191,12 @@ class _Builder:
         yaw_mode = YAW_ABS if isinstance(target, tuple) else YAW_GRASP
         down = (woff[0], woff[1], woff[2] + RELEASE)
         pre = (woff[0], woff[1], woff[2] + RELEASE + 0.05)
-        v, g = _carry_speed(obj), _grip(obj)
+        g = _grip(obj)
         return [
-            Seg(START, zabs=carry, grip=g, tol=0.03, max_steps=40, speed=v, label="rise"),
-            Seg(b, local, woff, zabs=carry, grasp=1.0, yaw_mode=yaw_mode, grip=g, tol=0.015, max_steps=120, speed=v,
-                keep_z=1, label="carry"),
-            Seg(b, local, pre, grasp=1.0, yaw_mode=yaw_mode, grip=g, tol=0.015, max_steps=60, speed=v,
-                label="lower"),
+            Seg(START, zabs=carry, grip=g, tol=0.03, max_steps=40, label="rise"),
+            Seg(b, local, woff, zabs=carry, grasp=1.0, yaw_mode=yaw_mode, grip=g, tol=0.015, max_steps=120, keep_z=1,
+                label="carry"),
+            Seg(b, local, pre, grasp=1.0, yaw_mode=yaw_mode, grip=g, tol=0.015, max_steps=60, label="lower"),
             Seg(b, local, down, grasp=1.0, yaw_mode=yaw_mode, grip=g, tol=0.008, max_steps=40, speed=0.5, label="down"),
             Seg(START, grip=OPEN, min_steps=5, max_steps=5, tol=1.0, label="release"),
             Seg(START, woff=(0, 0, 0.10), grip=OPEN, tol=0.03, max_steps=30, label="retreat"),
@@ -215,11 +209,11 @@ class _Builder:
         carry = self._carry_z(obj, 0.2)
         entry_local = (-hx - 0.12, local[1], local[2])
         down = (0.0, 0.0, 0.02)
-        v, g = _carry_speed(obj), _grip(obj)
+        g = _grip(obj)
         return [
-            Seg(START, zabs=carry, grip=g, tol=0.02, max_steps=40, speed=v, label="rise"),
-            Seg(mw, entry_local, zabs=carry, grasp=1.0, yaw_mode=YAW_GRASP, grip=g, tol=0.015, max_steps=120, speed=v,
-                keep_z=1, label="carry"),
+            Seg(START, zabs=carry, grip=g, tol=0.02, max_steps=40, label="rise"),
+            Seg(mw, entry_local, zabs=carry, grasp=1.0, yaw_mode=YAW_GRASP, grip=g, tol=0.015, max_steps=120, keep_z=1,
+                label="carry"),
             Seg(mw, entry_local, down, grasp=1.0, yaw_mode=YAW_GRASP, grip=g, tol=0.01, max_steps=60, speed=0.8,
                 label="lower"),
             Seg(b, local, down, grasp=1.0, yaw_mode=YAW_GRASP, grip=g, tol=0.01, max_steps=80, speed=0.7, label="enter"),

@@ -19,16 +19,18 @@ Two exact casting methods give the same nearest hit (up to float rounding):
 * ``method="dense"``: every pixel's ray against every drawn geom (grouped by type).
 * ``method="tiled"`` (default): the image is cut into ``Tiling.tile``-pixel square tiles.
   Each geom's oriented local bounding box is tested against each tile's frustum (the cone
-  of its pixel-centre rays; shadow rays: the tile's hit points projected along the light),
-  a conservative test, so a geom that fails it cannot be hit by any ray of the tile.  A type
-  group with more than ``k_first`` geoms is then cast per tile against its candidates in
-  order of a lower bound on their hit distance: a first pass over every tile takes the
-  ``k_first`` nearest candidates; further passes (a ``lax.while_loop``) give the ``k_more``
-  next candidates to the ``ceil(heavy_frac * tiles)`` tiles with the most left, until every
-  tile has tried all its candidates or its pixels' hits are all nearer than the next
-  candidate's bound (for shadow rays: until every pixel is shadowed).  Groups with at most
-  ``k_first`` geoms are cast densely.  Ties in hit distance go to the lower draw index in
-  both methods.
+  of its pixel-centre rays; for shadow rays: the tile's hit points seen along the light), a
+  conservative test, so a geom that fails it cannot be hit by any ray of the tile.  Each type
+  group of n >= 2 geoms is then cast per tile against its candidates only, nearest first (by a
+  lower bound on the hit distance): a first pass over every tile takes min(k_first, n // 8)
+  candidates; further passes (one ``lax.while_loop`` for all groups) give the min(k_more, n)
+  next candidates to the ``ceil(heavy_frac * tiles)`` tiles of each group with the most left,
+  until every tile has tried all its candidates or all its hits are nearer than the next
+  candidate's bound (shadow rays: until every pixel is shadowed).  A type group of one geom
+  (the floor plane, a sphere) is cast densely.  Intersections divide through reciprocals
+  (``fast=True``).  Ties in hit distance go to the lower draw index in both methods.  Work per
+  pixel drops from G ray-geom tests to about 6-11 on the suite scenes (``tile_stats``,
+  ``experiments/bench_render.py``).
 
 Camera convention (MuJoCo's): the camera looks along its local ``-z``, ``+y``
 is image-up, ``fovy`` is the vertical field of view.  Row 0 of the image is
@@ -62,9 +64,9 @@ METHODS = ("tiled", "dense")
 class Tiling:
     """Settings of ``method="tiled"`` (see the module doc); they change speed, never the image.
 
-    tile: tile side in pixels; k_first: candidates per tile in the first pass (a type group with
-    at most this many geoms is cast densely); k_more: candidates per heavy tile in each further
-    pass; heavy_frac: fraction of the tiles (at least one) that a further pass works on.
+    tile: tile side in pixels; k_first: candidates per tile in the first pass (a group of n geoms
+    gets min(k_first, n // 8)); k_more: candidates per heavy tile in each further pass;
+    heavy_frac: fraction of the tiles (at least one) that a further pass works on, per group.
     """
 
     tile: int = 8
@@ -612,18 +614,16 @@ def _cast_tiled(rm: RenderModel, gpos, gmat, o, d, cand, key, tiling: Tiling, ac
         return (r >= tot) | (jnp.max(jnp.where(act_r, t_r, -jnp.inf), axis=1) < nxt)
 
     all_tiles = jnp.arange(T)
-    rs, dones = [], []
+    rs, nxts = [], []
     for grp in groups:  # first pass: every tile, the k1 nearest candidates
         r = jnp.full((T,), grp.k1, jnp.int32)
+        gi, valid, nxt = _slots(grp, all_tiles, r - grp.k1, grp.k1)
         if grp.k1:
-            gi, valid, nxt = _slots(grp, all_tiles, r - grp.k1, grp.k1)
             bt, bk = _run_slots(grp, gpos, gmat, rm.size, o, d, gi, valid, bt, bk)
-            done = stop(bt, act, r, grp.total, nxt)
-        else:
-            done = grp.total == 0
         tests += grp.k1
         rs.append(r)
-        dones.append(done)
+        nxts.append(nxt)
+    dones = [stop(bt, act, r, grp.total, nxt) for grp, r, nxt in zip(groups, rs, nxts)]
     if not groups:
         return bt, bk, jnp.float32(tests)
     M = max(1, min(T, math.ceil(tiling.heavy_frac * T)))

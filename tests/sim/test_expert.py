@@ -129,3 +129,53 @@ def test_expert_validation(mini):
         E.build_table(env.mj_model, env.info, [(("juggle", "butter"),)])
     with pytest.raises(ValueError, match="only cabinet drawers"):
         E.build_table(env.mj_model, env.info, [(("open", "flat_stove/knob"),)])
+
+
+def _eval_script():
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[2] / "experiments" / "eval_experts.py"
+    spec = importlib.util.spec_from_file_location("eval_experts", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_eval_experts_helpers():
+    """experiments/eval_experts.py without the sim: task selection, per-(task, seed) keys independent of
+    the selection, the per-task summary (rate, Wilson interval, success steps, failure histogram), CLI checks."""
+    ev = _eval_script()
+    names = [t.name for t in T.SUITES["goal"]]
+    assert ev.select_tasks("goal", "") == list(range(10))
+    assert ev.select_tasks("goal", f"7,{names[2]},bowl_table_center_to_plate") == [2, 7]
+    with pytest.raises(ValueError, match="out of range"):
+        ev.select_tasks("goal", "10")
+    k_all, t_all = ev.episode_keys(0, [0, 1, 2], 4)
+    k_sub, t_sub = ev.episode_keys(0, [2], 4)
+    assert k_all.shape == (12, 2) and t_all.tolist() == [0] * 4 + [1] * 4 + [2] * 4
+    np.testing.assert_array_equal(k_all[t_all == 2], k_sub)  # a subset replays the same episodes
+    assert len({tuple(k) for k in k_all.tolist()}) == 12
+    labels = [["0:pick/above", "0:pick/lift", "hold"]] * 2
+    res = {"ok": np.array([True, True, False, False, True, True]), "tasks": np.array([0, 0, 0, 0, 1, 1]),
+           "phase": np.array([2, 2, 1, 1, 2, 2]), "steps": np.array([50, 70, 90, 90, 30, 40]), "horizon": 90,
+           "labels": labels, "names": ["a", "b"]}
+    rows = ev.summarize(res, [0, 1])
+    lo, hi = _wilson_ref(2, 4)
+    assert rows[0]["successes"] == 2 and rows[0]["n"] == 4 and rows[0]["rate"] == 0.5
+    assert rows[0]["wilson_lo"] == pytest.approx(lo) and rows[0]["wilson_hi"] == pytest.approx(hi)
+    assert rows[0]["failure_phases"] == {"0:pick/lift": 2} and rows[0]["steps_max"] == 70
+    assert rows[1]["rate"] == 1.0 and rows[1]["failure_phases"] == {} and rows[1]["steps_median"] == 35
+    for argv, match in [(["--suite", "libero_90"], "--suite"), (["--seeds", "0"], "--seeds"),
+                        (["--min-rate", "1.5"], "--min-rate"), (["--suite", "goal", "--tasks", "unicorn"], "unknown task")]:
+        with pytest.raises(ValueError, match=match):
+            ev.main(argv)
+
+
+def _wilson_ref(s, n):
+    """Wilson 95 % interval, float64, written out (independent of eval.stats)."""
+    z = 1.959963984540054
+    p = s / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return c - h, c + h

@@ -62,6 +62,10 @@ def ellipsoid_ref(o, d, s):
     return out
 
 
+def _hit(typ, fast):
+    return jax.jit(lambda o, d, s: render._HIT[typ](o, d, s, fast=fast))
+
+
 def random_rays(rng, n, s):
     o = rng.uniform(-0.4, 0.4, (n, 3))
     aim = rng.uniform(-1.3, 1.3, (n, 3)) * s  # half of the rays aim near the geom
@@ -83,8 +87,8 @@ def test_intersections_and_normals_match_sphere_tracing(typ, size, fast):
     outside = sdf(typ, o, s) > 0.01
     o, d = o[outside], d[outside]
     t_ref, closest, conv = trace(typ, o, d, s)
-    t = np.asarray(render._HIT[typ](jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32), jnp.asarray(s, jnp.float32),
-                                    fast=fast), np.float64)
+    t = np.asarray(_hit(typ, fast)(jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32), jnp.asarray(s, jnp.float32)),
+                   np.float64)
     hit_ref = np.isfinite(t_ref)
     clear = conv & (hit_ref | (closest > 1e-4))  # drop grazing rays
     assert clear.mean() > 0.9 and hit_ref[clear].mean() > 0.2
@@ -110,8 +114,8 @@ def test_ellipsoid_and_plane(fast):
     keep = np.sum((o / s) ** 2, -1) > 1.2
     o, d = o[keep], d[keep]
     t_ref = ellipsoid_ref(o, d, s)
-    t = np.asarray(render._hit_ellipsoid(jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32), jnp.asarray(s, jnp.float32),
-                                         fast=fast), np.float64)
+    t = np.asarray(_hit(render.ELLIPSOID, fast)(jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32),
+                                                jnp.asarray(s, jnp.float32)), np.float64)
     hit_ref = np.isfinite(t_ref)
     assert 0.2 < hit_ref.mean() < 0.9
     np.testing.assert_array_equal(t < render._FAR * 0.5, hit_ref)
@@ -119,8 +123,8 @@ def test_ellipsoid_and_plane(fast):
     # finite one-sided plane z = 0, |x| <= 0.3, |y| <= 0.2
     sp = np.array([0.3, 0.2, 0.1])
     o, d = random_rays(rng, 400, sp)
-    t = np.asarray(render._hit_plane(jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32), jnp.asarray(sp, jnp.float32),
-                                     fast=fast), np.float64)
+    t = np.asarray(_hit(render.PLANE, fast)(jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32),
+                                            jnp.asarray(sp, jnp.float32)), np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         tr = -o[:, 2] / d[:, 2]
     pr = o + tr[:, None] * d
@@ -279,7 +283,8 @@ def frustum_cull_ref(rm, d, camera, height, width, tile, margin):
     e = render.local_extent(np.asarray(render._types(rm)), np.asarray(rm.size))
     signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, 8).T  # (8, 3)
     R = d.cam_xmat[cid].reshape(3, 3)
-    corners_w = d.geom_xpos[g][:, None] + np.einsum("gij,gcj->gci", d.geom_xmat[g].reshape(-1, 3, 3), signs * e[:, None])
+    corners_w = d.geom_xpos[g][:, None] + np.einsum("gij,gcj->gci", d.geom_xmat[g].reshape(-1, 3, 3),
+                                                    signs * e[:, None])
     x = (corners_w - d.cam_xpos[cid]) @ R  # (G, 8, 3) camera frame
     out = []
     for y0 in range(0, height, tile):
@@ -288,22 +293,25 @@ def frustum_cull_ref(rm, d, camera, height, width, tile, margin):
             depth = -x[..., 2]
             halfs = [x[..., 0] - us.min() * depth, us.max() * depth - x[..., 0],
                      x[..., 1] - vs.min() * depth, vs.max() * depth - x[..., 1], depth]
-            norms = [math.hypot(1, us.min()), math.hypot(1, us.max()), math.hypot(1, vs.min()), math.hypot(1, vs.max()), 1.0]
+            norms = [math.hypot(1, us.min()), math.hypot(1, us.max()), math.hypot(1, vs.min()), math.hypot(1, vs.max()),
+                     1.0]
             out.append(np.all([h.max(1) >= -margin * nn for h, nn in zip(halfs, norms)], 0))
     return np.stack(out)
 
 
 def suite_states(suite, n, seed):
-    """n host MjData of a suite scene: random tasks' initial objects, random gripper poses, fingers,
-    drawers, doors and knobs (after mj_forward)."""
+    """n host MjData of a suite scene (after mj_forward): every free object at a random place and
+    yaw on the table (overlaps allowed: nothing is simulated), random gripper poses and fingers,
+    random drawer / door / knob positions."""
     m, info = tasks.build_suite_scene(suite)
-    ts = tasks.get_suite(suite)
     rng = np.random.default_rng(seed)
-    qpos0 = jnp.asarray(m.qpos0, jnp.float32)
     out = []
-    for i in range(n):
-        q = np.asarray(ts[int(rng.integers(len(ts)))].init_fn(info)(jax.random.PRNGKey(int(rng.integers(1 << 30))), qpos0),
-                       np.float64)
+    for _ in range(n):
+        q = m.qpos0.copy()
+        for name, adr in info.qpos_adr.items():
+            yaw = rng.uniform(-math.pi, math.pi)
+            q[adr:adr + 7] = (*rng.uniform([-0.3, -0.45], [0.35, 0.45]), info.bottom[name] + rng.uniform(0, 0.1),
+                              math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
         q[info.ee_qpos_adr] = rng.uniform(info.ee_low, info.ee_high)
         q[info.finger_qpos_adr] = rng.uniform(0, scene.FINGER_OPEN, 2)
         for _, adr, _, (lo, hi) in info.parts.values():
@@ -328,12 +336,14 @@ def test_culling_is_conservative_and_matches_reference():
     tiling = render.Tiling()
     dense = jax.jit(jax.vmap(lambda dd: render.cast_depth(rm, SimpleNamespace(**dd), "agentview", TSIZE, TSIZE,
                                                           method="dense")))
-    _, gid = (np.asarray(x) for x in dense(_stack(ds)))
-    pos = {int(g): k for k, g in enumerate(np.asarray(rm.geom))}
+    depth, gid = (np.asarray(x) for x in dense(_stack(ds)))
+    geoms = np.asarray(rm.geom)
+    pos = {int(g): k for k, g in enumerate(geoms)}
+    e = render.local_extent(np.asarray(render._types(rm)), np.asarray(rm.size))
     lay = render._view_layout(rm, "agentview", TSIZE, TSIZE, tiling)
-    cull = jax.jit(lambda dd: render._cull_camera(rm, dd["geom_xpos"][rm.geom], dd["geom_xmat"][rm.geom], dd["cam_xpos"][0],
-                                                  dd["cam_xmat"][0], lay))
-    for d, ids in zip(ds, gid):
+    cull = jax.jit(lambda dd: render._cull_camera(rm, dd["geom_xpos"][rm.geom], dd["geom_xmat"][rm.geom],
+                                                  dd["cam_xpos"][0], dd["cam_xmat"][0], lay))
+    for d, dep, ids in zip(ds, depth, gid):
         cand, t_lb = (np.asarray(x) for x in cull(_jdata(d)))
         assert cand.shape == (9, rm.geom.shape[0])
         inner = frustum_cull_ref(rm, d, "agentview", TSIZE, TSIZE, 8, -1e-5)
@@ -343,11 +353,14 @@ def test_culling_is_conservative_and_matches_reference():
         # every geom the dense caster hits through a pixel is a candidate of that pixel's tile
         yy, xx = np.nonzero(ids >= 0)
         tile_of = (yy // 8) * 3 + xx // 8
-        assert np.all(cand[tile_of, [pos[int(g)] for g in ids[yy, xx]]])
-        # the distance bound: no hit nearer than t_lb of the hit geom (float64 distance to its box)
-        e = render.local_extent(np.asarray(render._types(rm)), np.asarray(rm.size))
-        o_l = np.einsum("gji,gj->gi", d.geom_xmat[np.asarray(rm.geom)].reshape(-1, 3, 3), d.cam_xpos[0] - d.geom_xpos[np.asarray(rm.geom)])
-        np.testing.assert_allclose(t_lb, np.linalg.norm(np.maximum(np.abs(o_l) - e - render._SLACK, 0), axis=-1), atol=1e-5)
+        k = np.array([pos[int(g)] for g in ids[yy, xx]])
+        assert np.all(cand[tile_of, k])
+        # the distance bound: the float64 distance from the camera to each geom's (grown) box, and
+        # no hit is nearer than the bound of its geom
+        o_l = np.einsum("gji,gj->gi", d.geom_xmat[geoms].reshape(-1, 3, 3), d.cam_xpos[0] - d.geom_xpos[geoms])
+        ref = np.linalg.norm(np.maximum(np.abs(o_l) - e - render._SLACK, 0), axis=-1)
+        np.testing.assert_allclose(t_lb, ref, atol=1e-5)
+        assert np.all(dep[yy, xx] >= t_lb[k]) and np.mean(t_lb > 0.2) > 0.9
 
 
 def test_light_culling_is_conservative():
@@ -368,15 +381,16 @@ def test_light_culling_is_conservative():
     cand = np.asarray(jax.jit(render._cull_light)(rm, gpos, gmat, jnp.asarray(q, jnp.float32), jnp.asarray(active))[0])
     assert not cand[0].any()
     # per-geom hits of the float32 intersections (all geoms, not just the nearest)
-    L = -np.asarray(rm.light_dir, np.float64)
-    types = np.asarray(render._types(rm))
-    hits = np.zeros((T, Q, rm.geom.shape[0]), bool)
-    for k in range(rm.geom.shape[0]):
-        R = np.asarray(gmat[k], np.float64)
-        o_l = (q - np.asarray(gpos[k], np.float64)) @ R
-        t = np.asarray(render._HIT[int(types[k])](jnp.asarray(o_l, jnp.float32), jnp.asarray(np.broadcast_to(L @ R, o_l.shape), jnp.float32),
-                                                   rm.size[k]))
-        hits[:, :, k] = t < render._FAR * 0.5
+    @jax.jit
+    def all_hits(q):
+        out = []
+        for typ, a, b in rm.groups:
+            o_l = jnp.einsum("gji,gnj->gni", gmat[a:b], q.reshape(1, -1, 3) - gpos[a:b, None])
+            d_l = jnp.einsum("gji,j->gi", gmat[a:b], -rm.light_dir)[:, None]
+            out.append(render._HIT[typ](o_l, d_l, rm.size[a:b, None]) < render._FAR * 0.5)
+        return jnp.concatenate(out).T.reshape(T, Q, -1)
+
+    hits = np.asarray(all_hits(jnp.asarray(q, jnp.float32)))
     blocked = np.any(hits & active[..., None], axis=1)  # (T, G)
     assert blocked.sum() >= 5
     assert np.all(cand[blocked])
@@ -384,33 +398,35 @@ def test_light_culling_is_conservative():
 
 
 def _pair(rm, camera, shadows, size=TSIZE, tiling=render.Tiling()):
-    """jit(vmap) of the tiled and the dense (image, hit distance, draw index) of one view."""
+    """jit of the tiled and the dense (image, hit distance, draw index) of one view (no vmap: it
+    would only add compile time; the env test covers vmap)."""
     def f(dd):
         x = SimpleNamespace(**dd)
         return (render._render(rm, x, camera, size, size, shadows, "tiled", tiling),
                 render._render(rm, x, camera, size, size, shadows, "dense", tiling))
-    return jax.jit(jax.vmap(f))
+    return jax.jit(f)
 
 
 def assert_same_view(out, min_hit=0.1):
     """Tiled == dense up to float32 rounding.  The methods round differently (the tiled one divides
-    by reciprocals and transforms rays without a dot), which matters only where the float32 hit is
-    ill-conditioned: rays grazing a silhouette (a hit / miss flip, a quadric's depth off by ~1e-4 m)
+    by reciprocals and transforms rays without a dot), which matters only where the float32 result
+    is ill-conditioned: rays grazing a silhouette (a hit / miss flip or another surface; at a
+    quadric's rim the depth moves by ~1e-5 m and the shading by ~1e-4), shadow rays grazing an edge,
     and coplanar faces of two geoms (z-fighting: the same depth, the other geom).  Everywhere else
     the depth, the geom and the colour agree; a culling error would lose whole objects."""
     (img_t, dep_t, id_t), (img_d, dep_d, id_d) = jax.tree.map(np.asarray, out)
-    hit = dep_d < render._FAR * 0.5
+    hit, hit_t = dep_d < render._FAR * 0.5, dep_t < render._FAR * 0.5
     assert hit.mean() > min_hit
     allowed = max(2, int(0.002 * hit.size))
-    graze = ((dep_t < render._FAR * 0.5) != hit) | (np.abs(dep_t - dep_d) > 2e-5)
-    assert graze.sum() <= allowed, graze.sum()
-    tie = (id_t != id_d) & ~graze
+    ddep = np.abs(dep_t - dep_d)
+    flip = (hit_t != hit) | ((id_t != id_d) & (ddep > 2e-5))  # another surface
+    assert flip.sum() <= allowed, flip.sum()
+    tie = (id_t != id_d) & ~flip  # z-fighting
     assert tie.mean() < 0.01
-    same = ~graze & ~tie
-    np.testing.assert_allclose(dep_t[same], dep_d[same], atol=2e-5)
-    off = same & (np.abs(img_t - img_d).max(-1) > 2e-5)
-    assert off.sum() <= allowed, off.sum()
-    np.testing.assert_allclose(img_t[same & ~off], img_d[same & ~off], atol=2e-5)
+    same = ~flip & ~tie
+    assert ddep[same & hit].max(initial=0.0) < 1e-3 and (ddep[same & hit] > 2e-5).sum() <= allowed
+    dimg = np.abs(img_t - img_d).max(-1)[same]
+    assert (dimg > 2e-3).sum() <= allowed and (dimg > 2e-5).mean() < 0.01, np.sort(dimg)[-5:]
 
 
 # one suite and view setting per test: agentview with shadows on / off and the wrist with the other
@@ -422,7 +438,14 @@ def test_tiled_equals_dense_on_suite_scenes(suite):
     m, _, ds = suite_states(suite, 3, seed=11)
     rm = render.make_render_model(m)
     camera, shadows = VIEWS[suite]
-    assert_same_view(_pair(rm, camera, shadows)(_stack(ds)))
+    f = _pair(rm, camera, shadows)
+    out = jax.tree.map(lambda *x: np.stack(x), *[jax.tree.map(np.asarray, f(_jdata(d))) for d in ds])
+    assert_same_view(out)
+    # the check fails when the tiled result loses a geom (as a culling error would)
+    (img, dep, k), dense = out
+    lost = k == np.bincount(k[dep < render._FAR * 0.5]).argmax()
+    with pytest.raises(AssertionError):
+        assert_same_view(((img, np.where(lost, render._FAR, dep), k), dense))
 
 
 def test_tiled_heavy_passes_tiles_and_stats(rich):
@@ -436,12 +459,18 @@ def test_tiled_heavy_passes_tiles_and_stats(rich):
         x = SimpleNamespace(**dd)
         return ((render._render(rm, x, "agentview", 22, 22, True, "tiled", tight),
                  render._render(rm, x, "agentview", 22, 22, True, "dense", tight)),
-                render.tile_stats(rm, x, "agentview", 22, 22, tight), render.tile_stats(rm, x, "agentview", 22, 22))
+                render.tile_stats(rm, x, "agentview", 22, 22, tight))
 
-    pair, s_tight, s_def = jax.tree.map(np.asarray, f(_jdata(d)))
+    pair, stats = jax.tree.map(np.asarray, f(_jdata(d)))
     assert_same_view(pair)
-    assert s_tight["candidates"].shape == (5, 5) and s_def["candidates"].shape == (3, 3)
-    ref = frustum_cull_ref(rm, d, "agentview", 22, 22, 5, 1e-3).sum(1).reshape(5, 5)
-    assert np.all(s_tight["candidates"] <= ref) and s_tight["candidates"].max() >= 5
-    G = rm.geom.shape[0]
-    assert 1.0 < float(s_def["tests"]) < G and float(s_tight["tests"]) < G
+    assert stats["candidates"].shape == (5, 5)
+    inner = frustum_cull_ref(rm, d, "agentview", 22, 22, 5, -1e-5).sum(1).reshape(5, 5)
+    outer = frustum_cull_ref(rm, d, "agentview", 22, 22, 5, 1e-3).sum(1).reshape(5, 5)
+    assert np.all(inner <= stats["candidates"]) and np.all(stats["candidates"] <= outer)
+    assert stats["candidates"].max() >= 5
+    # single geoms densely, then passes of M = 2 of the 25 tiles x 1 candidate for each other group;
+    # a pass advances at least one tile by one candidate
+    n_single = sum(b - a == 1 for _, a, b in rm.groups)
+    raw = (float(stats["tests"]) - n_single) * 25 / (2 * (len(rm.groups) - n_single))
+    passes = round(raw)
+    assert abs(raw - passes) < 1e-3 and 3 <= passes <= stats["candidates"].sum()
