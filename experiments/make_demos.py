@@ -7,8 +7,11 @@
 Runs :func:`eventvla_jax.data.generate.generate_demos` per suite (the scripted expert vmapped over
 ``--batch`` episodes in one jit; only successful episodes, truncated at success, no-op steps
 dropped) and writes per-task shards under ``--out/<suite>/<task>/``.  A rerun resumes: complete
-tasks are skipped.  Prints demos/s and the dataset size at the end.  All arguments are checked
-before anything runs.
+tasks are skipped.  ``--event-dtype`` picks the stored event maps: ``uint8`` (default, ``round(255 x)``,
+error <= 1/510) or ``float16`` (the older, larger format).  Prints demos/s and, at the end, the
+dataset size (bytes per control step measured on disk and expected from the layout, total) and the
+estimated size of a full suite (all its tasks x ``--demos-per-task`` demos, at the measured mean
+steps per demo) for both event dtypes.  All arguments are checked before anything runs.
 """
 from __future__ import annotations
 
@@ -19,6 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
+from eventvla_jax.data import find_shards, open_shard  # noqa: E402
 from eventvla_jax.data.generate import generate_demos  # noqa: E402
 from eventvla_jax.sim import tasks as tasks_lib  # noqa: E402
 from eventvla_jax.sim.env import EnvConfig  # noqa: E402
@@ -26,6 +30,63 @@ from eventvla_jax.sim.env import EnvConfig  # noqa: E402
 
 def _folder_bytes(path: Path) -> int:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() else 0
+
+
+EVENT_ITEMSIZE = {"uint8": 1, "float16": 2}
+
+
+def _fmt_bytes(n: float) -> str:
+    return f"{n / 1e9:.2f} GB" if n >= 1e9 else f"{n / 1e6:.1f} MB"
+
+
+def layout_bytes_per_step(image_size: int, wrist: bool, event_channels: int, event_dtype: str) -> int:
+    """Array bytes of one control step: RGB views (uint8), event maps (``event_channels`` in all, 1 or 2 B),
+    proprio (8 float32) and action (7 float32); .npy headers, episode table and meta.json excluded."""
+    px = image_size * image_size
+    return (2 if wrist else 1) * 3 * px + event_channels * px * EVENT_ITEMSIZE[event_dtype] + 4 * (8 + 7)
+
+
+def size_report(out: Path, suites, demos_per_task: int) -> list:
+    """Lines on the dataset under ``out`` (per suite of ``suites`` with complete shards): steps, bytes on disk,
+    bytes per step (measured; expected from the layout for the stored encodings) and the estimate of a full
+    suite (all its tasks x ``demos_per_task`` demos at the measured mean steps per demo) for both event dtypes."""
+    lines, total_b, total_n, total_full = [], 0, 0, {d: 0.0 for d in EVENT_ITEMSIZE}
+    for suite in suites:
+        paths = find_shards(out, [suite]) if out.is_dir() else []
+        if not paths:
+            continue
+        steps = demos = nbytes = 0
+        layout = {}
+        for p in paths:
+            sh = open_shard(p)
+            steps, demos = steps + sh.num_steps, demos + len(sh.episodes)
+            nbytes += sum(f.stat().st_size for f in p.iterdir() if f.is_file())
+            channels = sum(sh.meta.get("event_channels", {"prei": 3}).values())
+            key = (sh.meta["image_size"], "wrist" in sh.arrays, channels)
+            layout.setdefault(key, set()).add("uint8" if sh.event_encoding == "uint8_255" else "float16")
+        total_b, total_n = total_b + nbytes, total_n + steps
+        size, wrist, ch = max(layout)  # one layout per task (the generator refuses mixing); the largest if several
+        per = {d: layout_bytes_per_step(size, wrist, ch, d) for d in EVENT_ITEMSIZE}
+        stored = sorted(layout[(size, wrist, ch)])
+        n_tasks = len(tasks_lib.get_suite(suite))
+        spd = steps / demos
+        full = {d: per[d] * spd * n_tasks * demos_per_task for d in per}
+        total_full = {d: total_full[d] + full[d] for d in per}
+        lines.append(f"  {suite}: {demos} demos, {steps} steps, {_fmt_bytes(nbytes)} on disk = {nbytes / steps:,.0f} "
+                     f"B/step (layout: {', '.join(f'{per[d]:,} B/step with {d} events' for d in stored)}; "
+                     f"{size} px, {'with' if wrist else 'no'} wrist, {ch} event channels)")
+        lines.append(f"  {suite}: full suite estimate ({n_tasks} tasks x {demos_per_task} demos x {spd:.0f} steps/demo "
+                     f"measured): {_fmt_bytes(full['uint8'])} with uint8 events, "
+                     f"{_fmt_bytes(full['float16'])} with float16")
+    if sum(line.endswith("with float16") for line in lines) > 1:
+        lines.append(f"  these suites in full: {_fmt_bytes(total_full['uint8'])} with uint8 events, "
+                     f"{_fmt_bytes(total_full['float16'])} with float16")
+    if total_n:
+        lines.insert(0, f"dataset size under {out}: {_fmt_bytes(total_b)}, {total_n} steps, "
+                        f"{total_b / total_n:,.0f} bytes per control step")
+    else:
+        lines.append(f"dataset size under {out}: no complete shards")
+    return lines
 
 
 def parse(argv=None):
@@ -40,6 +101,8 @@ def parse(argv=None):
     ap.add_argument("--no-wrist", action="store_true", help="do not render / store the wrist view")
     ap.add_argument("--seed", type=int, default=0, help="base seed of the episode seeds (>= 0)")
     ap.add_argument("--max-attempts", type=int, default=4, help="attempts per demo allowed per task")
+    ap.add_argument("--event-dtype", default="uint8", choices=list(EVENT_ITEMSIZE),
+                    help="stored event maps: uint8 round(255 x) (default, error <= 1/510) or float16 (old format)")
     args = ap.parse_args(argv)
     for name in ("demos_per_task", "batch", "max_attempts"):
         if getattr(args, name) < 1:
@@ -82,7 +145,8 @@ def main(argv=None) -> int:
         print(f"suite {suite}: {args.demos_per_task} demos per task"
               + (f" of {', '.join(tasks)}" if tasks else "") + f" -> {out / suite}", flush=True)
         st = generate_demos(suite, out, demos_per_task=args.demos_per_task, tasks=tasks, env_cfg=cfg,
-                            seed=args.seed, batch_envs=args.batch, max_attempts=args.max_attempts)
+                            seed=args.seed, batch_envs=args.batch, max_attempts=args.max_attempts,
+                            event_dtype=args.event_dtype)
         demos, steps, written, seconds = demos + st["demos"], steps + st["steps"], written + st["bytes"], seconds + st["seconds"]
         if st["skipped_tasks"]:
             print(f"  skipped (complete): {', '.join(st['skipped_tasks'])}")
@@ -92,7 +156,10 @@ def main(argv=None) -> int:
         print(f"  {st['demos']} demos, {st['steps']} steps in {st['seconds']:.1f} s ({st['demos_per_s']:.2f} demos/s)")
     rate = demos / seconds if seconds > 0 else 0.0
     print(f"done: {demos} demos, {steps} steps, {rate:.2f} demos/s (compile included); "
-          f"{written / 1e6:.1f} MB written, dataset {_folder_bytes(out) / 1e6:.1f} MB under {out}")
+          f"{written / 1e6:.1f} MB written" + (f" ({written / steps:,.0f} B/step)" if steps else "")
+          + f", dataset {_folder_bytes(out) / 1e6:.1f} MB under {out}")
+    for line in size_report(out, [s for s, _ in jobs], args.demos_per_task):
+        print(line)
     return 0
 
 

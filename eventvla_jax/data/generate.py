@@ -9,13 +9,17 @@ policy sees *before* acting and the action taken:
 * ``agentview`` / ``wrist`` (if the env renders it): the clean RGB (``obs['rgb_clean']`` when
   the env's ``low_light`` option degrades ``obs['rgb']``), as uint8 ``round(255 x)`` on device;
 * ``prei``: the newest map of the env's PREI history ``obs['prei'][-1]`` (events of the
-  control step that led to ``t``), float16 (the loader rebuilds the history window).  With
+  control step that led to ``t``), encoded on device by ``event_dtype`` (default ``'uint8'``:
+  ``round(255 clip(x, 0, 1))``, the shard encoding ``uint8_255`` of :mod:`.demos`, error <= 1/510,
+  zeros and ones exact; ``'float16'``: the older float16 shards) -- the loader decodes it and
+  rebuilds the history window.  With
   ``event_source`` (a learned :class:`~eventvla_jax.rgb2event.train.EventSource`, the frozen
   RGB-to-event simulator) the env's event camera is that source (``Env.with_event_source``) and
   ``prei`` holds its maps (C = its channels; the shard's ``meta['event_sources']`` names the
   kind); each ``extra_event_sources`` entry (``{'time_surface': learned_ts source}``) is run by
   the env on the same clean frames and stored as that field (e.g. learned PREI for the
-  auxiliary targets plus learned time surfaces as a second policy input, from one rollout);
+  auxiliary targets plus learned time surfaces as a second policy input, from one rollout), with the
+  same encoding;
 * ``proprio`` (8,) float32 and ``action`` (7,) float32 in [-1, 1];
 
 plus the success flag after the step.  The whole episode is one device program; the batch's
@@ -53,8 +57,16 @@ rename makes a complete folder appear at once; a folder that fails the check is 
 redone); ``.tmp-PID`` folders of dead processes are deleted.  A task whose shards hold
 ``demos_per_task`` episodes is skipped; a partial task continues after the highest attempt
 index stored.  Existing shards made with another image size, wrist setting, control rate,
-instruction, ``seed`` or event sources (kinds) raise ValueError (two generators must not share a task
-folder; the identity of a learned simulator is not recorded: use one folder per simulator).
+instruction, ``seed``, event sources (kinds) or event provenance raise ValueError (two generators
+must not share a task folder).  Shards of the other event encoding do not: a task folder (and a
+dataset) may mix ``uint8_255`` and ``float16`` shards, each decoded by its own attribute.
+
+Provenance (``meta['event_provenance']``, see :mod:`.demos`): the DVS field records the emulator
+settings of ``env_cfg`` (``dvs``, ``prei``, ``event_fps``, low light); a learned source records its
+kind, channels, history and ``checkpoint``: the string given in ``event_provenance={field: path}``
+(e.g. the simulator's run directory as passed to ``load_simulator``), None when not given (an
+``EventSource`` does not know where its weights came from).  On resume the recorded provenance of
+existing shards must equal this run's (shards from before the key existed are not checked).
 """
 from __future__ import annotations
 
@@ -75,7 +87,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .demos import EVENT_FIELDS, SCHEMA, DemoFormatError, ShardWriter, open_shard, shard_event_sources
+from .demos import (EVENT_ENCODINGS, EVENT_FIELDS, READABLE_SCHEMAS, DemoFormatError, ShardWriter, check_event_dtype,
+                    check_event_provenance, open_shard, shard_event_provenance, shard_event_sources)
 from ..sim import expert as expert_lib
 from ..sim import tasks as tasks_lib
 from ..sim.env import EnvConfig, _check_sources
@@ -131,6 +144,11 @@ def _to_u8(x):
     return jnp.round(jnp.clip(x, 0.0, 1.0) * 255.0).astype(jnp.uint8)
 
 
+def _encode_events(x, event_dtype: str):
+    """(..., H, W, C) float32 maps in [0, 1] -> uint8 ``round(255 x)`` ('uint8') or float16 ('float16')."""
+    return _to_u8(x) if event_dtype == "uint8" else x.astype(jnp.float16)
+
+
 class _Collector:
     """The suite env + expert and the jitted batch program ``(seeds (B,), tasks (B,)) -> records``.
 
@@ -139,7 +157,9 @@ class _Collector:
     frozen by ``Env.step``) a ``lax.cond`` on that scalar skips the physics, so the records are
     the same as without skipping."""
 
-    def __init__(self, suite: str, cfg: EnvConfig, event_source=None, extra_event_sources: tuple = ()):
+    def __init__(self, suite: str, cfg: EnvConfig, event_source=None, extra_event_sources: tuple = (),
+                 event_dtype: str = "uint8"):
+        self.event_dtype = event_dtype
         self.env = tasks_lib.make_suite_env(suite, cfg)
         if event_source is not None or extra_event_sources:
             self.env = self.env.with_event_source(event_source, dict(extra_event_sources))
@@ -161,13 +181,13 @@ class _Collector:
             nxt = jax.lax.cond(jnp.all(st.done), lambda s, _a: s, step, st, a)
             obs = st.obs
             rec = {"agentview": _to_u8(obs.get("rgb_clean", obs["rgb"])),
-                   "prei": obs["prei"][:, -1].astype(jnp.float16),
+                   "prei": _encode_events(obs["prei"][:, -1], self.event_dtype),
                    "proprio": obs["proprio"], "action": jnp.clip(a, -1.0, 1.0),
                    "proprio_next": nxt.obs["proprio"], "success": nxt.success}
             if self.with_wrist:
                 rec["wrist"] = _to_u8(obs.get("wrist_clean", obs["wrist"]))
             for k in self.extra:
-                rec[k] = obs[k][:, -1].astype(jnp.float16)
+                rec[k] = _encode_events(obs[k][:, -1], self.event_dtype)
             return (nxt, es), rec
 
         _, rec = jax.lax.scan(body, (st, es), None, length=self.steps)  # leaves (T, B, ...)
@@ -183,8 +203,16 @@ class _Collector:
 
 
 @functools.lru_cache(maxsize=4)
-def _collector(suite: str, cfg: EnvConfig, event_source=None, extra_event_sources: tuple = ()) -> _Collector:
-    return _Collector(suite, cfg, event_source, extra_event_sources)
+def _collector(suite: str, cfg: EnvConfig, event_source=None, extra_event_sources: tuple = (),
+               event_dtype: str = "uint8") -> _Collector:
+    return _Collector(suite, cfg, event_source, extra_event_sources, event_dtype)
+
+
+def _get_collector(suite: str, cfg: EnvConfig, event_source, extras: tuple, event_dtype: str) -> _Collector:
+    """The cached collector; the default-DVS uint8 one is keyed ``(suite, cfg)`` alone (one cache entry)."""
+    if event_source is None and not extras:
+        return _collector(suite, cfg) if event_dtype == "uint8" else _collector(suite, cfg, event_dtype=event_dtype)
+    return _collector(suite, cfg, event_source, extras, event_dtype=event_dtype)
 
 
 def _check_sources_arg(cfg: EnvConfig, event_source, extra_event_sources) -> tuple:
@@ -206,17 +234,44 @@ def _event_sources_meta(event_source, extras: tuple) -> dict:
     return {"prei": "dvs_prei" if event_source is None else event_source.kind, **{k: v.kind for k, v in extras}}
 
 
+def _event_provenance_meta(cfg: EnvConfig, event_source, extras: tuple, given) -> dict:
+    """``{event field: provenance dict}`` of this run (module doc); ``given``: None or ``{field: str}``
+    naming the checkpoint of learned sources."""
+    if given is not None and not isinstance(given, dict):
+        raise ValueError(f"event_provenance must be None or a dict event field -> checkpoint path (str), got "
+                         f"{type(given).__name__}")
+    given = dict(given or {})
+    learned = {"prei": event_source, **dict(extras)}
+    learned = {k: v for k, v in learned.items() if v is not None}
+    bad = [k for k in given if k not in learned]
+    if bad:
+        raise ValueError(f"event_provenance names fields {bad} that no learned event source of this run produces "
+                         f"(learned fields: {sorted(learned)})")
+    bad = {k: v for k, v in given.items() if not isinstance(v, (str, os.PathLike))}
+    if bad:
+        raise ValueError(f"event_provenance values must be checkpoint paths (str), got {bad}")
+    prov = {}
+    if event_source is None:
+        prov["prei"] = {"source": "dvs_prei", "dvs": dataclasses.asdict(cfg.dvs), "prei": dataclasses.asdict(cfg.prei),
+                        "event_fps": cfg.event_fps, "low_light": cfg.low_light,
+                        "low_light_events": cfg.low_light_events}
+    for k, src in learned.items():
+        prov[k] = {"source": src.kind, "checkpoint": os.fspath(given[k]) if k in given else None,
+                   "channels": int(src.channels), "history": int(src.history)}
+    return check_event_provenance(prov, _event_sources_meta(event_source, extras))
+
+
 def rollout_batch(suite: str, env_cfg: EnvConfig, seeds: Sequence[int], task_ids: Sequence[int], *,
-                  event_source=None, extra_event_sources=None) -> dict:
+                  event_source=None, extra_event_sources=None, event_dtype: str = "uint8") -> dict:
     """Run one batch of expert episodes (the program :func:`generate_demos` runs) -> host arrays.
 
     seeds (B,) episode seeds in [0, 2**31); task_ids (B,) task indices of ``suite``.  Returns
     ``agentview`` (B, T, H, W, 3) uint8, ``wrist`` likewise (if rendered), ``prei`` (B, T, H, W, C)
-    float16 (C = 3, or the learned ``event_source``'s channels), one (B, T, H, W, C) float16 array per
-    extra event source, ``proprio`` (B, T, 8), ``action`` (B, T, 7) float32, ``success`` (B, T) bool
-    (after each step), ``keep`` (B, T) bool and ``ok`` (B,) bool (:func:`keep_mask`); T the suite
-    horizon.  The compiled program is cached per ``(suite, env_cfg, event sources)`` (one compile per
-    batch size).
+    uint8 ``round(255 x)`` (``event_dtype='uint8'``) or float16 (``'float16'``) (C = 3, or the learned
+    ``event_source``'s channels), one (B, T, H, W, C) array of that dtype per extra event source,
+    ``proprio`` (B, T, 8), ``action`` (B, T, 7) float32, ``success`` (B, T) bool (after each step),
+    ``keep`` (B, T) bool and ``ok`` (B,) bool (:func:`keep_mask`); T the suite horizon.  The compiled program is cached per ``(suite, env_cfg, event sources, event_dtype)`` (one
+    compile per batch size).
     """
     names = _task_names(suite)
     s, ti = np.asarray(seeds), np.asarray(task_ids)
@@ -229,10 +284,9 @@ def rollout_batch(suite: str, env_cfg: EnvConfig, seeds: Sequence[int], task_ids
     if ti.min() < 0 or ti.max() >= len(names):
         raise ValueError(f"task_ids must lie in [0, {len(names)}), got {ti.min()}..{ti.max()}")
     cfg = _check_cfg(env_cfg)
+    check_event_dtype(event_dtype)
     extras = _check_sources_arg(cfg, event_source, extra_event_sources)
-    collector = (_collector(suite, cfg) if event_source is None and not extras
-                 else _collector(suite, cfg, event_source, extras))
-    return collector(s, ti)
+    return _get_collector(suite, cfg, event_source, extras, event_dtype)(s, ti)
 
 
 # ----------------------------------------------------------------------------- validation
@@ -290,18 +344,22 @@ def _pid_alive(pid: int) -> bool:
 
 
 def _check_schema(d: Path) -> None:
-    """A readable meta.json of another format version is not "incomplete": never delete it."""
+    """A readable meta.json of another format version or event encoding is not "incomplete": never delete it."""
     try:
-        schema = json.loads((d / "meta.json").read_text()).get("schema")
+        meta = json.loads((d / "meta.json").read_text())
+        schema, enc = meta.get("schema"), meta.get("event_encoding", "float16")
     except (OSError, ValueError, AttributeError):
         return
-    if schema != SCHEMA:
-        raise ValueError(f"{d}: shard of format {schema!r}, this code writes {SCHEMA!r}; use another out_dir or "
-                         "convert / delete the old shards")
+    if schema not in READABLE_SCHEMAS:
+        raise ValueError(f"{d}: shard of format {schema!r}, this code reads {list(READABLE_SCHEMAS)}; use another "
+                         "out_dir or convert / delete the old shards")
+    if not isinstance(enc, str) or enc not in EVENT_ENCODINGS:
+        raise ValueError(f"{d}: shard of event_encoding {enc!r}, this code reads {list(EVENT_ENCODINGS)}; use "
+                         "another out_dir or convert / delete the old shards")
 
 
 def _scan_task(root: Path, suite: str, task: _Task, cfg: EnvConfig, seed: int, attempts: dict, log,
-               event_sources: Optional[dict] = None) -> None:
+               event_sources: Optional[dict] = None, provenance: Optional[dict] = None) -> None:
     """Fill ``task.on_disk / next_attempt / next_shard`` from the complete shards on disk (see the module doc)."""
     folder = root / suite / task.name
     if not folder.is_dir():
@@ -338,6 +396,12 @@ def _scan_task(root: Path, suite: str, task: _Task, cfg: EnvConfig, seed: int, a
         if shard_event_sources(meta) != want_ev:
             raise ValueError(f"{d}: existing shard has event sources {shard_event_sources(meta)} but this run makes "
                              f"{want_ev}; use another out_dir or delete the old shards")
+        if provenance is not None and "event_provenance" in meta and shard_event_provenance(meta) != provenance:
+            old = shard_event_provenance(meta)
+            diff = {k: (old.get(k), provenance.get(k)) for k in sorted(set(old) | set(provenance))
+                    if old.get(k) != provenance.get(k)}
+            raise ValueError(f"{d}: existing shard has another event provenance (field: (on disk, this run)) {diff}; "
+                             "use another out_dir or delete the old shards")
         if not math.isclose(float(meta.get("control_hz", -1)), 1.0 / cfg.control_dt, rel_tol=1e-6):
             raise ValueError(f"{d}: existing shard has control_hz={meta.get('control_hz')!r}, this run "
                              f"{1.0 / cfg.control_dt:g}; use another out_dir or delete the old shards")
@@ -425,7 +489,8 @@ def _dir_bytes(path: Path) -> int:
 def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[Sequence[str]] = None,
                    env_cfg: Optional[EnvConfig] = None, seed: int = 0, batch_envs: int = 64,
                    max_attempts: int = 4, progress: Optional[TextIO] = sys.stderr, event_source=None,
-                   extra_event_sources: Optional[dict] = None) -> dict:
+                   extra_event_sources: Optional[dict] = None, event_dtype: str = "uint8",
+                   event_provenance: Optional[dict] = None) -> dict:
     """Generate ``demos_per_task`` successful expert demos per task of ``suite`` into ``out_dir``.
 
     suite: 'spatial' | 'object' | 'goal' | 'long'; out_dir: dataset root (shards go to
@@ -435,13 +500,16 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
     per device program; max_attempts: attempts per demo allowed per task; progress: stream of
     the progress bar (None = silent); event_source: None (the env's DVS) or a learned
     :class:`~eventvla_jax.rgb2event.train.EventSource` giving the stored ``prei`` maps;
-    extra_event_sources: None or ``{'time_surface': learned EventSource}`` (more stored event maps).
-    See the module doc for what is recorded, the no-op rule, seeds, batching and resumption.
+    extra_event_sources: None or ``{'time_surface': learned EventSource}`` (more stored event maps);
+    event_dtype: 'uint8' (default, encoding ``uint8_255``) or 'float16' (the older format) for the
+    stored event maps; event_provenance: None or ``{event field: checkpoint path}`` of the learned
+    sources (recorded in the shards).  See the module doc for what is recorded, the no-op rule, seeds,
+    batching, resumption and provenance.
 
-    Returns ``{'demos', 'steps', 'bytes', 'seconds', 'demos_per_s', 'skipped_tasks', 'per_task'}``:
-    demos / steps / bytes written by this call, its wall time (compile included), the tasks
-    already complete on disk, and per task ``{'kept': demos written, 'tried': attempts run}`` by
-    this call.  Raises ValueError on bad arguments or incompatible existing shards (before
+    Returns ``{'demos', 'steps', 'bytes', 'bytes_per_step', 'seconds', 'demos_per_s', 'skipped_tasks',
+    'per_task'}``: demos / steps / bytes (and bytes per step) written by this call, its wall time
+    (compile included), the tasks already complete on disk, and per task ``{'kept': demos written,
+    'tried': attempts run}`` by this call.  Raises ValueError on bad arguments or incompatible existing shards (before
     anything runs) and :class:`DemoGenerationError` naming the tasks that ran out of attempts
     (after the other tasks are done; what was kept stays on disk).
     """
@@ -465,6 +533,8 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
             raise ValueError(f"tasks must be non-empty and without repeats, got {chosen}")
     extras = _check_sources_arg(cfg, event_source, extra_event_sources)
     ev_meta = _event_sources_meta(event_source, extras)
+    check_event_dtype(event_dtype)
+    ev_prov = _event_provenance_meta(cfg, event_source, extras, event_provenance)
     if progress is not None and not callable(getattr(progress, "write", None)):
         raise ValueError(f"progress must be a text stream (with .write) or None, got {type(progress).__name__}")
     root = Path(out_dir)
@@ -478,7 +548,7 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
     for name in chosen:
         t = _Task(name, names.index(name), specs[name].instruction, budget=budget)
         attempts = {episode_seed(seed, suite, name, a): a for a in range(budget + 4096)}  # stored runs may have had a larger budget
-        _scan_task(root, suite, t, cfg, seed, attempts, prog.log, ev_meta)
+        _scan_task(root, suite, t, cfg, seed, attempts, prog.log, ev_meta, ev_prov)
         t.need = max(demos_per_task - t.on_disk, 0)
         states.append(t)
     skipped = [t.name for t in states if t.need == 0]
@@ -493,8 +563,7 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
     pending = [t for t in states if t.need > 0]
     if pending:
         prog.update(0, 0)
-        collector = (_collector(suite, cfg) if event_source is None and not extras
-                     else _collector(suite, cfg, event_source, extras))
+        collector = _get_collector(suite, cfg, event_source, extras, event_dtype)
     while True:
         pending = [t for t in states if t.need > 0 and t.next_attempt < t.budget]
         if not pending:
@@ -515,7 +584,8 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
             if t.name not in writers:
                 writers[t.name] = ShardWriter(root, suite, t.name, t.instruction, cfg.image_size, index=t.next_shard,
                                               with_wrist=cfg.render_wrist, control_hz=1.0 / cfg.control_dt,
-                                              event_sources=ev_meta)
+                                              event_sources=ev_meta, event_dtype=event_dtype,
+                                              event_provenance=ev_prov)
             writers[t.name].add_episode({k: rec[k][j, rows] for k in fields}, seed=seeds[j])
             t.need -= 1
             n_steps += len(rows)
@@ -541,6 +611,7 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
             f"demos_per_task={demos_per_task} attempts for task(s) " + "; ".join(lines)
             + f". The kept demos are on disk in {root}; raise max_attempts (a rerun resumes) or fix the expert.")
     seconds = time.time() - t_start
-    return {"demos": n_demos, "steps": n_steps, "bytes": n_bytes, "seconds": seconds,
+    return {"demos": n_demos, "steps": n_steps, "bytes": n_bytes,
+            "bytes_per_step": n_bytes / n_steps if n_steps else 0.0, "seconds": seconds,
             "demos_per_s": n_demos / seconds if seconds > 0 else 0.0, "skipped_tasks": skipped,
             "per_task": {t.name: {"kept": t.kept, "tried": t.tried} for t in states}}

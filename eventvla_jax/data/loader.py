@@ -14,8 +14,12 @@ For an anchor step ``t`` of an episode the loader returns
   future-event loss then has no target.
 
 Every step of every episode is an anchor.  Arrays stay memory-mapped; a batch
-reads only its rows.  Sampling is a pure function of ``(seed, step)`` so a
-resumed training run sees the same batches.
+reads only its rows.  Event maps are decoded to float32 in [0, 1] per shard by the shard's
+``event_encoding`` (``uint8_255`` or ``float16``, see :mod:`.demos`; one vectorised decode of the
+rows a batch reads), so a dataset may mix shards of both encodings
+(:attr:`DemoDataset.event_encodings`); :attr:`DemoDataset.provenance` says what produced each
+event field.  Sampling is a pure function of ``(seed, step)`` so a resumed training run sees the
+same batches.
 """
 from __future__ import annotations
 
@@ -33,6 +37,9 @@ class DemoDataset:
 
     event_field: the stored event map the ``events`` history is read from (module doc); every
     shard must hold it from the same source kind (:attr:`event_source`, :attr:`event_channels`).
+    provenance: ``{event field: [distinct provenance dicts of the shards]}`` (:func:`.demos.shard_event_provenance`;
+    one entry when every shard's field was made by the same source and settings).
+    event_encodings: the sorted distinct event encodings of the shards.
     """
 
     def __init__(self, root, *, history: int = 8, chunk: int = 8, suites: Optional[Sequence[str]] = None,
@@ -66,6 +73,13 @@ class DemoDataset:
         if len(prei_kinds) != 1:
             raise ValueError(f"{root}: the shards' 'prei' fields come from different event sources {prei_kinds}")
         self.has_future_prei = prei_kinds[0] in PREI_SOURCES
+        self.event_encodings = tuple(sorted({s.event_encoding for s in self.shards}))
+        prov: dict = {}
+        for sh in self.shards:
+            for k, v in sh.provenance.items():
+                if v not in prov.setdefault(k, []):
+                    prov[k].append(v)
+        self.provenance = prov
         self.history, self.chunk, self.use_wrist = int(history), int(chunk), bool(use_wrist)
         self.max_text_len = int(max_text_len)
         self.instructions = [s.meta["instruction"] for s in self.shards]
@@ -127,13 +141,13 @@ class DemoDataset:
             out["proprio"][sel] = sh["proprio"][r]
             hist = r[:, None] + np.arange(-self.history + 1, 1)[None]  # (n, h)
             inside = hist >= first[:, None]
-            vals = sh[self.event_field][np.maximum(hist, first[:, None]).reshape(-1)].astype(np.float32)
+            vals = self.shards[i].events(self.event_field, np.maximum(hist, first[:, None]).reshape(-1))
             out["events"][sel] = vals.reshape(hist.shape + (s, s, c)) * inside[..., None, None, None]
             fut = np.minimum(r[:, None] + np.arange(self.chunk)[None], last[:, None])
             out["actions"][sel] = sh["action"][fut.reshape(-1)].reshape(fut.shape + (7,))
             if self.has_future_prei:
                 nxt = np.minimum(r[:, None] + 1 + np.arange(self.chunk)[None], last[:, None])
-                out["future_prei"][sel] = sh["prei"][nxt.reshape(-1)].astype(np.float32).reshape(
+                out["future_prei"][sel] = self.shards[i].events("prei", nxt.reshape(-1)).reshape(
                     nxt.shape + (s, s, 3))
         return Batch(rgb=out["rgb"], proprio=out["proprio"], tokens=tokens, token_mask=mask, events=out["events"],
                      wrist=out.get("wrist"), actions=out["actions"], future_prei=out.get("future_prei"))

@@ -1,22 +1,36 @@
-"""Demo shards: atomic writing, memory-mapped reading, windows against a loop reference."""
+"""Demo shards: atomic writing, memory-mapped reading, windows against a loop reference; the uint8
+event encoding against a float64 reference, float16 / legacy shards, mixed encodings, provenance."""
 import json
+import shutil
 
 import numpy as np
 import pytest
 
 from eventvla_jax.data import DemoDataset, DemoFormatError, ShardWriter, find_shards, open_shard
+from eventvla_jax.data.demos import decode_events, encode_events
 from eventvla_jax.model import get_config
 
 S = 8
+STEP = 1.0 / 510  # the documented worst-case error of the uint8_255 encoding (half a step of 1/255)
 
 
-def episode(rng, n):
+def episode(rng, n, channels=3):
+    """Random episode; the event maps hold exact zeros (most pixels, as real maps) and exact ones."""
+    prei = rng.random((n, S, S, channels)).astype(np.float32)
+    prei[rng.random(prei.shape) < 0.5] = 0.0
+    prei[rng.random(prei.shape) < 0.05] = 1.0
     return {
         "agentview": rng.integers(0, 256, (n, S, S, 3), dtype=np.uint8),
-        "prei": rng.random((n, S, S, 3)).astype(np.float16),
+        "prei": prei,
         "proprio": rng.standard_normal((n, 8)).astype(np.float32),
         "action": rng.uniform(-1, 1, (n, 7)).astype(np.float32),
     }
+
+
+def ref_quantise(x):
+    """Float64 reference of the uint8_255 round trip: nearest multiple of 1/255 of clip(x, 0, 1)."""
+    x = np.clip(np.asarray(x, np.float64), 0.0, 1.0)
+    return np.floor(x * 255.0 + 0.5) / 255.0
 
 
 @pytest.fixture(scope="module")
@@ -35,12 +49,12 @@ def dataset_root(tmp_path_factory):
 
 
 def reference_window(ep, t, history, chunk):
-    """Loop reference of one anchor's window."""
+    """Loop reference of one anchor's window (event maps through the float64 quantisation reference)."""
     n = len(ep["action"])
-    hist = np.stack([ep["prei"][k].astype(np.float32) if k >= 0 else np.zeros((S, S, 3), np.float32)
-                     for k in range(t - history + 1, t + 1)])
+    prei = ref_quantise(ep["prei"])
+    hist = np.stack([prei[k] if k >= 0 else np.zeros((S, S, 3)) for k in range(t - history + 1, t + 1)])
     acts = np.stack([ep["action"][min(t + k, n - 1)] for k in range(chunk)])
-    fut = np.stack([ep["prei"][min(t + 1 + k, n - 1)].astype(np.float32) for k in range(chunk)])
+    fut = np.stack([prei[min(t + 1 + k, n - 1)] for k in range(chunk)])
     return ep["agentview"][t] / 255.0, hist, acts, fut
 
 
@@ -57,13 +71,17 @@ def test_roundtrip_and_windows(dataset_root):
             for t in range(length):
                 rgb, hist, acts, fut = reference_window(eps[(task, j)], t, 4, 3)
                 np.testing.assert_allclose(b.rgb[k], rgb, rtol=1e-6)
-                np.testing.assert_array_equal(b.events[k], hist)
+                # float32 x * 255 may round to the other side of a half step than float64: one step at most
+                np.testing.assert_allclose(b.events[k], hist, atol=1.0 / 255 + 1e-6, rtol=0)
+                assert np.mean(np.abs(b.events[k] - hist) < 1e-6) > 0.999
                 np.testing.assert_array_equal(b.actions[k], acts)
-                np.testing.assert_array_equal(b.future_prei[k], fut)
+                np.testing.assert_allclose(b.future_prei[k], fut, atol=1.0 / 255 + 1e-6, rtol=0)
                 np.testing.assert_array_equal(b.proprio[k], eps[(task, j)]["proprio"][t])
                 k += 1
     words = ds.tokenizer.decode(b.tokens[0][b.token_mask[0]])
     assert "drawer" in words
+    assert b.events.dtype == np.float32 and ds.event_encodings == ("uint8_255",)
+    assert ds.provenance == {"prei": [{"source": "dvs_prei"}]}
     # the batch is valid policy input for a config of the same sizes
     cfg = get_config("tiny", image_size=S, patch_size=4, history_len=4, chunk_len=3, max_text_len=8)
     b.validate(cfg, training=True)
@@ -131,3 +149,147 @@ def test_corrupt_shards_raise_naming_the_file(tmp_path):
         DemoDataset(tmp_path, suites=["long"])
     with pytest.raises(FileNotFoundError):
         DemoDataset(tmp_path / "nope")
+
+
+# ----------------------------------------------------------------------------- event encodings
+
+
+def test_uint8_encoding_against_float64_reference():
+    rng = np.random.default_rng(3)
+    k = np.arange(256) / 255.0
+    x = np.concatenate([rng.random(20000), k, k + 0.5 / 255 - 1e-6, k + 0.5 / 255 + 1e-6, [0.0, 1.0]])
+    x = np.clip(x, 0, 1).astype(np.float32)
+    for src in (x, x.astype(np.float64), x.astype(np.float16)):
+        q = encode_events(src, "uint8_255")
+        assert q.dtype == np.uint8
+        dec = decode_events(q, "uint8_255")
+        x64 = np.asarray(src, np.float64)
+        assert dec.dtype == np.float32
+        assert np.abs(dec - x64).max() <= STEP + 1e-6
+        assert np.all(dec[x64 == 0] == 0) and np.all(dec[x64 == 1] == 1)
+        ref = ref_quantise(x64)
+        # equal to the reference except where x * 255 lies within float32 rounding of a half step
+        near_half = np.abs(x64 * 255 - np.floor(x64 * 255) - 0.5) < 1e-4
+        assert np.all(np.abs(dec - ref)[~near_half] < 1e-7) and np.abs(dec - ref).max() <= 1 / 255 + 1e-7
+    np.testing.assert_array_equal(encode_events(q, "uint8_255"), q)  # already-encoded input is kept
+    np.testing.assert_allclose(encode_events(q, "float16").astype(np.float64), q / 255.0, atol=2 ** -11)
+    x16 = x.astype(np.float16)
+    np.testing.assert_array_equal(decode_events(x16, "float16"), x16.astype(np.float32))
+    with pytest.raises(ValueError, match="floats in \\[0, 1\\] or uint8"):
+        encode_events(np.zeros(3, np.int16), "uint8_255")
+    with pytest.raises(ValueError, match="unknown event encoding 'uint4'"):
+        encode_events(x, "uint4")
+    with pytest.raises(ValueError, match="must be uint8, got float16"):
+        decode_events(x.astype(np.float16), "uint8_255")
+
+
+def _write(root, task, eps, **kw):
+    w = ShardWriter(root, "goal", task, "pick up the black bowl", image_size=S, **kw)
+    for j, ep in enumerate(eps):
+        w.add_episode(ep, seed=j)
+    return w.close()
+
+
+def _data_bytes(path):
+    return sum(f.stat().st_size for f in path.iterdir() if f.suffix == ".npy")
+
+
+def test_float16_option_writes_the_old_format_and_sizes(tmp_path):
+    rng = np.random.default_rng(4)
+    eps = [episode(rng, 6), episode(rng, 3)]
+    p16 = _write(tmp_path / "f16", "t", eps, event_dtype="float16")
+    p8 = _write(tmp_path / "u8", "t", eps)
+    m16, m8 = (json.loads((p / "meta.json").read_text()) for p in (p16, p8))
+    assert (m16["schema"], m16["event_encoding"]) == ("eventvla-demos/1", "float16")
+    assert (m8["schema"], m8["event_encoding"]) == ("eventvla-demos/2", "uint8_255")
+    assert open_shard(p16).arrays["prei"].dtype == np.float16 and open_shard(p8).arrays["prei"].dtype == np.uint8
+    b16 = DemoDataset(tmp_path / "f16", history=2, chunk=2).get(np.arange(9))
+    # float16 shards load exactly as before: the maps as float16, widened to float32
+    want = np.concatenate([e["prei"] for e in eps]).astype(np.float16).astype(np.float32)
+    np.testing.assert_array_equal(b16.events[:, -1], want)
+    # a shard from before the encoding / provenance keys existed loads identically
+    legacy = tmp_path / "legacy"
+    shutil.copytree(tmp_path / "f16", legacy)
+    mp = legacy / "goal" / "t" / "shard_00000" / "meta.json"
+    old = {k: v for k, v in m16.items() if k not in ("event_encoding", "event_provenance")}
+    mp.write_text(json.dumps(old))
+    ds_old = DemoDataset(legacy, history=2, chunk=2)
+    np.testing.assert_array_equal(ds_old.get(np.arange(9)).events, b16.events)
+    assert ds_old.event_encodings == ("float16",) and ds_old.provenance == {"prei": [{"source": "dvs_prei"}]}
+    # bytes: the event field halves; per step 3 S^2 (rgb) + 60 (proprio, action) + 3 S^2 x {1, 2}
+    per_step = {"u8": 3 * S * S + 60 + 3 * S * S, "f16": 3 * S * S + 60 + 6 * S * S}
+    n_files, header = 5, 128  # agentview, prei, proprio, action, episodes (.npy header <= 128 B each here)
+    for name, p in (("u8", p8), ("f16", p16)):
+        extra = _data_bytes(p) - 9 * per_step[name] - 9 * 3 * 8
+        assert 0 < extra <= n_files * header, (name, extra)
+    assert _data_bytes(p16) - _data_bytes(p8) == 9 * 3 * S * S
+
+
+def test_mixed_encodings_in_one_dataset(tmp_path):
+    rng = np.random.default_rng(5)
+    a, b = episode(rng, 4), episode(rng, 5)
+    _write(tmp_path, "a_uint8", [a])
+    _write(tmp_path, "b_float16", [b], event_dtype="float16")
+    ds = DemoDataset(tmp_path, history=3, chunk=2)
+    assert ds.event_encodings == ("float16", "uint8_255")
+    ev = ds.get(np.arange(9)).events[:, -1]  # shards sorted: a_uint8 (rows 0..3), b_float16 (4..8)
+    np.testing.assert_allclose(ev[:4], a["prei"], atol=STEP + 1e-6, rtol=0)
+    np.testing.assert_array_equal(ev[4:], b["prei"].astype(np.float16).astype(np.float32))
+
+
+def test_bad_or_unknown_encoding_attribute_raises(tmp_path):
+    rng = np.random.default_rng(6)
+    p = _write(tmp_path, "t", [episode(rng, 3)])
+    meta = json.loads((p / "meta.json").read_text())
+    for enc, msg in [("uint4", "unknown event_encoding 'uint4'"), (8, "unknown event_encoding 8"),
+                     (None, "unknown event_encoding None")]:
+        (p / "meta.json").write_text(json.dumps(dict(meta, event_encoding=enc)))
+        with pytest.raises(DemoFormatError, match=msg + r".*valid encodings are \['uint8_255', 'float16'\]"):
+            open_shard(p)
+        with pytest.raises(ValueError, match="event_encoding"):
+            DemoDataset(tmp_path)
+    # the attribute contradicts the stored dtype / the schema
+    (p / "meta.json").write_text(json.dumps(dict(meta, event_encoding="float16")))
+    with pytest.raises(DemoFormatError, match=r"prei.npy: field 'prei' has uint8.*expected float16"):
+        open_shard(p)
+    (p / "meta.json").write_text(json.dumps(dict(meta, schema="eventvla-demos/1")))
+    with pytest.raises(DemoFormatError, match="schema 'eventvla-demos/1' stores float16"):
+        open_shard(p)
+    with pytest.raises(ValueError, match=r"event_dtype must be one of \['uint8', 'float16'\], got 'int8'"):
+        ShardWriter(tmp_path, "goal", "u", "x", image_size=S, event_dtype="int8")
+    w = ShardWriter(tmp_path, "goal", "u", "x", image_size=S)
+    with pytest.raises(ValueError, match="float maps in \\[0, 1\\] or uint8"):
+        w.add_episode(dict(episode(rng, 2), prei=np.zeros((2, S, S, 3), np.int32)), 0)
+    with pytest.raises(ValueError, match=r"prei must lie in \[0, 1\]"):
+        w.add_episode(dict(episode(rng, 2), prei=np.full((2, S, S, 3), 1.5, np.float32)), 0)
+    q = rng.integers(0, 256, (2, S, S, 3), dtype=np.uint8)  # already encoded maps are stored as they are
+    w.add_episode(dict(episode(rng, 2), prei=q), 0)
+    np.testing.assert_array_equal(open_shard(w.close()).arrays["prei"], q)
+
+
+def test_provenance_is_recorded_and_exposed(tmp_path):
+    rng = np.random.default_rng(7)
+    sources = {"prei": "learned_prei", "time_surface": "learned_ts"}
+    prov = {"prei": {"source": "learned_prei", "checkpoint": "/runs/sim_a", "channels": 3, "history": 2},
+            "time_surface": {"source": "learned_ts", "checkpoint": "/runs/sim_a", "channels": 2, "history": 2,
+                             "extra": (1, 2)}}
+    ep = dict(episode(rng, 4), time_surface=rng.random((4, S, S, 2)).astype(np.float32))
+    p = _write(tmp_path, "t", [ep], event_sources=sources, event_provenance=prov)
+    want = json.loads(json.dumps(prov))  # JSON-normalised (tuples -> lists)
+    assert json.loads((p / "meta.json").read_text())["event_provenance"] == want
+    assert open_shard(p).provenance == want
+    _write(tmp_path, "u", [ep], event_sources=sources,
+           event_provenance=dict(prov, prei=dict(prov["prei"], checkpoint="/runs/sim_b")))
+    ds = DemoDataset(tmp_path, history=2, chunk=2)
+    assert ds.provenance["time_surface"] == [want["time_surface"]]
+    assert [d["checkpoint"] for d in ds.provenance["prei"]] == ["/runs/sim_a", "/runs/sim_b"]
+    for bad, msg in [({"prei": prov["prei"]}, "with the event fields"),
+                     (dict(prov, prei=dict(prov["prei"], source="dvs_prei")), "source='learned_prei'"),
+                     (dict(prov, prei=dict(prov["prei"], checkpoint=object())), "JSON-serialisable"),
+                     (dict(prov, prei="/runs/sim_a"), "must be a dict")]:
+        with pytest.raises(ValueError, match=msg):
+            ShardWriter(tmp_path, "goal", "v", "x", image_size=S, event_sources=sources, event_provenance=bad)
+    meta = json.loads((p / "meta.json").read_text())
+    (p / "meta.json").write_text(json.dumps(dict(meta, event_provenance={"prei": want["prei"]})))
+    with pytest.raises(DemoFormatError, match="event_provenance"):
+        open_shard(p)

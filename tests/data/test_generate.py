@@ -1,7 +1,9 @@
 """Demo generation: one real vmapped expert batch (object suite, 16 px, events with history 2, wrist view,
 2 demos of one task) checked against a float64 NumPy reference of the keep rule, loading, resumption,
-redo of half-written shards; the scheduler / budget / resume bookkeeping with a fake device program;
-argument validation and the make_demos CLI."""
+redo of half-written shards, the uint8 event encoding and provenance (the float16 option replays the
+same rollouts); the scheduler / budget / resume bookkeeping with a fake device program; argument
+validation and the make_demos CLI."""
+import dataclasses
 import importlib.util
 import io
 import json
@@ -23,6 +25,10 @@ TASK = "pick_ketchup_place_basket"  # the expert's quickest object task (~120 st
 CFG = EnvConfig(image_size=16, history=2, render_wrist=True, events=True)
 B = 2
 NAMES = [t.name for t in T.get_suite(SUITE)]
+STEP = 1.0 / 510  # the documented worst-case error of the uint8_255 event encoding
+DVS_PROV = json.loads(json.dumps({"source": "dvs_prei", "dvs": dataclasses.asdict(CFG.dvs),
+                                  "prei": dataclasses.asdict(CFG.prei), "event_fps": CFG.event_fps,
+                                  "low_light": None, "low_light_events": False}))
 
 
 class Spy:
@@ -103,6 +109,12 @@ def test_generated_episodes_are_the_successful_rollouts_minus_noops(generated):
     assert sh.arrays["agentview"].dtype == np.uint8 and np.asarray(sh.arrays["agentview"]).std() > 10
     assert np.asarray(sh.arrays["prei"]).max() > 0 and np.abs(np.asarray(sh.arrays["action"])).max() <= 1
     assert "2/2 demos" in log and "ETA" in log
+    # events are encoded on device as uint8 round(255 x); the shard says so and where they came from
+    assert rec["prei"].dtype == np.uint8 and sh.arrays["prei"].dtype == np.uint8
+    assert (sh.meta["schema"], sh.meta["event_encoding"], sh.event_encoding) == ("eventvla-demos/2", "uint8_255",
+                                                                                "uint8_255")
+    assert sh.meta["event_provenance"] == {"prei": DVS_PROV} and sh.provenance == {"prei": DVS_PROV}
+    assert stats["bytes_per_step"] == pytest.approx(stats["bytes"] / stats["steps"])
 
 
 def test_dataset_loads(generated):
@@ -113,6 +125,64 @@ def test_dataset_loads(generated):
     assert b.rgb.shape == (len(ds), 16, 16, 3) and b.wrist.shape == b.rgb.shape
     assert b.events.shape == (len(ds), 2, 16, 16, 3) and b.actions.shape == (len(ds), 4, 7)
     assert ds.tokenizer.decode(b.tokens[0][b.token_mask[0]]).count("ketchup") == 1
+    raw = np.asarray(open_shard(find_shards(root)[0]).arrays["prei"], np.float64)
+    np.testing.assert_array_equal(b.events[:, -1], (raw / 255).astype(np.float32))  # decoded q / 255
+    assert b.events.dtype == np.float32 and b.events.min() == 0 and b.events.max() <= 1
+    assert ds.event_encodings == ("uint8_255",) and ds.provenance == {"prei": [DVS_PROV]}
+
+
+class Replay:
+    """A device program that replays the spy's recorded rollouts with the event maps as float16 (what the
+    ``event_dtype='float16'`` program records: here the decoded uint8 maps, so both encodings hold the same maps)."""
+
+    def __init__(self, spy):
+        self.spy, self.dtypes = spy, []
+
+    def __call__(self, seeds, ids):
+        for s, i, out in self.spy.calls:
+            if np.array_equal(s, seeds) and np.array_equal(i, ids):
+                return dict(out, prei=(out["prei"] / np.float32(255)).astype(np.float16))
+        raise AssertionError(f"no recorded rollout for seeds {seeds}")
+
+
+def _npy_bytes(path):
+    return sum(f.stat().st_size for f in Path(path).iterdir() if f.suffix == ".npy")
+
+
+def test_float16_option_on_the_same_rollouts_and_bytes_per_step(generated, tmp_path, monkeypatch):
+    root, stats8, _, spy = generated
+    replay, dtypes = Replay(spy), []
+
+    def collector(suite, cfg, event_source=None, extra_event_sources=(), event_dtype="uint8"):
+        dtypes.append(event_dtype)
+        return replay
+
+    monkeypatch.setattr(G, "_collector", collector)
+    stats16 = G.generate_demos(SUITE, tmp_path, demos_per_task=2, tasks=[TASK], env_cfg=CFG, batch_envs=B,
+                               progress=None, event_dtype="float16")
+    assert dtypes == ["float16"] and stats16["steps"] == stats8["steps"]
+    p8, p16 = shard_dir(root, SUITE, TASK, 0), shard_dir(tmp_path, SUITE, TASK, 0)
+    sh8, sh16 = open_shard(p8), open_shard(p16)
+    assert (sh16.meta["schema"], sh16.event_encoding, sh16.arrays["prei"].dtype) == ("eventvla-demos/1", "float16",
+                                                                                      np.float16)
+    assert sh16.provenance == sh8.provenance == {"prei": DVS_PROV}
+    # same maps: float16(q / 255) vs q / 255 within float16 rounding
+    np.testing.assert_allclose(sh16.events("prei"), sh8.events("prei"), rtol=2 ** -11, atol=0)
+    # bytes: the .npy files differ by exactly the event bytes saved (1 B per value); per step the ratio is the
+    # layout's (uint8 maps 3 S^2 vs float16 6 S^2, next to 2 x 3 S^2 of RGB and 60 B of proprio + action)
+    n, px = stats8["steps"], 16 * 16
+    assert _npy_bytes(p16) - _npy_bytes(p8) == n * 3 * px
+    expect = (6 * px + 3 * px + 60) / (6 * px + 6 * px + 60)
+    assert stats8["bytes_per_step"] / stats16["bytes_per_step"] == pytest.approx(expect, rel=0.02)
+    assert stats8["bytes_per_step"] < 0.78 * stats16["bytes_per_step"]
+    # one dataset folder may hold both encodings: each shard is decoded by its own attribute
+    mixed = tmp_path / "mixed"
+    shutil.copytree(root / SUITE, mixed / SUITE)
+    shutil.copytree(p16, mixed / SUITE / "other_task" / "shard_00000")
+    ds = DemoDataset(mixed, history=2, chunk=2)
+    assert ds.event_encodings == ("float16", "uint8_255") and ds.provenance == {"prei": [DVS_PROV]}
+    b = ds.get(np.arange(len(ds)))  # sorted: other_task (float16) then TASK (uint8)
+    np.testing.assert_allclose(b.events[:n], b.events[n:], rtol=2 ** -11, atol=0)
 
 
 def _snapshot(root):
@@ -178,6 +248,16 @@ def test_existing_shards_of_another_config_or_seed_raise(generated, tmp_path):
     with pytest.raises(ValueError, match="format 'eventvla-demos/0'"):
         G.generate_demos(SUITE, copy, demos_per_task=2, tasks=[TASK], env_cfg=CFG, batch_envs=B, progress=None)
     assert meta.exists()
+    # nor is a shard of an unknown event encoding (e.g. from newer code)
+    meta.write_text(json.dumps(dict(m, schema="eventvla-demos/2", event_encoding="uint4")))
+    with pytest.raises(ValueError, match="event_encoding 'uint4'"):
+        G.generate_demos(SUITE, copy, demos_per_task=2, tasks=[TASK], env_cfg=CFG, batch_envs=B, progress=None)
+    assert meta.exists()
+    # another DVS setting is another event provenance: no adding to these shards
+    other = dataclasses.replace(CFG, dvs=dataclasses.replace(CFG.dvs, threshold_on=0.3))
+    with pytest.raises(ValueError, match="another event provenance.*threshold_on"):
+        G.generate_demos(SUITE, root, demos_per_task=3, tasks=[TASK], env_cfg=other, batch_envs=B, progress=None)
+    assert len(generated[3].calls) == n
 
 
 # ----------------------------------------------------------------------------- fake device program
@@ -209,7 +289,7 @@ class FakeCollector:
 
 
 def _fake_run(mp, fake, root, **kw):
-    mp.setattr(G, "_collector", lambda suite, cfg: fake)
+    mp.setattr(G, "_collector", lambda suite, cfg, *a, **kw: fake)
     args = dict(demos_per_task=3, env_cfg=CFG, batch_envs=4, progress=None)
     args.update(kw)
     return G.generate_demos(SUITE, root, **args)
@@ -225,16 +305,20 @@ def test_batches_mix_tasks_and_partial_tasks_continue(tmp_path, monkeypatch):
     assert [p.name for p in sorted((tmp_path / SUITE / two[1]).iterdir())] == ["shard_00000", "shard_00001"]
     ds = DemoDataset(tmp_path, history=2, chunk=2)
     assert ds.num_episodes == 6
-    # asking for more continues after the highest stored attempt, into a new shard
+    # asking for more continues after the highest stored attempt, into a new shard (here of the other event
+    # encoding: a task folder may mix them)
     fake2 = FakeCollector()
-    stats = _fake_run(monkeypatch, fake2, tmp_path, tasks=two, demos_per_task=4)
+    stats = _fake_run(monkeypatch, fake2, tmp_path, tasks=two, demos_per_task=4, event_dtype="float16")
     want = [G.episode_seed(0, SUITE, two[0], 3), G.episode_seed(0, SUITE, two[0], 4),
             G.episode_seed(0, SUITE, two[1], 3), G.episode_seed(0, SUITE, two[1], 4)]
     assert list(fake2.batches[0][0]) == want
     assert stats["per_task"] == {two[0]: {"kept": 1, "tried": 2}, two[1]: {"kept": 1, "tried": 2}}
     sh = open_shard(shard_dir(tmp_path, SUITE, two[1], 2))
     assert list(sh.episodes[:, 2]) == [want[2]] and sh.meta["num_episodes"] == 1
-    assert DemoDataset(tmp_path).num_episodes == 8
+    assert sh.event_encoding == "float16" and open_shard(shard_dir(tmp_path, SUITE, two[1], 0)).event_encoding == (
+        "uint8_255")
+    ds = DemoDataset(tmp_path)
+    assert ds.num_episodes == 8 and ds.event_encodings == ("float16", "uint8_255")
 
 
 def test_a_task_out_of_attempts_raises_naming_it_after_the_others(tmp_path, monkeypatch):
@@ -311,6 +395,10 @@ def test_bad_arguments(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(ValueError, match="not a folder"):
         gen(out_dir=tmp_path / "file")
+    with pytest.raises(ValueError, match=r"event_dtype must be one of \['uint8', 'float16'\], got 'int8'"):
+        gen(event_dtype="int8")
+    with pytest.raises(ValueError, match="event_dtype must be one of"):
+        G.rollout_batch(SUITE, CFG, [1], [0], event_dtype="bfloat16")
     with pytest.raises(ValueError, match="seeds must lie"):
         G.rollout_batch(SUITE, CFG, [-1], [0])
     with pytest.raises(ValueError, match="task_ids must lie"):
@@ -330,20 +418,29 @@ def _cli():
 
 
 def test_cli(tmp_path, monkeypatch, capsys):
+    from eventvla_jax.data import ShardWriter
+
     cli = _cli()
     for bad in (["--suite", "kitchen"], ["--demos-per-task", "0"], ["--image-size", "8"], ["--batch", "0"],
-                ["--suite", "object", "--tasks", "fly"], ["--suite", "all", "--tasks", "fly"], ["--seed", "-2"]):
+                ["--suite", "object", "--tasks", "fly"], ["--suite", "all", "--tasks", "fly"], ["--seed", "-2"],
+                ["--event-dtype", "int8"]):
         with pytest.raises(SystemExit):
             cli.main(bad + ["--out", str(tmp_path)])
     calls = []
 
     def fake(suite, out_dir, **kw):
+        """Writes one real shard: 2 episodes of 5 + 7 steps at 32 px, no wrist, in the asked event dtype."""
         calls.append((suite, kw))
-        d = shard_dir(out_dir, suite, kw["tasks"][0] if kw["tasks"] else "t", 0)
-        d.mkdir(parents=True)
-        (d / "agentview.npy").write_bytes(b"0" * 2_000_000)
+        rng = np.random.default_rng(0)
+        w = ShardWriter(out_dir, suite, kw["tasks"][0], "x", image_size=32, event_dtype=kw["event_dtype"])
+        for n in (5, 7):
+            w.add_episode({"agentview": rng.integers(0, 256, (n, 32, 32, 3), dtype=np.uint8),
+                           "prei": rng.random((n, 32, 32, 3)).astype(np.float32),
+                           "proprio": np.zeros((n, 8), np.float32), "action": np.zeros((n, 7), np.float32)}, n)
+        w.close()
+        (Path(out_dir) / suite / "padding.bin").write_bytes(b"0" * 2_000_000)  # not a shard file: total only
         return {"demos": 4, "steps": 100, "bytes": 2_000_000, "seconds": 2.0, "demos_per_s": 2.0,
-                "skipped_tasks": [], "per_task": {}}
+                "bytes_per_step": 20_000.0, "skipped_tasks": [], "per_task": {}}
 
     monkeypatch.setattr(cli, "generate_demos", fake)
     task_long = T.get_suite("long")[0].name
@@ -353,8 +450,28 @@ def test_cli(tmp_path, monkeypatch, capsys):
     kw = calls[0][1]
     assert kw["tasks"] == [TASK] and kw["demos_per_task"] == 3 and kw["batch_envs"] == 8 and kw["seed"] == 0
     assert kw["env_cfg"].image_size == 32 and not kw["env_cfg"].render_wrist and kw["env_cfg"].events
+    assert kw["event_dtype"] == "uint8"
     out = capsys.readouterr().out
-    assert "demos/s" in out and "4.0 MB" in out
+    assert "demos/s" in out and "4.0 MB written (20,000 B/step)" in out
+    # the size report: measured bytes per step of the shards, the layout's, and the full-suite estimate
+    px = 32 * 32
+    per8, per16 = 3 * px + 3 * px + 60, 3 * px + 6 * px + 60
+    assert (cli.layout_bytes_per_step(32, False, 3, "uint8"), cli.layout_bytes_per_step(32, False, 3, "float16")) == (
+        per8, per16)
+    shard_b = sum(f.stat().st_size for p in find_shards(tmp_path / "d") for f in p.iterdir())
+    assert f"{shard_b / 2 / 12:,.0f} B/step (layout: {per8:,} B/step with uint8 events" in out
+    n_obj, n_long = len(T.get_suite("object")), len(T.get_suite("long"))
+    mb8, mb16 = per8 * 6 * n_obj * 3 / 1e6, per16 * 6 * n_obj * 3 / 1e6
+    assert (f"object: full suite estimate ({n_obj} tasks x 3 demos x 6 steps/demo measured): {mb8:.1f} MB with uint8 "
+            f"events, {mb16:.1f} MB with float16") in out
+    assert f"these suites in full: {per8 * 6 * (n_obj + n_long) * 3 / 1e6:.1f} MB with uint8" in out
+    assert f"dataset size under {tmp_path / 'd'}: " in out and "24 steps" in out
+    # --event-dtype float16 reaches the generator and the report says what is stored
+    calls.clear()
+    assert cli.main(["--suite", "object", "--tasks", TASK, "--image-size", "32", "--no-wrist", "--demos-per-task", "3",
+                     "--event-dtype", "float16", "--out", str(tmp_path / "e")]) == 0
+    assert calls[0][1]["event_dtype"] == "float16"
+    assert f"(layout: {per16:,} B/step with float16 events" in capsys.readouterr().out
 
 
 # ----------------------------------------------------------------------------- learned event sources (issue #5)
@@ -395,30 +512,35 @@ def test_learned_event_sources_are_stored_and_loaded(tmp_path, monkeypatch):
     sp, st = _tiny_sources()
     fake, seen = FakeTwoMaps(), []
 
-    def collector(suite, cfg, event_source=None, extra_event_sources=()):
-        seen.append((event_source, extra_event_sources))
+    def collector(suite, cfg, event_source=None, extra_event_sources=(), event_dtype="uint8"):
+        seen.append((event_source, extra_event_sources, event_dtype))
         return fake
 
     monkeypatch.setattr(G, "_collector", collector)
     task = NAMES[0]
     stats = G.generate_demos(SUITE, tmp_path, demos_per_task=2, tasks=[task], env_cfg=CFG, batch_envs=4,
-                             progress=None, event_source=sp, extra_event_sources={"time_surface": st})
-    assert stats["demos"] == 2 and seen == [(sp, (("time_surface", st),))]
+                             progress=None, event_source=sp, extra_event_sources={"time_surface": st},
+                             event_provenance={"prei": "/runs/sim_a", "time_surface": Path("/runs/sim_a")})
+    assert stats["demos"] == 2 and seen == [(sp, (("time_surface", st),), "uint8")]
     sh = open_shard(shard_dir(tmp_path, SUITE, task, 0))
     assert sh.meta["event_sources"] == {"prei": "learned_prei", "time_surface": "learned_ts"}
+    prov = {"prei": {"source": "learned_prei", "checkpoint": "/runs/sim_a", "channels": 3, "history": 2},
+            "time_surface": {"source": "learned_ts", "checkpoint": "/runs/sim_a", "channels": 2, "history": 2}}
+    assert sh.meta["event_provenance"] == prov and sh.meta["event_encoding"] == "uint8_255"
     assert sh.meta["event_channels"] == {"prei": 3, "time_surface": 2} and "time_surface" in sh.meta["fields"]
     assert sh.arrays["time_surface"].shape == (sh.num_steps, 16, 16, 2)
     seeds, rec = fake.outputs[0]
     for start, length, seed in sh.episodes:
         j = int(np.nonzero(seeds == seed)[0][0])
         rows = np.nonzero(rec["keep"][j])[0]
-        np.testing.assert_array_equal(np.asarray(sh.arrays["time_surface"][start:start + length]),
-                                      rec["time_surface"][j][rows])
+        np.testing.assert_allclose(sh.events("time_surface", slice(start, start + length)),
+                                   rec["time_surface"][j][rows].astype(np.float64), atol=STEP + 1e-6, rtol=0)
     # the loader reads either field as the event history; the future PREI targets always come from 'prei'
     ds_ts = DemoDataset(tmp_path, history=3, chunk=2, event_field="time_surface", use_wrist=True)
     ds_p = DemoDataset(tmp_path, history=3, chunk=2)
     assert (ds_ts.event_source, ds_ts.event_channels, ds_p.event_source, ds_p.event_channels) == (
         "learned_ts", 2, "learned_prei", 3)
+    assert ds_p.provenance == {k: [v] for k, v in prov.items()}
     idx = np.arange(len(ds_ts))
     bt, bp = ds_ts.get(idx), ds_p.get(idx)
     assert bt.events.shape == (len(idx), 3, 16, 16, 2) and bp.events.shape == (len(idx), 3, 16, 16, 3)
@@ -427,8 +549,8 @@ def test_learned_event_sources_are_stored_and_loaded(tmp_path, monkeypatch):
     k = 0
     for start, length, _ in sh.episodes:
         for t in range(length):
-            np.testing.assert_array_equal(bt.events[k], _ref_events(sh.arrays["time_surface"], start, length, t, 3))
-            np.testing.assert_array_equal(bp.events[k], _ref_events(sh.arrays["prei"], start, length, t, 3))
+            np.testing.assert_array_equal(bt.events[k], _ref_events(sh.events("time_surface"), start, length, t, 3))
+            np.testing.assert_array_equal(bp.events[k], _ref_events(sh.events("prei"), start, length, t, 3))
             k += 1
     # a later run with other event sources must not add to these shards
     with pytest.raises(ValueError, match="event sources"):
@@ -436,6 +558,13 @@ def test_learned_event_sources_are_stored_and_loaded(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="event sources"):
         G.generate_demos(SUITE, tmp_path, demos_per_task=3, tasks=[task], env_cfg=CFG, batch_envs=4, progress=None,
                          event_source=sp)
+    # the same kinds from another simulator checkpoint (or one not named) are another provenance
+    for other in ({"prei": "/runs/sim_b", "time_surface": "/runs/sim_a"}, None):
+        with pytest.raises(ValueError, match="another event provenance.*sim_b|another event provenance.*None"):
+            G.generate_demos(SUITE, tmp_path, demos_per_task=3, tasks=[task], env_cfg=CFG, batch_envs=4,
+                             progress=None, event_source=sp, extra_event_sources={"time_surface": st},
+                             event_provenance=other)
+    assert len(seen) == 1
     with pytest.raises(ValueError, match="event_field must be one of"):
         DemoDataset(tmp_path, event_field="depth")
 
@@ -459,7 +588,7 @@ def test_time_surface_only_shards_have_no_future_prei(tmp_path):
     ds = DemoDataset(tmp_path, history=2, chunk=3)
     b = ds.get(np.arange(5))
     assert ds.event_channels == 2 and not ds.has_future_prei and b.future_prei is None
-    np.testing.assert_array_equal(b.events[0, 1], ep["prei"][0].astype(np.float32))
+    np.testing.assert_allclose(b.events[0, 1], ep["prei"][0].astype(np.float64), atol=STEP + 1e-6, rtol=0)
     for bad_src, msg in [({"ts": "learned_ts"}, "'prei' entry"), ({"prei": "learned_ts", "depth": "x"}, "unknown event"),
                          ({"prei": "learned_ts", "time_surface": "v2e"}, "unknown event source kinds")]:
         with pytest.raises(ValueError, match=msg):
@@ -483,6 +612,14 @@ def test_learned_event_source_arguments(tmp_path):
         gen(extra_event_sources={"depth": st})
     with pytest.raises(ValueError, match="dict field"):
         gen(extra_event_sources=[st])
+    with pytest.raises(ValueError, match=r"names fields \['prei'\] that no learned event source"):
+        gen(event_provenance={"prei": "/runs/sim_a"})
+    with pytest.raises(ValueError, match=r"names fields \['time_surface'\]"):
+        gen(event_source=sp, event_provenance={"time_surface": "/runs/sim_a"})
+    with pytest.raises(ValueError, match="checkpoint paths"):
+        gen(event_source=sp, event_provenance={"prei": 3})
+    with pytest.raises(ValueError, match="must be None or a dict"):
+        gen(event_source=sp, event_provenance=["/runs/sim_a"])
     with pytest.raises(ValueError, match="cannot run on 18x18"):
         G.generate_demos(SUITE, tmp_path / "x", demos_per_task=1, tasks=[TASK], progress=None,
                          env_cfg=EnvConfig(image_size=18, history=2), event_source=_tiny_sources(3)[0])
@@ -506,8 +643,8 @@ def test_real_generation_with_learned_sources(generated, tmp_path):
     assert list(sh.episodes[:, 2]) == list(dvs.episodes[:, 2])
     n = min(20, int(sh.episodes[0, 1]))
     np.testing.assert_allclose(np.asarray(sh.arrays["action"][:n]), np.asarray(dvs.arrays["action"][:n]), atol=1e-4)
-    p, ts = np.asarray(sh.arrays["prei"], np.float32), np.asarray(sh.arrays["time_surface"], np.float32)
+    p, ts = sh.events("prei"), sh.events("time_surface")
     assert p.shape[-1] == 3 and ts.shape[-1] == 2 and 0 <= p.min() and p.max() <= 1 and p.std() > 1e-3
-    assert not np.allclose(p, np.asarray(dvs.arrays["prei"], np.float32))
+    assert not np.allclose(p, dvs.events("prei"))
     ds = DemoDataset(root, history=2, chunk=4, event_field="time_surface")
     assert ds.get(np.arange(4)).events.shape == (4, 2, 16, 16, 2)
