@@ -4,6 +4,7 @@
         --method "Ours=runs/tiny/train_eventvla" --method "Ours w/o event=runs/tiny/train_eventvla:no_events" \\
         --method "RGB only=runs/tiny/pretrain_rgb" [--suites spatial object goal long] \\
         [--levels clean ll_mild ll_dark ll_severe] [--trials 50] [--seed 0] [--batch 50] [--max-steps N] [--videos]
+        [--event-source runs/tiny/rgb2event[:learned_prei|:learned_ts]]
 
 A method is ``NAME=DIR`` (a run dir holding ``checkpoints/`` or the checkpoints dir itself;
 latest step), ``:no_events`` runs it with the event pathway off.  Everything is validated
@@ -12,6 +13,16 @@ latest step), ``:no_events`` runs it with the event pathway off.  Everything is 
 ``success_vs_level.png`` and, with ``--videos``, ``videos/<method>_<suite>_<level>.gif``
 (RGB | degraded RGB | PREI of the first episode).  Episodes depend only on (seed, task, trial):
 the same checkpoints and seed reproduce the results exactly.
+
+Event camera: by default the env's DVS emulator + PREI.  ``--event-source PATH`` replaces it, for
+every method that uses events, by the frozen RGB-to-event simulator of a run of
+``experiments/train_rgb2event.py`` (PATH: its run dir or its ``checkpoints``; latest step), fed
+the clean control-rate frames: its PREI head (``learned_prei``) for ``event_repr='prei'``
+policies, its time-surface head (``learned_ts``) for ``event_repr='time_surface'``; a ``:KIND``
+suffix pins the head and must fit every such policy.  A missing or unreadable checkpoint, a
+head that does not fit a policy's ``event_repr`` (e.g. ``learned_ts`` for a PREI policy), another
+image size, or no method using events is an error before anything runs.  results.json records
+the simulator (``meta.event_source``: path, step, config, head per method).
 
 Tokenizer: the checkpoint's ``meta.tokenizer`` if saved, else a word vocabulary built from the
 instructions of all evaluated suites (recorded in results.json).
@@ -60,6 +71,89 @@ def parse_method(spec: str) -> tuple[str, str, bool]:
     return name.strip(), path, use_events
 
 
+# policy event_repr -> the simulator head that produces it (rgb2event.EVENT_SOURCES)
+SOURCE_KIND_OF_REPR = {"prei": "learned_prei", "time_surface": "learned_ts"}
+_KIND_SUFFIXES = {"learned_prei": "learned_prei", "learned_ts": "learned_ts", "prei": "learned_prei",
+                  "ts": "learned_ts", "time_surface": "learned_ts"}
+
+
+class EventSourceSpec(NamedTuple):
+    """A learned event camera: ``path`` of a simulator run (``train_rgb2event.py``'s run dir or its
+    ``checkpoints``), ``kind`` None (per policy, :data:`SOURCE_KIND_OF_REPR`) or 'learned_prei' /
+    'learned_ts' (every event policy must take that head)."""
+
+    path: str
+    kind: Optional[str] = None
+
+
+def parse_event_source(spec: Union[str, EventSourceSpec]) -> EventSourceSpec:
+    """``PATH[:KIND]`` (KIND: learned_prei | learned_ts, or prei | ts | time_surface) -> EventSourceSpec."""
+    if isinstance(spec, EventSourceSpec):
+        path, kind = spec.path, spec.kind
+    elif isinstance(spec, (str, os.PathLike)):
+        path, kind = os.fspath(spec), None
+        head, sep, tail = path.rpartition(":")
+        if sep and tail in _KIND_SUFFIXES:
+            path, kind = head, tail
+    else:
+        raise ValueError(f"--event-source must be PATH[:KIND], got {type(spec).__name__}")
+    if kind is not None and kind not in _KIND_SUFFIXES:
+        raise ValueError(f"--event-source kind must be one of {sorted(set(_KIND_SUFFIXES.values()))}, got {kind!r}")
+    if not path:
+        raise ValueError(f"--event-source must be PATH[:KIND] with a simulator run dir, got {spec!r}")
+    return EventSourceSpec(path, None if kind is None else _KIND_SUFFIXES[kind])
+
+
+def _sim_run_dir(path: str) -> str:
+    """The simulator run dir of ``path`` (a run dir, or its ``checkpoints`` folder)."""
+    path = os.path.abspath(path)
+    if os.path.basename(path) == "checkpoints" and not os.path.isdir(os.path.join(path, "checkpoints")):
+        return os.path.dirname(path)
+    return path
+
+
+def load_event_source(spec: Union[str, EventSourceSpec], policies: Sequence[tuple]) -> dict:
+    """Load and check a learned event camera for ``policies`` = ``[(method name, PolicyConfig, use_events)]``.
+
+    Raises (before anything runs) :class:`~eventvla_jax.train.checkpoint.CheckpointError` for a missing
+    or unreadable simulator checkpoint, ValueError if no method uses events, if a method's
+    ``event_repr`` has no simulator head or does not fit ``spec.kind``, or if the simulator's image
+    size / control rate differ from the policy's / env's.  Returns ``{"run_dir", "step", "config"
+    (RGB2EventConfig), "kinds": {method: kind}, "sources": {kind: EventSource}}`` (``kinds`` lists the
+    methods that use events)."""
+    from eventvla_jax.rgb2event import load_simulator, make_event_source
+
+    spec = parse_event_source(spec)
+    users = [(n, pc) for n, pc, use_ev in policies if use_ev and pc.has_events]
+    if not users:
+        raise ValueError(f"--event-source {spec.path} is given but no evaluated method uses events (all are RGB "
+                         "only or run with :no_events)")
+    kinds = {}
+    for name, pc in users:
+        need = SOURCE_KIND_OF_REPR.get(pc.event_repr)
+        if need is None:
+            raise ValueError(f"--event-source: method {name!r} has event_repr={pc.event_repr!r}; the RGB-to-event "
+                             f"simulator predicts only {sorted(SOURCE_KIND_OF_REPR)} maps "
+                             f"({sorted(SOURCE_KIND_OF_REPR.values())})")
+        if spec.kind is not None and spec.kind != need:
+            raise ValueError(f"--event-source {spec.path}:{spec.kind} does not fit method {name!r}: its policy has "
+                             f"event_repr={pc.event_repr!r} ({pc.event_channels}-channel maps), which needs the "
+                             f"simulator head {need!r}; pass :{need} or no kind")
+        kinds[name] = need
+    run_dir = _sim_run_dir(spec.path)
+    model, scfg, side = load_simulator(run_dir)  # missing / not a simulator / unreadable -> CheckpointError
+    env_hz = 1.0 / EnvConfig().control_dt
+    if abs(scfg.data.control_hz - env_hz) > 1e-6:
+        raise ValueError(f"--event-source {run_dir}: the simulator was trained at {scfg.data.control_hz:g} Hz "
+                         f"control frames; the env runs at {env_hz:g} Hz")
+    for name, pc in users:
+        if (scfg.data.height, scfg.data.width) != (pc.image_size, pc.image_size):
+            raise ValueError(f"--event-source {run_dir}: the simulator was trained on {scfg.data.height}x"
+                             f"{scfg.data.width} frames; method {name!r} has a {pc.image_size} px policy")
+    sources = {k: make_event_source(k, model=model) for k in sorted(set(kinds.values()))}
+    return {"run_dir": run_dir, "step": int(side["step"]), "config": scfg, "kinds": kinds, "sources": sources}
+
+
 def _ckpt_dir(path: str) -> str:
     sub = os.path.join(path, "checkpoints")
     return sub if os.path.isdir(sub) else path
@@ -85,6 +179,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="control steps per episode incl. the wait steps (default: the suite horizon)")
     ap.add_argument("--videos", action="store_true", help="write a GIF per method x suite x level")
     ap.add_argument("--video-every", type=int, default=2)
+    ap.add_argument("--event-source", default=None, metavar="PATH[:KIND]",
+                    help="event camera of every event method: the frozen RGB-to-event simulator of this "
+                         "train_rgb2event.py run (run dir or its checkpoints) instead of the DVS emulator; KIND "
+                         "(learned_prei | learned_ts) pins the head, default: the one of each policy's event_repr")
     ap.add_argument("--out", default="results")
     ap.add_argument("--quiet", action="store_true")
     return ap
@@ -95,13 +193,14 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
              tasks: Union[None, Sequence[str], Mapping[str, Sequence[str]]] = None, replan: Optional[int] = None,
              wait_steps: int = 10, max_steps: Optional[int] = None, videos: bool = False, video_every: int = 2,
              env_factory: Optional[Callable] = None, progress: Optional[TextIO] = sys.stderr,
-             extra_meta: Optional[dict] = None) -> dict:
+             extra_meta: Optional[dict] = None, event_source: Union[None, str, EventSourceSpec] = None) -> dict:
     """Evaluate ``methods`` on every (suite, task, level), ``trials`` episodes each; write the report.
 
     tasks: None (every task of each suite), task names applied to every suite, or a mapping
     ``suite -> task names`` (suites not in it: every task).  ``env_factory(suite, EnvConfig) -> Env``
-    replaces the suite registry (tests use a tiny env).  Every name, checkpoint and policy / env
-    combination is checked before any rollout runs.  Returns ``{"counts":
+    replaces the suite registry (tests use a tiny env).  event_source: None (the env's DVS) or a
+    learned event camera ``PATH[:KIND]`` / :class:`EventSourceSpec` (module doc, :func:`load_event_source`).
+    Every name, checkpoint and policy / env combination is checked before any rollout runs.  Returns ``{"counts":
     {method: {level: {suite: (successes, n)}}}, "meta": dict, "markdown", "json", "plot": paths,
     "videos": [paths]}``.
     """
@@ -136,16 +235,20 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         # missing / unreadable -> CheckpointError; another config than m.expect -> ValueError
         model, side = rollout.load_policy(_ckpt_dir(m.path), expect=m.expect)
         policies[m.name] = (model, side, m.use_events, _ckpt_dir(m.path))
+    learned = None
+    if event_source is not None:  # the simulator checkpoint and its fit to every event policy
+        learned = load_event_source(event_source, [(n, p[0].cfg, p[2]) for n, p in policies.items()])
+    kind_of = {} if learned is None else learned["kinds"]
 
-    def env_cfg(model, use_events):
-        pc = model.cfg
+    def env_cfg(model, use_events, kind=None):
+        pc = model.cfg  # a learned event camera runs in the rollout: the env needs no DVS then
         return EnvConfig(image_size=pc.image_size, history=pc.history_len, render_wrist=pc.use_wrist,
-                         events=bool(use_events and pc.has_events))
+                         events=bool(use_events and pc.has_events and kind is None))
 
     envs = {}
     for suite in suites:
-        for model, _, use_events, _ in policies.values():
-            ecfg = env_cfg(model, use_events)
+        for name, (model, _, use_events, _) in policies.items():
+            ecfg = env_cfg(model, use_events, kind_of.get(name))
             if (suite, ecfg) not in envs:
                 envs[(suite, ecfg)] = env_factory(suite, ecfg)
     # one default vocabulary over every evaluated suite (sorted: independent of the order)
@@ -156,16 +259,18 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                        video_every=video_every if videos else 0)
     for suite in suites:
         for name, (model, side, use_events, _) in policies.items():
-            ecfg = env_cfg(model, use_events)
+            kind = kind_of.get(name)
+            ecfg = env_cfg(model, use_events, kind)
             env = envs[(suite, ecfg)]
             task_idx = rollout.task_indices(env, suite_tasks[suite])  # unknown task names -> ValueError
             tok_json = (side.get("meta") or {}).get("tokenizer")
             tok = WordTokenizer.from_json(tok_json) if tok_json else default_tok
             used_default |= not tok_json
-            key = (suite, ecfg, model.cfg, use_events, tok.to_json())
+            key = (suite, ecfg, model.cfg, use_events, tok.to_json(), kind)
             if key not in compiled:  # methods of one config share one compiled rollout
                 rc = rollout.RolloutConfig(use_events=use_events, **cfg_rollout)
-                compiled[key] = rollout.make_rollout(env, model, rc, tokenizer=tok)  # compat errors here
+                src = None if kind is None else learned["sources"][kind]
+                compiled[key] = rollout.make_rollout(env, model, rc, tokenizer=tok, event_source=src)  # compat errors
             rollouts[(suite, name)] = (compiled[key], task_idx)
     # ---------------------------------------------------------------- run
     from flax import nnx
@@ -199,6 +304,12 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     }
     if used_default:
         meta["default_tokenizer"] = default_tok.to_json()
+    if learned is not None:
+        meta["event_source"] = {"path": learned["run_dir"], "step": learned["step"],
+                                "simulator": learned["config"].name, "simulator_config": learned["config"].to_dict(),
+                                "kinds": dict(learned["kinds"])}
+        for n in names:
+            meta["methods"][n]["event_source"] = learned["kinds"].get(n)
     paths = report.write_report(out_dir, counts, levels, suites, meta=meta)
     paths["videos"] = video_paths
     paths["counts"] = counts
@@ -218,7 +329,8 @@ def main(argv=None, env_factory: Optional[Callable] = None) -> dict:
     paths = evaluate(methods, out_dir=os.path.join(a.out, a.run), suites=a.suites, levels=a.levels, trials=a.trials,
                      seed=a.seed, batch=a.batch, tasks=a.tasks, replan=a.replan, wait_steps=a.wait_steps,
                      max_steps=a.max_steps, videos=a.videos, video_every=a.video_every, env_factory=env_factory,
-                     progress=None if a.quiet else sys.stderr, extra_meta={"argv": list(argv or sys.argv[1:])})
+                     progress=None if a.quiet else sys.stderr, extra_meta={"argv": list(argv or sys.argv[1:])},
+                     event_source=None if a.event_source is None else parse_event_source(a.event_source))
     if not a.quiet:
         print(report.markdown_table(paths["counts"], a.levels, a.suites))
         print(f"wrote {paths['markdown']}, {paths['json']}" + (f", {paths['plot']}" if paths["plot"] else ""))

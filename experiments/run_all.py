@@ -4,6 +4,7 @@
     python experiments/run_all.py --config small            # one GPU
     python experiments/run_all.py --config paper            # the paper's protocol (base model)
         [--out runs/<config>] [--stages demos,pretrain_rgb,...] [--force STAGE[,STAGE]] [--dry-run] [--quiet]
+        [--event-source runs/<config>/rgb2event[:learned_prei|:learned_ts]]
 
 Stages, in order (``--stages`` / ``--force`` take these names; ``train`` means every
 ``train_<method>``), each in its own folder of ``--out`` (default ``runs/<config>``):
@@ -22,11 +23,23 @@ Stages, in order (``--stages`` / ``--force`` take these names; ``train`` means e
   fine-tuned from the same pretrained backbone and event encoder with the same recipe.
 * ``eval``            ``eval/``: closed-loop sweep (``eval_cross.evaluate``) of every evaluation
   entry over suites x tasks x levels x trials; ``results.md`` / ``results.json`` / plot / videos.
+  The event camera is the env's DVS emulator, or with ``--event-source`` the learned one (below).
 * ``latency``         ``latency/``: one jitted policy call of every evaluated checkpoint at batch 1
   (``bench_latency.measure``): median / p90 ms and ΔLat against ``RGB only``.
 * ``report``          ``results/report.md`` (+ ``report.json``, ``success_vs_level.png``): the
   Table 1/2 layout (success rate with Wilson 95 % interval per level x suite) and the Table 3
   layout (SR at the hardest level evaluated, ΔLat).
+
+Learned event camera (``--event-source PATH[:KIND]``): the evaluation stage only -- demos and every
+training stage keep the DVS emulator, and latency times the policy call alone -- runs every
+event method's rollouts with the frozen RGB-to-event simulator of a ``train_rgb2event.py`` run
+(PATH: its run dir or its ``checkpoints``) fed the clean control-rate frames: its PREI head, as
+the run's policies read PREI (``KIND`` pins the head and must fit: ``learned_ts`` for a PREI
+policy is an error).  The checkpoint (missing / unreadable / not a simulator), its image size and its fit to
+every evaluated event policy are checked before anything runs.  The simulator (path, kind, step)
+is part of the eval stage's settings: on a run evaluated with another camera add ``--force eval``
+(the report is redone; demos, training and latency are reused).  results.json and the report
+name it.
 
 Resuming: a stage folder holds ``stage.json`` (written when the stage starts: its settings
 and the ids of the stage outputs it reads) and ``done.json`` (written last, atomically, with
@@ -119,7 +132,8 @@ class Backend:
 
     generate_demos(suite, out_dir, *, demos_per_task, tasks, env_cfg, seed, batch_envs, progress) -> dict;
     pretrain_rgb / distill_events / train_eventvla: ``eventvla_jax.train.stages``;
-    evaluate: ``eval_cross.evaluate``; measure_latency(model, use_events, *, batch, iters, warmup) -> dict.
+    evaluate: ``eval_cross.evaluate`` (given ``event_source=`` only under ``--event-source``);
+    measure_latency(model, use_events, *, batch, iters, warmup) -> dict.
     """
 
     generate_demos: Callable
@@ -232,7 +246,7 @@ class Job:
     """
 
     def __init__(self, run: RunConfig, out_dir: str, *, backend: Optional[Backend] = None, experiment=None,
-                 progress: Optional[TextIO] = sys.stderr, out: TextIO = sys.stdout):
+                 progress: Optional[TextIO] = sys.stderr, out: TextIO = sys.stdout, event_source=None):
         if not isinstance(run, RunConfig):
             raise ValueError(f"run must be a RunConfig, got {type(run).__name__}")
         self.run_cfg = run
@@ -250,6 +264,7 @@ class Job:
             raise ValueError(f"experiment {self.exp.name!r} has event_repr={pol.event_repr!r}; the demos store PREI")
         self._check_registry()
         self.policies = {m: method_policy(self.exp, m) for m in run.methods}  # invalid combos -> ValueError
+        self.event_source = None if event_source is None else self._check_event_source(event_source)
         self.stages = self._build()
         self.by_name = {s.name: s for s in self.stages}
 
@@ -262,6 +277,16 @@ class Job:
         for suite in self.run_cfg.suites:
             for t in self.run_cfg.task_names(suite) or ():
                 tasks_lib.get_task(suite, t)  # unknown task -> ValueError listing the suite's tasks
+
+    def _check_event_source(self, spec) -> dict:
+        """The learned event camera of the eval stage (``--event-source``), loaded and checked against every
+        evaluated event policy: ``{"path", "kind", "step", "kinds"}`` (ValueError / CheckpointError)."""
+        import eval_cross
+
+        spec = eval_cross.parse_event_source(spec)
+        entries = [(eval_label(e), self.policies[split_eval(e)[0]], not split_eval(e)[1]) for e in self.run_cfg.evals]
+        got = eval_cross.load_event_source(spec, entries)
+        return {"path": got["run_dir"], "kind": spec.kind, "step": got["step"], "kinds": got["kinds"]}
 
     # -- the stage list -------------------------------------------------------------------
     def _dir(self, name: str) -> str:
@@ -295,10 +320,12 @@ class Job:
                                 lambda resume, m=m: self._run_train(m, resume), pol, exp.train.num_steps))
         trained = tuple(f"train_{split_eval(e)[0]}" for e in r.evals)
         trained = tuple(dict.fromkeys(trained))
-        stages.append(Stage("eval", d("eval"), trained,
-                            {"evals": r.evals, "suites": r.suites, "tasks": r.to_dict()["tasks"], "levels": r.levels,
-                             "trials": r.trials, "seed": r.seed, "max_steps": r.max_steps,
-                             "wait_steps": r.wait_steps, "videos": r.videos}, self._run_eval))
+        eval_settings = {"evals": r.evals, "suites": r.suites, "tasks": r.to_dict()["tasks"], "levels": r.levels,
+                         "trials": r.trials, "seed": r.seed, "max_steps": r.max_steps, "wait_steps": r.wait_steps,
+                         "videos": r.videos}
+        if self.event_source is not None:  # absent without --event-source: earlier runs' settings still match
+            eval_settings["event_source"] = {k: self.event_source[k] for k in ("path", "kind", "step")}
+        stages.append(Stage("eval", d("eval"), trained, eval_settings, self._run_eval))
         stages.append(Stage("latency", d("latency"), trained,
                             {"evals": r.evals, "iters": r.latency_iters, "warmup": r.latency_warmup, "batch": 1},
                             self._run_latency))
@@ -542,18 +569,27 @@ class Job:
 
     def _run_eval(self, resume: bool) -> dict:
         r = self.run_cfg
+        extra = {}
+        if self.event_source is not None:
+            import eval_cross
+
+            extra["event_source"] = eval_cross.EventSourceSpec(self.event_source["path"], self.event_source["kind"])
         paths = self.backend.evaluate(self._eval_methods(), out_dir=self.by_name["eval"].dir, suites=list(r.suites),
                                       levels=list(r.levels), trials=r.trials, seed=r.seed, batch=r.eval_batch,
                                       tasks=r.tasks, wait_steps=r.wait_steps, max_steps=r.max_steps, videos=r.videos,
-                                      progress=self.progress, extra_meta={"run_config": r.to_dict()})
+                                      progress=self.progress, extra_meta={"run_config": r.to_dict()}, **extra)
         counts = {m: {lv: {s: list(c) for s, c in per.items()} for lv, per in v.items()}
                   for m, v in paths["counts"].items()}
         hard = r.levels[-1]
         best = max(counts, key=lambda m: sum(c[0] for c in counts[m][hard].values()))
         k = sum(c[0] for c in counts[best][hard].values())
         n = sum(c[1] for c in counts[best][hard].values())
-        return {"line": f"best at {hard}: {best} {k}/{n}", "counts": counts,
-                "files": {k2: paths.get(k2) for k2 in ("markdown", "json", "plot")}, "videos": paths.get("videos", [])}
+        out = {"line": f"best at {hard}: {best} {k}/{n}", "counts": counts,
+               "files": {k2: paths.get(k2) for k2 in ("markdown", "json", "plot")}, "videos": paths.get("videos", [])}
+        if self.event_source is not None:
+            out["event_source"] = dict(self.event_source)
+            out["line"] += f" (learned event camera {self.event_source['path']})"
+        return out
 
     def _run_latency(self, resume: bool) -> dict:
         import bench_latency
@@ -610,6 +646,7 @@ class Job:
                     "tasks " + "; ".join(f"{s}: {', '.join(v)}" for s, v in r.tasks.items()))
                  + f"; {r.demos_per_task} demos per task; {r.trials} rollouts per task and level"
                  + (f", at most {r.max_steps} control steps" if r.max_steps else "") + f"; seed {r.seed}.", "",
+                 *_camera_lines(ev.get("event_source")),
                  "## Success rate by level and suite (Table 1 / 2 layout)", "", table12,
                  f"## Interface ablation (Table 3 layout): SR at {report_lib.LEVEL_DISPLAY.get(hard, hard)}, "
                  f"policy-call latency at batch 1 on {lat.get('device', '?')}", "",
@@ -634,6 +671,15 @@ class Job:
                 "markdown": md}
 
 
+def _camera_lines(src: Optional[dict]) -> list[str]:
+    """The report's note on the evaluation's event camera (nothing for the DVS emulator, the default)."""
+    if not src:
+        return []
+    heads = ", ".join(f"{m}: {k}" for m, k in sorted((src.get("kinds") or {}).items()))
+    return [f"Event camera during evaluation: the frozen RGB-to-event simulator `{src['path']}` (step "
+            f"{src['step']}; {heads}); demos and training used the DVS emulator.", ""]
+
+
 # ------------------------------------------------------------------------------------------ CLI
 
 
@@ -649,6 +695,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--force", action="append", default=[], help="redo these stages (comma-separated, repeatable)")
     ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     ap.add_argument("--quiet", action="store_true", help="no progress lines (stage lines and the table only)")
+    ap.add_argument("--event-source", default=None, metavar="PATH[:KIND]",
+                    help="evaluation stage only: every event method's rollouts use the frozen RGB-to-event "
+                         "simulator of this train_rgb2event.py run (run dir or its checkpoints) as the event camera "
+                         "instead of the DVS emulator; KIND (learned_prei | learned_ts) pins the head, default: the "
+                         "one of each policy's event_repr. Checked before anything runs; part of the eval "
+                         "settings (on an evaluated run add --force eval). Demos, training and latency unchanged")
     return ap
 
 
@@ -662,13 +714,15 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
         run = _runs.get_run(a.config) if run_config is None else run_config
         out_dir = a.out or os.path.join(ROOT, "runs", run.name)
         job = Job(run, out_dir, backend=backend, experiment=experiment, progress=None if a.quiet else sys.stderr,
-                  out=out)
+                  out=out, event_source=a.event_source)
         stages = None if a.stages is None else a.stages.split(",")
         force = [x for f in a.force for x in f.split(",")]
         plan = job.plan(stages, force)
     except ValueError as e:
         raise PlanError(str(e)) from e
     job.say(f"[run_all] run {run.name!r} (experiment {job.exp.name!r}) in {job.out_dir}")
+    if job.event_source is not None:
+        job.say(f"[run_all] eval event camera: simulator {job.event_source['path']} (step {job.event_source['step']})")
     job.say("[run_all] plan: " + ", ".join(f"{s.name}={act}" for s, act in plan))
     result = {"plan": [(s.name, act) for s, act in plan], "summaries": {}, "out_dir": job.out_dir}
     if a.dry_run:

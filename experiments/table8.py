@@ -33,14 +33,12 @@ on its own episodes (keys from its own seed), frozen afterwards, sees only past 
 RGB frames, never language, state, actions, task ids or outcomes; the same simulator serves both
 methods at training and evaluation time.
 
-Stop-gap (until ``train.stages.open_dataset`` selects the stored event field itself): that function
-refuses ``event_repr != 'prei'``; while the TS policy trains, :func:`stages_dataset_field` replaces it
-by one that opens the dataset with ``event_field='time_surface'`` (same checks otherwise).
+Both stage-3 runs go through ``train.stages.open_dataset``, which reads the stored field of the
+policy's ``event_repr`` (``prei`` or ``time_surface``) and refuses a dataset that lacks it.
 """
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import os
@@ -59,6 +57,7 @@ for _p in (ROOT, HERE):
 import configs  # noqa: E402
 from configs import _rgb2event  # noqa: E402
 from eventvla_jax import degrade  # noqa: E402
+from train_rgb2event import MultiSuiteSource  # noqa: E402,F401  (several suites' video sources)
 
 METHODS = {  # method -> (table label, event_repr, demo field, simulator source kind)
     "prei": ("PREI (simulator)", "prei", "prei", "learned_prei"),
@@ -179,54 +178,6 @@ def simulator_config(cfg: Table8Config, image_size: int):
     data = dataclasses.replace(base.data, height=image_size, width=image_size, **dict(cfg.sim_data))
     train = base.train.replace(**dict(cfg.sim_train)) if cfg.sim_train else base.train
     return dataclasses.replace(base, name=f"table8_{cfg.name}", data=data, train=train)
-
-
-@contextlib.contextmanager
-def stages_dataset_field(event_repr: str):
-    """Within the block, ``train.stages.open_dataset`` opens demo datasets with the stored event field of
-    ``event_repr`` (module doc; 'prei' needs nothing)."""
-    from eventvla_jax.data import DemoDataset
-    from eventvla_jax.train import stages
-
-    field = {r: f for r, f in ((m[1], m[2]) for m in METHODS.values())}[event_repr]
-    if field == "prei":
-        yield
-        return
-    orig = stages.open_dataset
-
-    def open_dataset(pcfg, data_dir):
-        ds = DemoDataset(data_dir, history=pcfg.history_len, chunk=pcfg.chunk_len, max_text_len=pcfg.max_text_len,
-                         use_wrist=pcfg.use_wrist, event_field=field)
-        if ds.image_size != pcfg.image_size:
-            raise ValueError(f"dataset {data_dir} has {ds.image_size}px images, the policy {pcfg.image_size}px")
-        if ds.tokenizer.vocab_size > pcfg.vocab_size:
-            raise ValueError(f"dataset {data_dir} needs {ds.tokenizer.vocab_size} words > vocab_size {pcfg.vocab_size}")
-        if ds.event_channels != pcfg.event_channels:
-            raise ValueError(f"dataset field {field!r} has {ds.event_channels} channels, event_repr={event_repr!r} "
-                             f"needs {pcfg.event_channels}")
-        return ds
-
-    stages.open_dataset = open_dataset
-    try:
-        yield
-    finally:
-        stages.open_dataset = orig
-
-
-class MultiSuiteSource:
-    """Video source over several suites: trajectory ``i`` is trajectory ``i // n`` of suite ``i % n``."""
-
-    def __init__(self, sources: Sequence):
-        self.sources = list(sources)
-
-    def prefetch(self, ids) -> None:
-        n = len(self.sources)
-        for k, src in enumerate(self.sources):
-            src.prefetch([i // n for i in ids if i % n == k])
-
-    def __call__(self, traj_id, ts_s):
-        n = len(self.sources)
-        return self.sources[int(traj_id) % n](int(traj_id) // n, ts_s)
 
 
 # ----------------------------------------------------------------------------------------- the job
@@ -461,9 +412,8 @@ class Table8:
                 shutil.rmtree(init_dir, ignore_errors=True)
                 extra["initialised"] = transplant_init(exp_m, pre, None, init_dir)["initialised"]
             pre = init_dir
-        with stages_dataset_field(pol.event_repr):
-            res = stages.train_eventvla(exp_m, d, pre, None, resume=resume and self._has_ckpt(d),
-                                        progress=self.progress is not None, data_dir=self.dir("demos"))
+        res = stages.train_eventvla(exp_m, d, pre, None, resume=resume and self._has_ckpt(d),
+                                    progress=self.progress is not None, data_dir=self.dir("demos"))
         line = (f"steps {res.start_step}->{res.end_step}, last loss {res.history[-1]['loss']:.4g}" if res.history
                 else "resumed at the end")
         return {"line": line, **extra}

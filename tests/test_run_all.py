@@ -366,13 +366,79 @@ def test_evaluate_library_entry_checks_before_running(tmp_path):
     assert built == [] and not (tmp_path / "out").exists()
 
 
+# ------------------------------------------------------------------------------------------ --event-source
+
+
+class SourceFakes(Fakes):
+    """Fakes whose evaluation also takes the learned event camera (run_all passes it only under --event-source)."""
+
+    def evaluate(self, methods, *, event_source=None, **kw):
+        self.calls.append(("eval_source", event_source))
+        return super().evaluate(methods, **kw)
+
+
+@pytest.fixture(scope="module")
+def sim16(tmp_path_factory):
+    from tests.eval.test_eval_cross import save_simulator
+
+    d = tmp_path_factory.mktemp("sim") / "rgb2event"
+    save_simulator(str(d), 16)
+    return str(d)
+
+
+def test_event_source_is_checked_before_anything_runs(tmp_path, sim16):
+    from tests.eval.test_eval_cross import save_simulator
+
+    f = SourceFakes()
+    with pytest.raises(run_all.PlanError, match="checkpoint directory .*nope.* is missing"):
+        _main(tmp_path / "o", f, "--event-source", str(tmp_path / "nope"))
+    with pytest.raises(run_all.PlanError, match="learned_ts does not fit method 'Ours'"):
+        _main(tmp_path / "o", f, "--event-source", sim16 + ":learned_ts")
+    save_simulator(str(tmp_path / "sim32"), 32)
+    with pytest.raises(run_all.PlanError, match="trained on 32x32 frames; method 'Ours' has a 16 px policy"):
+        _main(tmp_path / "o", f, "--event-source", str(tmp_path / "sim32"), "--dry-run")
+    assert f.calls == [] and not os.path.exists(tmp_path / "o")
+    helptext = run_all.build_parser().format_help()
+    assert "--event-source" in helptext and "evaluation stage only" in helptext
+    assert "--event-source PATH[:KIND]" in run_all.__doc__
+
+
+def test_event_source_affects_only_the_eval_stage(finished, tmp_path, sim16):
+    import eval_cross
+
+    out = _copy(finished, tmp_path)
+    settings = json.load(open(out / "eval" / "stage.json"))["settings"]
+    assert "event_source" not in settings  # without the switch: the settings (and the call) of before
+    f = SourceFakes()
+    with pytest.raises(ValueError, match=r"stage eval: .* other settings \(differing: \['event_source'\]\); use"):
+        _main(out, f, "--event-source", sim16)
+    res = _main(out, f, "--event-source", sim16, "--force", "eval")
+    acts = dict(res["plan"])
+    assert acts["eval"] == "force" and acts["report"] == "redo"
+    assert all(a == "skip" for s, a in acts.items() if s not in ("eval", "report"))
+    assert f.calls[0] == ("eval_source", eval_cross.EventSourceSpec(sim16, None)) and f.stages_run() == [
+        "eval_source", "eval"]
+    done = json.load(open(out / "eval" / "done.json"))
+    assert done["settings"]["event_source"] == {"path": sim16, "kind": None, "step": 3}
+    assert done["summary"]["event_source"]["kinds"] == {"Ours": "learned_prei", "Unified enc.": "learned_prei"}
+    rep = (out / "results" / "report.md").read_text()
+    assert f"Event camera during evaluation: the frozen RGB-to-event simulator `{sim16}` (step 3;" in rep
+    assert "[run_all] eval event camera: simulator" in res["text"]
+    # again with the switch: nothing to do; without it: the DVS evaluation is another setting
+    f = SourceFakes()
+    res = _main(out, f, "--event-source", os.path.join(sim16, "checkpoints"))
+    assert f.calls == [] and all(a == "skip" for _, a in res["plan"])
+    with pytest.raises(ValueError, match=r"differing: \['event_source'\]"):
+        _main(out, f)
+
+
 # ------------------------------------------------------------------------------------------ latency
 
 
 def test_bench_latency_smoke_and_errors(tmp_path):
     p = tmp_path / "lat.json"
     doc = bench_latency.main(["--config", "tiny", "--iters", "2", "--warmup", "0", "--variants", "none", "routed",
-                              "routed_no_events", "--json", str(p)])
+                              "routed_no_events", "--modes", "host", "--json", str(p)])
     rows = {r["name"]: r for r in doc["rows"]}
     assert list(rows) == ["none", "routed", "routed_no_events"] and json.load(open(p))["rows"] == doc["rows"]
     assert rows["none"]["dlat_ms"] == 0.0 and rows["routed_no_events"]["use_events"] is False

@@ -15,7 +15,10 @@ Data: with ``data=<dataset folder>`` (written by the demo generator, read by
 :class:`~eventvla_jax.data.DemoDataset`) every stage trains on demo windows; the batch of step
 ``s`` derives from ``(seed, s)``, the word tokenizer is built from the dataset's instructions
 and saved in every checkpoint's meta, and the distillation pairs are the dataset's anchors
-(RGB at t and its PREI history), split 8:2 by anchor index.  Without ``data`` every stage
+(RGB at t and its event-map history), split 8:2 by anchor index.  The event maps are the stored
+field of the policy's ``event_repr`` (:func:`open_dataset`): ``prei`` reads the shards' ``prei``
+field, ``time_surface`` their ``time_surface`` field (demos generated with a ``learned_ts``
+source, e.g. by ``experiments/table8.py``); ``count`` has no stored field.  Without ``data`` every stage
 trains on :func:`~eventvla_jax.model.synthetic_batch` batches (random images, events, tokens
 and targets; pair ``i`` is ``synthetic_batch(cfg, fold_in(pair_key, i), 1)``): those runs
 exercise the machinery end to end, their losses say nothing about the task.
@@ -85,19 +88,70 @@ def _meta(exp: ExperimentConfig, stage: str, data=None, **extra) -> dict:
     return meta
 
 
+# event_repr -> the stored event-map source kinds it accepts (``data.demos.SOURCE_CHANNELS``)
+REPR_SOURCES = {"prei": ("dvs_prei", "learned_prei"), "time_surface": ("learned_ts",)}
+
+_TS_HOWTO = ("generate the demos with the RGB-to-event simulator's time-surface head alongside, e.g. "
+             "data.generate.generate_demos(..., extra_event_sources={'time_surface': "
+             "rgb2event.make_event_source('learned_ts', model=rgb2event.load_simulator(SIM_RUN)[0])}) "
+             "(the 'demos' stage of experiments/table8.py does this)")
+
+
+def dataset_event_field(cfg: PolicyConfig, data_dir) -> str:
+    """The stored event field of the demos in ``data_dir`` that a policy with ``cfg.event_repr`` reads.
+
+    ``prei``: the ``'prei'`` field (DVS or learned PREI).  ``time_surface``: the ``'time_surface'``
+    field (a ``learned_ts`` source run alongside the event camera), or the ``'prei'`` field if every
+    shard's event camera itself was ``learned_ts``.  ``count``: no demo field holds counts.  Raises
+    ValueError naming the field and how to generate it when the shards lack it."""
+    from ..data import find_shards, open_shard
+    from ..data.demos import shard_event_sources
+
+    rep = cfg.event_repr
+    if rep not in REPR_SOURCES:
+        raise ValueError(f"event_repr={rep!r} cannot train on demo datasets: the shards store PREI ('prei') and "
+                         f"time-surface ('time_surface') maps only; train it on synthetic batches (no data_dir) or "
+                         f"use event_repr in {list(REPR_SOURCES)}")
+    paths = find_shards(data_dir)
+    if not paths:
+        raise ValueError(f"{data_dir}: no demo shards found")
+    kinds = {str(p): shard_event_sources(open_shard(p).meta) for p in paths}
+    ok = REPR_SOURCES[rep]
+    if rep == "prei":
+        bad = {p: k for p, k in kinds.items() if k["prei"] not in ok}
+        if bad:
+            p, k = next(iter(bad.items()))
+            raise ValueError(f"dataset {data_dir}: event_repr='prei' reads the 'prei' field, but {len(bad)} of "
+                             f"{len(kinds)} shards hold {k['prei']!r} maps there (e.g. {p}: {k}); it needs PREI "
+                             f"maps from one of {list(ok)}")
+        return "prei"
+    if all(k.get("time_surface") in ok for k in kinds.values()):
+        return "time_surface"
+    if all(k["prei"] in ok for k in kinds.values()):
+        return "prei"
+    lack = {p: k for p, k in kinds.items() if k.get("time_surface") not in ok}
+    p, k = next(iter(lack.items()))
+    raise ValueError(f"dataset {data_dir}: event_repr='time_surface' reads the demos' 'time_surface' field "
+                     f"(learned_ts time surfaces), which {len(lack)} of {len(kinds)} shards lack (e.g. {p}: event "
+                     f"fields {k}); {_TS_HOWTO}")
+
+
 def open_dataset(cfg: PolicyConfig, data_dir) -> "DemoDataset":
-    """The demo dataset in ``data_dir`` shaped for ``cfg``; mismatches raise ValueError."""
+    """The demo dataset in ``data_dir`` shaped for ``cfg``, its ``events`` read from the stored field of
+    ``cfg.event_repr`` (:func:`dataset_event_field`); mismatches raise ValueError."""
     from ..data import DemoDataset
 
+    field = dataset_event_field(cfg, data_dir)
     ds = DemoDataset(data_dir, history=cfg.history_len, chunk=cfg.chunk_len, max_text_len=cfg.max_text_len,
-                     use_wrist=cfg.use_wrist)
+                     use_wrist=cfg.use_wrist, event_field=field)
     if ds.image_size != cfg.image_size:
         raise ValueError(f"dataset {data_dir} has {ds.image_size}px images but the policy expects {cfg.image_size}px")
     if ds.tokenizer.vocab_size > cfg.vocab_size:
         raise ValueError(f"dataset {data_dir} needs a vocabulary of {ds.tokenizer.vocab_size} words; the policy "
                          f"config has vocab_size={cfg.vocab_size}")
-    if cfg.event_repr != "prei":
-        raise ValueError(f"demo datasets store PREI maps; event_repr={cfg.event_repr!r} needs its own dataset")
+    if ds.event_channels != cfg.event_channels:
+        raise ValueError(f"dataset {data_dir}: field {field!r} ({ds.event_source}) has {ds.event_channels}-channel "
+                         f"maps; event_repr={cfg.event_repr!r} needs {cfg.event_channels}")
     return ds
 
 

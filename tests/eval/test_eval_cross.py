@@ -2,6 +2,7 @@
 import importlib.util
 import json
 import os
+import shutil
 
 import pytest
 from flax import nnx
@@ -89,3 +90,90 @@ def test_end_to_end_on_the_tiny_env(tmp_path, ckpt, env_ev, env_plain):
     assert len(paths["videos"]) == 4 and all(os.path.exists(p) for p in paths["videos"])
     again = m.main(_args(tmp_path / "b", ckpt, "--method", f"Ours w/o event={ckpt}:no_events"), env_factory=factory)
     assert json.load(open(again["json"]))["rows"] == doc["rows"]  # reproducible (videos off: same episodes)
+
+
+# ------------------------------------------------------------------ --event-source (a learned event camera)
+
+
+def save_simulator(run_dir, size: int, history: int = 2, step: int = 3):
+    """A simulator checkpoint as ``train_rgb2event.py`` writes it (fresh U-Net weights, ``size`` px frames)."""
+    from eventvla_jax.events import DVSConfig
+    from eventvla_jax.rgb2event import DataConfig, RGB2EventConfig, UNetConfig, new_simulator
+    from eventvla_jax.train.optim import TrainConfig
+
+    cfg = RGB2EventConfig(name=f"sim{size}", data=DataConfig(height=size, width=size, history=history, steps=4,
+                                                             n_train=2, n_heldout=1, dvs=DVSConfig(capacity=1024)),
+                          model=UNetConfig(history=history, features=4, levels=2, groups=2),
+                          train=TrainConfig(decay_step=0, batch_size=2, num_steps=step))
+    ck = Checkpointer(os.path.join(run_dir, "checkpoints"))
+    ck.save({"params": nnx.state(new_simulator(cfg), nnx.Param)}, step=step,
+            meta={"stage": "rgb2event", "rgb2event_config": cfg.to_dict()}, force=True)
+    ck.close()
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def sim16(tmp_path_factory):
+    d = tmp_path_factory.mktemp("sim") / "rgb2event"
+    save_simulator(str(d), 16)
+    return str(d)
+
+
+def test_event_source_is_checked_before_running(tmp_path, ckpt, sim16, env_ev):
+    m = _script()
+    f = Factory(env_ev)
+    with pytest.raises(CheckpointError, match="missing"):
+        m.main(_args(tmp_path, ckpt, "--event-source", str(tmp_path / "nope")), env_factory=f)
+    with pytest.raises(CheckpointError, match="not an RGB-to-event simulator run"):
+        m.main(_args(tmp_path, ckpt, "--event-source", ckpt), env_factory=f)  # a policy checkpoint
+    corrupt = tmp_path / "corrupt" / "checkpoints" / "5"
+    corrupt.mkdir(parents=True)
+    (corrupt / "meta").write_text("{not json")
+    with pytest.raises(CheckpointError, match="metadata is unreadable"):
+        m.main(_args(tmp_path, ckpt, "--event-source", str(tmp_path / "corrupt")), env_factory=f)
+    broken = tmp_path / "broken"
+    shutil.copytree(sim16, broken)
+    shutil.rmtree(broken / "checkpoints" / "3" / "state")  # the weights are gone, the meta is intact
+    with pytest.raises(CheckpointError):
+        m.main(_args(tmp_path, ckpt, "--event-source", str(broken)), env_factory=f)
+    with pytest.raises(ValueError, match=r"learned_ts does not fit method 'Ours': its policy has event_repr='prei' "
+                                         r"\(3-channel maps\), which needs the simulator head 'learned_prei'"):
+        m.main(_args(tmp_path, ckpt, "--event-source", f"{sim16}:learned_ts"), env_factory=f)
+    no_ev = _args(tmp_path, ckpt)[:-1] + [f"Ours={ckpt}:no_events", "--event-source", sim16]
+    with pytest.raises(ValueError, match="no evaluated method uses events"):
+        m.main(no_ev, env_factory=f)
+    sim32 = tmp_path / "sim32"
+    save_simulator(str(sim32), 32)
+    with pytest.raises(ValueError, match="trained on 32x32 frames; method 'Ours' has a 16 px policy"):
+        m.main(_args(tmp_path, ckpt, "--event-source", str(sim32 / "checkpoints")), env_factory=f)
+    assert f.calls == [] and not os.path.exists(tmp_path / "r")  # no env built, nothing written
+    # the head follows each policy's event_repr; count maps have no head
+    got = m.load_event_source(sim16, [("P", PCFG, True), ("T", PCFG.replace(event_repr="time_surface"), True),
+                                      ("R", PCFG, False)])
+    assert got["kinds"] == {"P": "learned_prei", "T": "learned_ts"} and got["step"] == 3
+    assert {k: s.channels for k, s in got["sources"].items()} == {"learned_prei": 3, "learned_ts": 2}
+    with pytest.raises(ValueError, match="event_repr='count'; the RGB-to-event simulator predicts only"):
+        m.load_event_source(sim16 + ":prei", [("C", PCFG.replace(event_repr="count"), True)])
+    assert m.parse_event_source("a/b:ts") == m.EventSourceSpec("a/b", "learned_ts")
+    assert m.parse_event_source("a:b/c") == m.EventSourceSpec("a:b/c", None)
+
+
+@pytest.mark.slow
+def test_learned_event_source_end_to_end(tmp_path, ckpt, sim16, env_ev, env_plain):
+    """One sweep with the learned event camera: the env runs without its DVS, results.json names the source."""
+    m = _script()
+    built = []
+
+    def factory(suite, ecfg):
+        built.append(ecfg.events)
+        return env_ev if ecfg.events else env_plain
+
+    paths = m.main(_args(tmp_path, ckpt, "--event-source", sim16, "--levels", "clean"), env_factory=factory)
+    assert built == [False]  # the simulator replaces the env's DVS
+    doc = json.load(open(paths["json"]))
+    src = doc["meta"]["event_source"]
+    assert src["path"] == sim16 and src["step"] == 3 and src["kinds"] == {"Ours": "learned_prei"}
+    assert src["simulator_config"]["data"]["height"] == 16 and doc["meta"]["methods"]["Ours"]["event_source"] == \
+        "learned_prei"
+    cell = doc["rows"][0]["cells"]["tiny"]
+    assert cell["n"] == 2 and cell["successes"] == 1  # "timed" succeeds whatever the policy does

@@ -104,3 +104,100 @@ def test_stages_on_a_demo_dataset(tmp_path):
 
     with pytest.raises(ValueError, match="px images"):
         open_dataset(exp.policy.replace(image_size=64), data)
+
+
+def _event_dataset(root, size, sources, n_steps=(5, 3), seed=1):
+    """A one-task demo dataset whose shards declare ``sources`` ({field: kind}); returns the stored maps."""
+    from eventvla_jax.data import ShardWriter
+    from eventvla_jax.data.demos import SOURCE_CHANNELS
+
+    rng = np.random.default_rng(seed)
+    w = ShardWriter(root, "goal", "pick_bowl", "pick up the black bowl", image_size=size, event_sources=sources)
+    maps = {k: [] for k in sources}
+    for ep, n in enumerate(n_steps):
+        e = {"agentview": rng.integers(0, 256, (n, size, size, 3), dtype=np.uint8),
+             "proprio": rng.standard_normal((n, 8)).astype(np.float32),
+             "action": rng.uniform(-1, 1, (n, 7)).astype(np.float32)}
+        for k, kind in sources.items():
+            e[k] = rng.integers(0, 256, (n, size, size, SOURCE_CHANNELS[kind])).astype(np.float32) / 255.0
+            maps[k].append(e[k])
+        w.add_episode(e, ep)
+    w.close()
+    return {k: np.concatenate(v, 0) for k, v in maps.items()}, np.cumsum((0,) + tuple(n_steps))[:-1]
+
+
+def test_open_dataset_reads_the_time_surface_field(tmp_path):
+    from eventvla_jax.train.stages import dataset_event_field, open_dataset
+
+    exp = configs.get("tiny")
+    ts_pol = exp.policy.replace(event_repr="time_surface")
+    size, hist = ts_pol.image_size, ts_pol.history_len
+    both = tmp_path / "both"
+    maps, starts = _event_dataset(both, size, {"prei": "learned_prei", "time_surface": "learned_ts"})
+    ds = open_dataset(ts_pol, both)
+    assert (ds.event_field, ds.event_source, ds.event_channels) == ("time_surface", "learned_ts", 2)
+    anchors = np.array([0, 2, 4, 5, 7])  # episode 0 rows 0..4, episode 1 rows 5..7
+    b = ds.get(anchors)
+    assert b.events.shape == (5, hist, size, size, 2) and b.future_prei is not None
+    ref = np.zeros((5, hist, size, size, 2))  # float64 reference of the history window (zeros before the start)
+    for i, r in enumerate(anchors):
+        first = starts[np.searchsorted(starts, r, side="right") - 1]
+        for j in range(hist):
+            src = r - hist + 1 + j
+            if src >= first:
+                ref[i, j] = maps["time_surface"][src]
+    np.testing.assert_allclose(b.events, ref, atol=2e-3)
+    assert ref[4, -1].any() and not ref[0, :-1].any()
+    # the PREI policy reads the 'prei' field of the same shards
+    assert open_dataset(exp.policy, both).event_channels == 3 and dataset_event_field(exp.policy, both) == "prei"
+    # shards whose event camera itself was the simulator's time-surface head: 'prei' holds the surfaces
+    ts_only = tmp_path / "ts_only"
+    _event_dataset(ts_only, size, {"prei": "learned_ts"})
+    assert dataset_event_field(ts_pol, ts_only) == "prei" and open_dataset(ts_pol, ts_only).event_channels == 2
+    with pytest.raises(ValueError, match=r"event_repr='prei' reads the 'prei' field, but 1 of 1 shards hold "
+                                         r"'learned_ts' maps"):
+        open_dataset(exp.policy, ts_only)
+
+
+def test_open_dataset_errors(tmp_path):
+    from eventvla_jax.train.stages import open_dataset
+
+    exp = configs.get("tiny")
+    data = tmp_path / "demos"
+    _tiny_dataset(data, exp.policy.image_size)  # DVS PREI only
+    with pytest.raises(ValueError, match=r"reads the demos' 'time_surface' field \(learned_ts time surfaces\), "
+                                         r"which 2 of 2 shards lack .*extra_event_sources=\{'time_surface'"):
+        open_dataset(exp.policy.replace(event_repr="time_surface"), data)
+    with pytest.raises(ValueError, match="event_repr='count' cannot train on demo datasets"):
+        open_dataset(exp.policy.replace(event_repr="count"), data)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no demo shards found"):
+        open_dataset(exp.policy, tmp_path / "empty")
+    # the stage entry points refuse before building anything
+    with pytest.raises(ValueError, match="'time_surface' field"):
+        pretrain_rgb(ExperimentConfig(name="ts", policy=exp.policy.replace(event_repr="time_surface"),
+                                      pretrain=exp.pretrain, distill=exp.distill, train=exp.train),
+                     tmp_path / "s1", steps=1, progress=False, data_dir=data)
+    assert not (tmp_path / "s1").exists()
+
+
+@pytest.mark.slow
+def test_stage3_of_a_time_surface_policy_on_demos(tmp_path):
+    """The real stage-3 path of experiments/table8.py's TS method: a TS policy trains on the time_surface field."""
+    from eventvla_jax.model import EventVLAPolicy
+    from eventvla_jax.train.checkpoint import Checkpointer
+
+    base = configs.get("tiny")
+    pol = base.policy.replace(event_repr="time_surface")
+    exp = ExperimentConfig(name="ts", policy=pol, pretrain=base.pretrain, distill=base.distill,
+                           train=base.train.replace(batch_size=2), distill_pairs=base.distill_pairs)
+    data = tmp_path / "demos"
+    _event_dataset(data, pol.image_size, {"prei": "learned_prei", "time_surface": "learned_ts"})
+    s1 = tmp_path / "s1"  # a stage-1 checkpoint of this policy (its initialisation: the test is about the data path)
+    ck = Checkpointer(s1 / "checkpoints")
+    ck.save({"params": nnx.state(EventVLAPolicy(pol, rngs=nnx.Rngs(0)), nnx.Param)}, step=1,
+            meta={"policy_config": pol.to_dict()}, force=True)
+    ck.close()
+    r3 = train_eventvla(exp, tmp_path / "s3", s1, None, steps=1, progress=False, data_dir=data)
+    assert r3.end_step == 1 and np.isfinite(r3.history[-1]["loss"]) and "l_evt" in r3.history[-1]
+    assert r3.model.event_encoder is not None
