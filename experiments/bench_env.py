@@ -35,6 +35,18 @@ from eventvla_jax.sim import env as env_lib  # noqa: E402
 from eventvla_jax.sim import scene  # noqa: E402
 
 
+def scene_size(m) -> dict:
+    """Static per-step size of an MJX model: geoms, dofs, contact slots and constraint rows.
+
+    MJX has no broadphase: every candidate geom pair's contacts and their pyramidal friction
+    rows are computed and solved at every physics step, active or not, so ``nefc`` drives the
+    solver's cost."""
+    d = mjx.make_data(m)
+    impl = getattr(d, "_impl", d)  # mjx >= 3.3 keeps contact / efc arrays in the JAX impl
+    return {"ngeom": int(m.ngeom), "nv": int(m.nv), "ncon": int(impl.contact.dist.shape[0]),
+            "nefc": int(impl.efc_J.shape[0])}
+
+
 def default_env(cfg: env_lib.EnvConfig) -> env_lib.Env:
     objects = ["cube", "black_bowl", "plate", "cookie_box"]
     model, info = scene.build_scene(objects)
@@ -143,9 +155,14 @@ def main(argv=None):
                 fn = env_rollout(envs[p], n, a.steps, levels if p == "d" else None)
             c, t = timed(fn, key, a.repeats)
             rows.append({"envs": n, "pipeline": p, "name": names[p], "compile_s": c, "steps_per_s": n * a.steps / t})
-            print(f"  done {n} envs ({p})", file=sys.stderr, flush=True)
+            # the figures go out as soon as they exist: a run cut short by a time limit keeps them
+            print(f"  done {n} envs ({p}) {names[p]}: {n * a.steps / t:,.0f} control steps/s, compile {c:.1f} s",
+                  file=sys.stderr, flush=True)
     dev = jax.devices()[0].device_kind
     n_sub = envs["a"].cfg.n_substeps
+    size = scene_size(envs["a"].mj_model)
+    print(f"\nscene: {a.suite or 'default tabletop'}: {size['ngeom']} geoms, nv {size['nv']}, {size['ncon']} contact "
+          f"slots, {size['nefc']} constraint rows per physics step (MJX evaluates every slot every step)")
     print(f"\n## Env control steps/s — {dev}, jax {jax.__version__}, {a.size}x{a.size}, "
           f"{n_sub} physics sub-steps / control step, {envs['c'].cfg.frames_per_step} event frames / step\n")
     print("| envs | pipeline | control steps/s | physics steps/s | compile (s) |")
@@ -154,7 +171,7 @@ def main(argv=None):
         print(f"| {r['envs']} | ({r['pipeline']}) {r['name']} | {r['steps_per_s']:,.0f} | "
               f"{r['steps_per_s'] * n_sub:,.0f} | {r['compile_s']:.1f} |")
     if a.json:
-        a.json.write_text(json.dumps({"device": dev, "size": a.size, "rows": rows}, indent=1))
+        a.json.write_text(json.dumps({"device": dev, "size": a.size, "scene": size, "rows": rows}, indent=1))
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 from flax import nnx  # noqa: E402
 
 from eventvla_jax import degrade  # noqa: E402
@@ -35,6 +36,17 @@ from eventvla_jax.model import EventVLAPolicy, WordTokenizer, get_config  # noqa
 from eventvla_jax.sim.env import EnvConfig  # noqa: E402
 
 SUITES = ("spatial", "object", "goal", "long")
+
+
+def precompile(ro, params, levels, batch: int) -> float:
+    """Compile ``ro``'s jitted episode for ``len(levels)`` levels x ``batch`` envs (the shapes
+    ``run_suite`` calls it with) and install the executable as ``ro.fn``; returns the seconds."""
+    lv = rollout_lib.as_levels(list(levels))
+    keys = jnp.zeros((len(levels), batch, 2), jnp.uint32)
+    tasks = jnp.zeros((batch,), jnp.int32)
+    t0 = time.perf_counter()
+    ro.fn = ro.fn.lower(params, keys, tasks, lv).compile()
+    return time.perf_counter() - t0
 
 
 def main(argv=None) -> dict:
@@ -74,10 +86,9 @@ def main(argv=None) -> dict:
         ro = rollout_lib.make_rollout(env, model, rollout_lib.RolloutConfig(max_steps=a.max_steps), tokenizer=tok)
         n_ep = env.num_tasks * a.trials
         batch = a.batch or n_ep
-        # compile (and one warm-up batch) on a single chunk, then time the whole suite
-        t0 = time.perf_counter()
-        run_suite(ro, params, a.levels, trials=1, seed=a.seed + 1, batch_envs=batch, tasks=[0], progress=None)
-        compile_s = time.perf_counter() - t0
+        # compile ahead of time for the sweep's exact shapes, then time the whole suite (no warm-up
+        # episode: a padded warm-up batch would run a whole suite-sized batch to the horizon again)
+        compile_s = precompile(ro, params, a.levels, batch)
         t0 = time.perf_counter()
         counts = run_suite(ro, params, a.levels, trials=a.trials, seed=a.seed, batch_envs=batch, name=suite)
         run_s = time.perf_counter() - t0
@@ -86,12 +97,13 @@ def main(argv=None) -> dict:
         rows.append({"suite": suite, "episodes": episodes, "envs_per_call": batch * len(a.levels),
                      "compile_s": compile_s, "run_s": run_s, "episodes_s": episodes / run_s,
                      "control_steps_s": steps / run_s, "successes": int(counts.successes.sum())})
-        print(f"  {suite}: {episodes} episodes in {run_s:.1f} s (+ {compile_s:.1f} s compile and warm-up)", flush=True)
+        print(f"  {suite}: {episodes} episodes in {run_s:.1f} s (+ {compile_s:.1f} s compile), "
+              f"{episodes / run_s:,.1f} episodes/s, {steps / run_s:,.0f} control steps/s", flush=True)
     total = time.perf_counter() - t_all
     dev = jax.devices()[0].device_kind
     print(f"\n## Evaluation sweep — {dev}, jax {jax.__version__}, policy {pcfg.image_size}px "
           f"{'checkpoint ' + a.checkpoint if a.checkpoint else a.config + ' (random weights)'}\n")
-    print("| suite | episodes | envs / call | compile + warm-up (s) | run (s) | episodes / s | control steps / s |")
+    print("| suite | episodes | envs / call | compile (s) | run (s) | episodes / s | control steps / s |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['suite']} | {r['episodes']:,} | {r['envs_per_call']:,} | {r['compile_s']:.1f} | {r['run_s']:.1f} | "

@@ -1,0 +1,5 @@
+#!/bin/bash
+# GPU call 6 (prepared in session 3): the whole 8,000-episode sweep (issue #6's figure), compile timed apart.
+source .whl/on_device.sh
+nvidia-smi --query-gpu=name,memory.total --format=csv | tee $OUT/gpu.txt
+timeout 580 python3 experiments/bench_sweep.py --config small --json $OUT/sweep.json 2>&1 | grep -v Warning | tee $OUT/sweep.md
