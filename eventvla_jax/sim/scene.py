@@ -24,6 +24,8 @@ parts (A: drawers,    8        0                   objects, gripper
 door)
 handles, knobs (H)    16       0                   gripper only
 visual only           0        0                   nothing
+container hulls       2        S|O|A = 11          all but gripper, handles
+(coarse scenes only)
 ====================  =======  ==================  ========================
 
 The gripper does not touch static scenery (table, cabinet carcass): the env
@@ -39,6 +41,13 @@ and walls in ``'<cabinet>/<drawer>/inner'`` (the front panel stays in the part).
 The cabinet's bottom plate and back are drawn only (the closed drawers close the
 box), and so are bottle caps and the moka pot's lid knob (the neck's capsule end
 and the pot's top close those shapes).
+
+Coarse scenes (opt-in, ``build_scene(hulls=..., detail=...)``; a suite's from
+``tasks.coarse_collisions``): each named free container also gets a collision-only
+child body ``'<name>/hull'`` (:func:`container_hull`: one box with the same outside
+as its open box); every body but the gripper's meets either its walls (objects
+that may be put inside: ``detail``) or its hull, never both.  Nothing is welded,
+no joint, mass or drawn geom changes.
 
 The robot is a floating Panda-hand-like parallel-jaw gripper: a body with
 three slide joints (world x, y, z) and three hinges (yaw about z, then pitch
@@ -68,6 +77,7 @@ _ROLE_BITS = {
     "part": (A, 0),
     "handle": (H, 0),
     "visual": (0, 0),
+    "object_hull": (O, S | O | A),  # a free container's coarse hull: everything an object touches but the gripper
 }
 HIDDEN_GROUP = 3  # geoms in this group are collision-only: never rendered
 
@@ -148,6 +158,9 @@ class ObjectSpec:
       ``'<name>/hull'`` that enclose the fixture and its closed parts.  A free object collides with
       the hull only when the scene excludes it from the inner body (``build_scene(exclude=...)``):
       objects that never enter the fixture then meet one box instead of every wall.
+    shell (free containers: bowl, ramekin, basket, tray, mugs): indices into ``geoms`` of the open
+      box that a coarse scene (``build_scene(hulls=...)``) also encloses in one collision-only box,
+      see :func:`container_hull`.
     """
 
     name: str
@@ -160,6 +173,7 @@ class ObjectSpec:
     part_regions: tuple = ()  # ((part, name, centre, half), ...)
     inner: tuple = ()
     hull: tuple = ()
+    shell: tuple = ()  # free containers: indices into ``geoms`` of the open box (bottom + walls)
 
 
 def _box(half, pos=(0, 0, 0), rgba=(0.5, 0.5, 0.5, 1), **kw) -> GeomSpec:
@@ -185,7 +199,8 @@ def _container(name, hx, hy, hz, wall, rgba, round_look=False, mass=None) -> Obj
     if mass is not None:
         geoms = [dataclasses.replace(g, mass=mass / len(geoms)) for g in geoms]
     inside = ((0.0, 0.0, hz + wall / 2), (hx - wall, hy - wall, hz - wall / 2))
-    return ObjectSpec(name, "free", tuple(geoms), 0.0, (hx, hy, hz), regions=(("inside",) + inside,))
+    return ObjectSpec(name, "free", tuple(geoms), 0.0, (hx, hy, hz), regions=(("inside",) + inside,),
+                      shell=tuple(range(len(geoms))))
 
 
 def _can(name, r, hz, rgba, band_rgba, mass) -> ObjectSpec:
@@ -227,7 +242,8 @@ def _mug(name, rgba, inner_rgba) -> ObjectSpec:
     geoms[0] = dataclasses.replace(geoms[0], rgba=inner_rgba)
     geoms.append(_box((0.006, 0.006, 0.025), (0, -hy - 0.012, hz), rgba, mass=0.02))
     inside = ((0.0, 0.0, hz + w / 2), (hx - w, hy - w, hz - w / 2))
-    return ObjectSpec(name, "free", tuple(geoms), 0.0, (hx, hy + 0.018, hz), regions=(("inside",) + inside,))
+    return ObjectSpec(name, "free", tuple(geoms), 0.0, (hx, hy + 0.018, hz), regions=(("inside",) + inside,),
+                      shell=(0, 1, 2, 3, 4))
 
 
 WOOD = (0.55, 0.36, 0.2, 1.0)
@@ -561,15 +577,42 @@ def _auto_place(names: Sequence[str], layout: Mapping[str, Placement]) -> dict:
     return out
 
 
-def body_names(object_names: Sequence[str]) -> list:
+GRIPPER_BODIES = ("hand", "finger_left", "finger_right")  # the gripper's bodies with colliding geoms
+
+
+def container_hull(name: str) -> tuple:
+    """Collision-only geoms of a free container's coarse hull (metres, body frame): one box, the
+    bounding box of its open box ``shell`` (the same outside: bottom and wall faces, open top closed
+    at the rim), plus copies of its other colliding geoms (a mug's handle).  All hidden, massless,
+    role ``'object_hull'`` (no gripper contact: grasps keep the real walls)."""
+    spec = OBJECTS.get(name)
+    if spec is None or spec.kind != "free" or not spec.shell:
+        valid = sorted(n for n, o in OBJECTS.items() if o.kind == "free" and o.shell)
+        raise ValueError(f"{name!r} is not a free container with a shell; valid: {valid}")
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for i in spec.shell:
+        g = spec.geoms[i]
+        if g.type != "box" or any(g.euler):
+            raise ValueError(f"{name}: shell geom {i} must be an axis-aligned box, got {g.type} euler {g.euler}")
+        lo = np.minimum(lo, np.subtract(g.pos, g.size))
+        hi = np.maximum(hi, np.add(g.pos, g.size))
+    rgba = spec.geoms[spec.shell[0]].rgba
+    out = [_box(tuple((hi - lo) / 2), tuple((hi + lo) / 2), rgba, role="object_hull", hidden=True, mass=0.0)]
+    for i, g in enumerate(spec.geoms):
+        if i not in spec.shell and g.role != "visual" and g.type != "cylinder":
+            out.append(dataclasses.replace(g, role="object_hull", hidden=True, mass=0.0))
+    return tuple(out)
+
+
+def body_names(object_names: Sequence[str], hulls: Sequence[str] = ()) -> list:
     """Names of the bodies :func:`scene_xml` makes for these objects: each object, its
-    ``'<object>/inner'`` and ``'<object>/hull'`` bodies (fixtures that have them), its parts
-    ``'<object>/<part>'`` and their inner bodies ``'<object>/<part>/inner'``."""
+    ``'<object>/inner'`` and ``'<object>/hull'`` bodies (fixtures that have them; free containers
+    named in ``hulls``), its parts ``'<object>/<part>'`` and their inner bodies ``'<object>/<part>/inner'``."""
     out = []
     for n in object_names:
         spec = OBJECTS[n]
         out.append(n)
-        out += [f"{n}/inner"] * bool(spec.inner) + [f"{n}/hull"] * bool(spec.hull)
+        out += [f"{n}/inner"] * bool(spec.inner) + [f"{n}/hull"] * bool(spec.hull or n in hulls)
         for p in spec.parts:
             out.append(f"{n}/{p.name}")
             if p.inner:
@@ -577,10 +620,59 @@ def body_names(object_names: Sequence[str]) -> list:
     return out
 
 
-def _exclude_xml(names: Sequence[str], exclude) -> str:
+def _check_hulls(names: Sequence[str], hulls, detail) -> tuple:
+    """Validated (hulls tuple, detail set of (container, object) tuples)."""
+    if isinstance(hulls, str) or not all(isinstance(h, str) for h in hulls):
+        raise ValueError(f"hulls must be a sequence of object names, got {hulls!r}")
+    hulls = tuple(hulls)
+    for h in hulls:
+        if h not in names:
+            raise ValueError(f"hulls names {h!r}, not an object of the scene {list(names)}")
+        container_hull(h)  # raises for objects without a shell
+    if len(set(hulls)) != len(hulls):
+        raise ValueError(f"hulls must be unique, got {hulls}")
+    free = {n for n in names if OBJECTS[n].kind == "free"}
+    out = set()
+    for pair in detail:
+        if not (isinstance(pair, (tuple, list)) and len(pair) == 2 and pair[0] in hulls and pair[1] in free
+                and pair[0] != pair[1]):
+            raise ValueError(f"detail entries must be (container in hulls, other free object) pairs, got {pair!r}; "
+                             f"hulls {hulls}, free objects {sorted(free)}")
+        out.add(tuple(pair))
+    if out and not hulls:
+        raise ValueError("detail needs hulls")
+    return hulls, out
+
+
+def _hull_pairs(names: Sequence[str], given: set, hulls: tuple, detail: set) -> list:
+    """Extra exclusions of a coarse scene: every non-gripper body ``y`` meets exactly one of a
+    hulled container ``c``'s two bodies: ``c`` (its walls) when ``(c, owner of y)`` is in ``detail``,
+    else ``'c/hull'``; neither when ``(c, y)`` is already excluded (``given``).  The gripper keeps
+    the walls through the collision bits (the hull's role ignores it)."""
+    base = {f"{c}/hull": c for c in hulls}
+    bodies = ["world"] + body_names(names, hulls)
+    out = []
+    for c in hulls:
+        ch = f"{c}/hull"
+        for y in bodies:
+            if y in (c, ch):
+                continue
+            yb = base.get(y, y)
+            if frozenset((c, yb)) in given:
+                out += [(ch, y)] + [(c, y)] * (y != yb)
+            elif (c, yb) in detail:
+                out.append((ch, y))
+            else:
+                out.append((c, y))
+    return out
+
+
+def _exclude_xml(names: Sequence[str], exclude, hulls=(), detail=()) -> str:
     """``<contact>`` block: the requested exclusions, plus (free object, hull) for every free object
-    that is not excluded from that fixture's inner body."""
-    valid = set(body_names(names))
+    that is not excluded from that fixture's inner body, plus the hulled containers' exclusions
+    (:func:`_hull_pairs`)."""
+    hulls, detail = _check_hulls(names, hulls, detail)
+    valid = set(body_names(names, hulls)) | set(GRIPPER_BODIES) | {"world"}
     pairs = []
     for pair in exclude:
         if not (isinstance(pair, (tuple, list)) and len(pair) == 2 and all(isinstance(b, str) for b in pair)):
@@ -598,12 +690,15 @@ def _exclude_xml(names: Sequence[str], exclude) -> str:
         for o in names:
             if OBJECTS[o].kind == "free" and frozenset((o, f"{f}/inner")) not in given:
                 pairs.append((o, f"{f}/hull"))
+    if hulls:
+        given = {frozenset(p) for p in pairs}
+        pairs += [p for p in dict.fromkeys(_hull_pairs(names, given, hulls, detail)) if frozenset(p) not in given]
     rows = "".join(f'<exclude body1="{a}" body2="{b}"/>' for a, b in pairs)
     return f"<contact>{rows}</contact>" if rows else ""
 
 
 def scene_xml(object_names: Sequence[str], layout: Optional[Mapping[str, Placement]] = None,
-              *, max_geom_pairs: int = -1, max_contact_points: int = -1, exclude=()) -> str:
+              *, max_geom_pairs: int = -1, max_contact_points: int = -1, exclude=(), hulls=(), detail=()) -> str:
     """MJCF text of a scene with the given library objects (see :func:`build_scene`)."""
     names = list(object_names)
     unknown = [n for n in names if n not in OBJECTS]
@@ -611,7 +706,7 @@ def scene_xml(object_names: Sequence[str], layout: Optional[Mapping[str, Placeme
         raise ValueError(f"unknown objects {unknown}; valid: {sorted(OBJECTS)}")
     if len(set(names)) != len(names):
         raise ValueError(f"object names must be unique, got {names}")
-    contact = _exclude_xml(names, exclude)
+    contact = _exclude_xml(names, exclude, hulls, detail)
     layout = dict(layout or {})
     extra = [k for k in layout if k not in names]
     if extra:
@@ -635,6 +730,10 @@ def scene_xml(object_names: Sequence[str], layout: Optional[Mapping[str, Placeme
         if spec.hull:
             inner.append(f'<body name="{n}/hull">'
                          + "".join(_geom_xml(g, "static", f"{n}_hull{i}") for i, g in enumerate(spec.hull)) + "</body>")
+        if n in hulls:
+            inner.append(f'<body name="{n}/hull">'
+                         + "".join(_geom_xml(g, "object_hull", f"{n}_hull{i}") for i, g in enumerate(container_hull(n)))
+                         + "</body>")
         for p in spec.parts:
             own = "".join(_geom_xml(g, "part", f"{n}_{p.name}_g{i}") for i, g in enumerate(p.geoms) if i not in p.inner)
             sub = "".join(_geom_xml(g, "part", f"{n}_{p.name}_g{i}") for i, g in enumerate(p.geoms) if i in p.inner)
@@ -683,18 +782,24 @@ def scene_xml(object_names: Sequence[str], layout: Optional[Mapping[str, Placeme
 
 
 def build_scene(object_names: Sequence[str], layout: Optional[Mapping[str, Placement]] = None,
-                *, max_geom_pairs: int = -1, max_contact_points: int = -1, exclude=()):
+                *, max_geom_pairs: int = -1, max_contact_points: int = -1, exclude=(), hulls=(), detail=()):
     """Compile a scene: the table, the gripper and the named library objects.
 
     object_names: keys of :data:`OBJECTS`; layout: name -> :class:`Placement`
     (objects without one are put on a grid at the far side of the table).
     max_geom_pairs / max_contact_points: MJX's optional broad-phase caps (-1 = off).
     exclude: (body, body) name pairs (see :func:`body_names`) that never collide: MuJoCo
-    ``<contact><exclude>``, which MJX drops from its static pair list.
+    ``<contact><exclude>``, which MJX drops from its static pair list; besides :func:`body_names`,
+    ``'world'`` (table and floor) and the gripper's :data:`GRIPPER_BODIES` may be named.
+    hulls (opt-in coarse collisions, default none): free containers (objects with a ``shell``) that
+    get a collision-only child body ``'<name>/hull'`` (:func:`container_hull`, hidden, massless).
+    Every body but the gripper's then meets either the container's walls or its hull, never both:
+    the walls for the free objects ``x`` with ``(name, x)`` in ``detail`` (they may enter it), the
+    hull for everything else (table, floor, fixtures, other objects); the gripper keeps the walls.
     Returns (mujoco.MjModel, SceneInfo).
     """
     xml = scene_xml(object_names, layout, max_geom_pairs=max_geom_pairs, max_contact_points=max_contact_points,
-                    exclude=exclude)
+                    exclude=exclude, hulls=hulls, detail=detail)
     m = mujoco.MjModel.from_xml_string(xml)
     return m, scene_info(m, list(object_names))
 

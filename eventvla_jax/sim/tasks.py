@@ -8,6 +8,8 @@ free objects a task does not use are parked on the floor behind the camera
 ``jit``) with the task index in the state.  Collision pairs that no task can
 bring together (objects never on the table at once, a drawer's inside and the
 objects of tasks that never use it) are excluded (:func:`suite_exclusions`).
+``make_suite_env(suite, cfg, coarse=True)`` (opt-in, default off) builds a
+coarser collision model with far fewer MJX contact slots (:func:`coarse_collisions`).
 
 A task is declarative: ``poses`` (where its free objects start, jittered from
 a key), ``joints`` (initial articulation values, e.g. an open drawer), the goal
@@ -40,6 +42,7 @@ from typing import Mapping, Optional
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from . import predicates as P
@@ -403,12 +406,17 @@ def exclusions(objects, tasks) -> tuple:
       panel, in the part body, still collides).
     Sorted tuple of (body, body) name pairs.
     """
-    free = [n for n in objects if scene_lib.OBJECTS[n].kind == "free"]
     present = [{p.name for p in t.poses} for t in tasks]
-    used = [_referenced(t) for t in tasks]
+    return _exclusions(objects, present, [_referenced(t) for t in tasks], present)
+
+
+def _exclusions(objects, present, used, near) -> tuple:
+    """:func:`exclusions` with ``near[i]``: the objects of task ``i`` that may meet the fixtures
+    and parts that task uses (``present[i]``: its objects on the table, ``used[i]``: its names)."""
+    free = [n for n in objects if scene_lib.OBJECTS[n].kind == "free"]
 
     def meets(obj, name):
-        return any(obj in s and name in u for s, u in zip(present, used))
+        return any(obj in s and name in u for s, u in zip(near, used))
 
     out = []
     for i, a in enumerate(free):
@@ -435,11 +443,102 @@ def suite_exclusions(suite: str) -> tuple:
     return exclusions(SUITE_OBJECTS[suite], get_suite(suite))
 
 
-def build_suite_scene(suite: str):
-    """(mujoco.MjModel, SceneInfo) of the suite's shared scene (pairs that never meet excluded,
-    see :func:`suite_exclusions`)."""
+_MOVE_STEPS = ("pick", "place", "insert", "push")
+
+
+def task_movers(task: Task) -> set:
+    """Free objects ``task`` moves on purpose: those its plan picks, places, inserts or pushes, and
+    those it poses on a support above the table (``Pose.z > 0``: they start on or in something)."""
+    return {st[1] for st in task.plan if st[0] in _MOVE_STEPS} | {p.name for p in task.poses if p.z != 0.0}
+
+
+def task_entries(task: Task) -> set:
+    """(object, target) pairs: ``task``'s plan puts ``object`` into/onto a region of ``target``
+    (every '/'-prefix of the region name: ``'wooden_cabinet'``, ``'wooden_cabinet/drawer_top'``)."""
+    out = set()
+    for st in task.plan:
+        if st[0] in ("place", "insert") and isinstance(st[2], str):
+            bits = st[2].split("/")
+            out.update((st[1], "/".join(bits[:i])) for i in range(1, len(bits)))
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class CoarseCollisions:
+    """Arguments of :func:`scene.build_scene` for a coarse collision model (see :func:`coarse_collisions`).
+
+    exclude: sorted (body, body) pairs; hulls: free containers given a hull body;
+    detail: sorted (container, object) pairs that keep the container's walls.
+    """
+
+    exclude: tuple
+    hulls: tuple
+    detail: tuple
+
+
+def coarse_collisions(objects, tasks) -> CoarseCollisions:
+    """A coarser (opt-in) collision model of a scene of ``objects`` shared by ``tasks``: fewer MJX
+    contact slots and constraint rows, the same free joints, masses and drawn geoms.
+
+    On top of :func:`exclusions` (whose pairs stay excluded):
+
+    1. every free container (bowl, ramekin, basket, tray, mugs: objects with a ``shell``) gets a
+       collision-only hull box (:func:`scene.container_hull`: its open box closed at the rim, same
+       outside) that replaces its walls for the table, the floor, every fixture and part, and every
+       free object that no task's plan puts into it (``task_entries``: place / insert into
+       ``'<container>/...'``).  Only an object put into a container can touch the inside of its
+       walls; the outside is the same box.  The gripper keeps the walls (grasps hold one wall);
+    2. a free object meets a fixture's walls (``'<fixture>/inner'``), its parts and their insides
+       only when some task that *moves* it (``task_movers``: picked, placed, inserted, pushed, or
+       posed on a support) uses that fixture / part, instead of any task with it on the table; it
+       meets the fixture's hull otherwise (an object at rest away from the fixture, whose closed
+       parts lie inside the hull; tests/sim/test_coarse.py checks that such objects start clear
+       of every part their tasks open);
+    3. the gripper and a part that no task uses (plan or initial joints): its body and its inside
+       (a drawer's front panel, bar, floor and walls; the stove knob): the gripper cannot open it, so
+       it stays closed inside its fixture's hull, as every object of rules 1-2 assumes.
+
+    Approximation: a policy that drops an object over a container its tasks never fill sees it
+    rest on the rim instead of falling in (no success predicate of the suites asks for that).
+    """
+    objects = list(objects)
+    present = [{p.name for p in t.poses} for t in tasks]
+    used = [_referenced(t) for t in tasks]
+    moved = [task_movers(t) & s for t, s in zip(tasks, present)]
+    entries = set().union(*(task_entries(t) for t in tasks)) if tasks else set()
+    exclude = set(exclusions(objects, tasks)) | set(_exclusions(objects, present, used, moved))
+    all_used = set().union(*used) if used else set()
+    for fx in objects:
+        for part in scene_lib.OBJECTS[fx].parts:
+            pname = f"{fx}/{part.name}"
+            if pname not in all_used:
+                bodies = (pname,) + ((f"{pname}/inner",) if part.inner else ())
+                exclude.update((g, b) for g in scene_lib.GRIPPER_BODIES for b in bodies)
+    hulls = tuple(n for n in objects if scene_lib.OBJECTS[n].kind == "free" and scene_lib.OBJECTS[n].shell)
+    detail = tuple(sorted((c, o) for o, c in entries if c in hulls and o in objects and o != c))
+    return CoarseCollisions(tuple(sorted(exclude)), hulls, detail)
+
+
+def suite_scene_xml(suite: str, *, coarse: bool = False) -> str:
+    """MJCF text of the suite's shared scene (see :func:`build_suite_scene`)."""
     layout = suite_layout(suite)
-    return scene_lib.build_scene(list(SUITE_OBJECTS[suite]), layout, exclude=suite_exclusions(suite))
+    if not isinstance(coarse, bool):
+        raise ValueError(f"coarse must be a bool, got {coarse!r}")
+    if not coarse:
+        return scene_lib.scene_xml(list(SUITE_OBJECTS[suite]), layout, exclude=suite_exclusions(suite))
+    cc = coarse_collisions(SUITE_OBJECTS[suite], get_suite(suite))
+    return scene_lib.scene_xml(list(SUITE_OBJECTS[suite]), layout, exclude=cc.exclude, hulls=cc.hulls,
+                               detail=cc.detail)
+
+
+def build_suite_scene(suite: str, *, coarse: bool = False):
+    """(mujoco.MjModel, SceneInfo) of the suite's shared scene (pairs that never meet excluded,
+    see :func:`suite_exclusions`).  coarse=True (opt-in): the coarser collision model of
+    :func:`coarse_collisions` (fewer MJX contact slots / constraint rows; same bodies with joints,
+    masses and drawn geoms; extra hidden hull bodies and geoms)."""
+    xml = suite_scene_xml(suite, coarse=coarse)
+    m = mujoco.MjModel.from_xml_string(xml)
+    return m, scene_lib.scene_info(m, list(SUITE_OBJECTS[suite]))
 
 
 def suite_horizon(suite: str) -> int:
@@ -448,15 +547,16 @@ def suite_horizon(suite: str) -> int:
     return SUITE_HORIZON[suite] + WAIT_STEPS
 
 
-def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None) -> Env:
+def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None, *, coarse: bool = False) -> Env:
     """One :class:`Env` over all 10 tasks of ``suite`` (task index = position in ``SUITES[suite]``).
 
     cfg: env settings (default ``EnvConfig()``); its horizon is replaced by :func:`suite_horizon`.
+    coarse: opt-in coarser collision model (:func:`coarse_collisions`); default off.
     """
     tasks = get_suite(suite)
     cfg = EnvConfig() if cfg is None else cfg
     if not isinstance(cfg, EnvConfig):
         raise ValueError(f"cfg must be an EnvConfig, got {type(cfg).__name__}")
     cfg = dataclasses.replace(cfg, horizon=suite_horizon(suite))
-    m, info = build_suite_scene(suite)
+    m, info = build_suite_scene(suite, coarse=coarse)
     return Env(m, info, [t.spec(info) for t in tasks], cfg)
