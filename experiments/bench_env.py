@@ -61,11 +61,13 @@ def default_env(cfg: env_lib.EnvConfig) -> env_lib.Env:
     return env_lib.Env(model, info, [env_lib.TaskSpec("lift_cube", "lift the cube", init_fn, success_fn)], cfg)
 
 
-def make_env(suite, cfg):
+def make_env(suite, cfg, coarse=False):
     if suite:
         from eventvla_jax.sim import tasks
 
-        return tasks.make_suite_env(suite, cfg)
+        return tasks.make_suite_env(suite, cfg, coarse=coarse)
+    if coarse:
+        raise ValueError("--coarse needs --suite (the coarse collision model is derived from a suite's tasks)")
     return default_env(cfg)
 
 
@@ -137,10 +139,12 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--suite", default=None)
     ap.add_argument("--pipelines", nargs="+", default=["a", "b", "c", "d"], choices=["a", "b", "c", "d"])
+    ap.add_argument("--coarse", action="store_true", help="the suite's opt-in coarse collision model")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
     base = env_lib.EnvConfig(image_size=a.size, render_wrist=True, events=False)
-    envs = {"b": make_env(a.suite, base), "c": make_env(a.suite, dataclasses.replace(base, events=True))}
+    envs = {"b": make_env(a.suite, base, a.coarse),
+            "c": make_env(a.suite, dataclasses.replace(base, events=True), a.coarse)}
     envs["a"], envs["d"] = envs["b"], envs["c"]
     levels = degrade.stack_levels()
     names = {"a": "physics only", "b": "+ RGB agentview & wrist", "c": "+ event camera & PREI",
@@ -161,7 +165,7 @@ def main(argv=None):
     dev = jax.devices()[0].device_kind
     n_sub = envs["a"].cfg.n_substeps
     size = scene_size(envs["a"].mj_model)
-    print(f"\nscene: {a.suite or 'default tabletop'}: {size['ngeom']} geoms, nv {size['nv']}, {size['ncon']} contact "
+    print(f"\nscene: {a.suite or 'default tabletop'}{' (coarse collisions)' if a.coarse else ''}: {size['ngeom']} geoms, nv {size['nv']}, {size['ncon']} contact "
           f"slots, {size['nefc']} constraint rows per physics step (MJX evaluates every slot every step)")
     print(f"\n## Env control steps/s — {dev}, jax {jax.__version__}, {a.size}x{a.size}, "
           f"{n_sub} physics sub-steps / control step, {envs['c'].cfg.frames_per_step} event frames / step\n")

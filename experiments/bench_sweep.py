@@ -59,6 +59,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--batch", type=int, default=None, help="envs per call per level (default: a whole suite)")
     ap.add_argument("--max-steps", type=int, default=None, help="control steps per episode (default: the horizon)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--coarse", action="store_true", help="the suites' opt-in coarse collision model")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     # ------------------------------------------------------------ validation before anything runs
@@ -80,7 +81,7 @@ def main(argv=None) -> dict:
                         events=pcfg.has_events)
     rows, t_all = [], time.perf_counter()
     for suite in a.suites:
-        env = rollout_lib.suite_env(suite, env_cfg)
+        env = rollout_lib.suite_env(suite, env_cfg, coarse=a.coarse)
         tok = WordTokenizer.from_json(tok_json) if tok_json else WordTokenizer.from_instructions(
             sorted(t.instruction for t in env.tasks))
         ro = rollout_lib.make_rollout(env, model, rollout_lib.RolloutConfig(max_steps=a.max_steps), tokenizer=tok)

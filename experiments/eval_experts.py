@@ -66,7 +66,8 @@ def episode_keys(seed: int, task_ids, seeds: int) -> tuple:
     return np.asarray(keys), tasks
 
 
-def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int = 0, seed: int = 0) -> dict:
+def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int = 0, seed: int = 0,
+              coarse: bool = False) -> dict:
     """Roll the suite's expert over ``seeds`` episodes of each task in ``task_ids``.
 
     Returns {'ok': (E,) bool, 'tasks': (E,) int32, 'phase': (E,) int32 final segment index,
@@ -75,7 +76,7 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
     'seconds': wall time incl. compile, 'compile_seconds': the first chunk's time}.
     """
     cfg = EnvConfig(image_size=image_size, render_wrist=False, events=False)
-    env = tasks_lib.make_suite_env(suite, cfg)
+    env = tasks_lib.make_suite_env(suite, cfg, coarse=coarse)
     ex = expert_lib.make_expert(env, suite)
     roll = expert_lib.make_rollout(env, ex, tasks_lib.suite_horizon(suite))
     keys, tasks = episode_keys(seed, task_ids, seeds)
@@ -142,6 +143,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="base PRNG seed of the episodes")
     ap.add_argument("--min-rate", type=float, default=0.95, help="exit 1 if a task's rate is below this")
     ap.add_argument("--json", default="", help="write the per-task results here")
+    ap.add_argument("--coarse", action="store_true", help="the opt-in coarse collision model (tasks.coarse_collisions)")
     args = ap.parse_args(argv)
     if args.suite != "all" and args.suite not in tasks_lib.SUITE_NAMES:
         raise ValueError(f"--suite must be one of {list(tasks_lib.SUITE_NAMES)} or 'all', got {args.suite!r}")
@@ -165,7 +167,7 @@ def main(argv=None) -> int:
     for s in suites:
         if not selected[s]:
             continue
-        res = run_suite(s, selected[s], args.seeds, args.image_size, args.batch, args.seed)
+        res = run_suite(s, selected[s], args.seeds, args.image_size, args.batch, args.seed, coarse=args.coarse)
         rows = summarize(res, selected[s])
         print_table(s, rows, res["seconds"], res["compile_seconds"])
         report["suites"][s] = {"seconds": res["seconds"], "compile_seconds": res["compile_seconds"], "tasks": rows}

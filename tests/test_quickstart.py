@@ -2,9 +2,11 @@
 import importlib.util
 from pathlib import Path
 
+import pytest
 from PIL import Image
 
 
+@pytest.mark.slow  # a whole script run (~10 s on 2 CPU cores)
 def test_quickstart_runs(tmp_path, capsys):
     path = Path(__file__).resolve().parents[1] / "experiments" / "quickstart.py"
     spec = importlib.util.spec_from_file_location("quickstart", path)

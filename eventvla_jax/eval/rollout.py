@@ -452,9 +452,10 @@ def check_suites(names: Sequence[str]) -> tuple[str, ...]:
     return tuple(names)
 
 
-def suite_env(suite: str, env_cfg=None) -> Env:
-    """The :class:`Env` of every task of ``suite`` (horizon = suite horizon + wait steps)."""
-    return _tasks_module().make_suite_env(suite, env_cfg)
+def suite_env(suite: str, env_cfg=None, *, coarse: bool = False) -> Env:
+    """The :class:`Env` of every task of ``suite`` (horizon = suite horizon + wait steps);
+    ``coarse``: the opt-in coarse collision model (``sim.tasks.coarse_collisions``)."""
+    return _tasks_module().make_suite_env(suite, env_cfg, coarse=coarse)
 
 
 def suite_horizon(suite: str) -> int:

@@ -14,6 +14,9 @@ from eventvla_jax.events import DVSConfig
 from eventvla_jax.rgb2event import DataConfig, build_dataset
 from eventvla_jax.rgb2event.data import EnvVideoSource, env_source, env_video_source
 
+# one MJX env compile (~30-40 s on 2 CPU cores): outside the default run (python -m pytest -m slow)
+pytestmark = pytest.mark.slow
+
 STEPS = 4
 DATA = DataConfig(height=16, width=16, history=2, steps=STEPS, n_train=2, n_heldout=1, event_hz=500.0,
                   dvs=DVSConfig(capacity=4096))

@@ -81,6 +81,7 @@ def test_train_refuses_heldout_data(tiny_cfg, tmp_path):
                         train=tiny_cfg.train)
 
 
+@pytest.mark.slow  # a whole script run (~10 s on 2 CPU cores)
 def test_bench_script_runs_tiny(capsys):
     import bench_rgb2event as script
 

@@ -246,6 +246,7 @@ def _luma64(img):
     return np.asarray(img, np.float64) @ np.array([0.299, 0.587, 0.114])
 
 
+@pytest.mark.slow  # its own env compile (~25-35 s on 2 CPU cores)
 def test_low_light_obs_is_degrade_apply_of_the_clean_obs(low_light_run):
     from eventvla_jax import degrade
 
@@ -269,6 +270,7 @@ def test_low_light_obs_is_degrade_apply_of_the_clean_obs(low_light_run):
     np.testing.assert_array_equal(np.asarray(again.obs["rgb"]), np.asarray(states[0].obs["rgb"]))
 
 
+@pytest.mark.slow  # its own env compile (~25-35 s on 2 CPU cores)
 def test_dark_event_camera_sees_the_dimmed_scene(low_light_run, cube_env):
     from eventvla_jax import degrade
 
@@ -356,6 +358,7 @@ def _causal_maps(frames, predict, hist_src):
     return maps
 
 
+@pytest.mark.slow  # its own env compile (~25-35 s on 2 CPU cores)
 def test_learned_event_source_maps_are_the_predictor_on_causal_windows(learned_run):
     base, env, src_p, src_t, st0, (obs, qtrace, qpos, t_us) = learned_run
     h = env.cfg.history
@@ -386,6 +389,7 @@ def test_learned_event_source_maps_are_the_predictor_on_causal_windows(learned_r
     assert st_b.obs["prei"].shape == (h, 16, 16, 3)
 
 
+@pytest.mark.slow  # its own env compile (~25-35 s on 2 CPU cores)
 def test_learned_event_source_validation(learned_run, cube_env):
     from flax import nnx
 
