@@ -85,6 +85,11 @@ def _meta(exp: ExperimentConfig, stage: str, data=None, **extra) -> dict:
     if data is not None:
         meta["tokenizer"] = data.tokenizer.to_json()
         meta["data_anchors"] = len(data)
+        field = getattr(data, "event_field", None)
+        if field is not None:  # which stored event map trained it, and what produced that map
+            meta["data_event_field"] = field
+            meta["data_event_source"] = getattr(data, "event_source", None)
+            meta["data_event_provenance"] = (getattr(data, "provenance", None) or {}).get(field)
     return meta
 
 

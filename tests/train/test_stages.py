@@ -98,6 +98,8 @@ def test_stages_on_a_demo_dataset(tmp_path):
     assert r1.end_step == 2 and all(np.isfinite(h["loss"]) for h in r1.history)
     side = load_params(tmp_path / "s1" / "checkpoints", r1.model)
     assert side["meta"]["data"] == str(data) and "drawer" in side["meta"]["tokenizer"]
+    assert side["meta"]["data_event_field"] == "prei" and side["meta"]["data_event_source"] == "dvs_prei"
+    assert side["meta"]["data_event_provenance"] and side["meta"]["data_event_provenance"][0]["source"] == "dvs_prei"
     r2 = distill_events(exp, tmp_path / "s2", tmp_path / "s1", steps=1, progress=False, data_dir=data)
     assert r2.end_step == 1 and "cka" in r2.evals[-1]
     from eventvla_jax.train.stages import open_dataset
