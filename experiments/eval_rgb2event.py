@@ -3,7 +3,8 @@
     python experiments/eval_rgb2event.py --config tiny [--run-dir runs/tiny/rgb2event] [--png out.png] [--json out.json]
 
 Prints MAE, RMSE, PSNR, MS-SSIM and Edge-L1 of the predicted PREI and time surface against
-the DVS-emulator targets (mean over every held-out sample), and writes a PNG with one row
+the DVS-emulator targets (mean over every held-out sample) of the video source the run was trained
+on (its ``video_source.json``: the synthetic scenes or the env episodes of ``--source env``), and writes a PNG with one row
 per example: input RGB | emulator PREI | predicted PREI | emulator TS | predicted TS (PREI
 channels shown as RGB = instantaneous, salient, persistent; TS as red = ON, blue = OFF).
 """
@@ -14,7 +15,8 @@ import os
 
 import numpy as np
 
-from train_rgb2event import ROOT, default_dir, parser, registry  # noqa: F401  (puts ROOT on sys.path)
+from train_rgb2event import (ROOT, SOURCE_FILE, default_dir, make_env_source, parser,  # noqa: F401  (ROOT on sys.path)
+                             registry)
 
 import jax  # noqa: E402
 
@@ -60,8 +62,30 @@ def write_png(path: str, rgb, prei_t, prei_p, ts_t, ts_p, scale: int = 4) -> Non
     canvas.save(path)
 
 
-def main(argv=None, source=None):
-    """CLI entry; ``source`` is an optional video source (the one the simulator was trained on)."""
+def trained_source(run_dir: str, cfg, env_factory=None):
+    """The video source a simulator run was trained on, from its ``video_source.json``: None for the
+    synthetic scenes (and for runs older than the file), the env source rebuilt from its settings for
+    ``--source env``.  A run trained on a caller-supplied source cannot be rebuilt: ValueError."""
+    path = os.path.join(run_dir, SOURCE_FILE)
+    if not os.path.exists(path):
+        return None
+    try:
+        with open(path) as f:
+            settings = json.load(f)
+        kind = settings["source"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path} is not a readable video-source record ({type(e).__name__}: {e})") from e
+    if kind == "synthetic":
+        return None
+    if kind == "env":
+        return make_env_source(settings, cfg, env_factory)
+    raise ValueError(f"{run_dir} was trained on a caller-supplied video source ({settings}); pass the same source "
+                     "to eval_rgb2event.main(source=...)")
+
+
+def main(argv=None, source=None, env_factory=None):
+    """CLI entry; ``source`` is an optional video source (default: the one the simulator was trained on,
+    from the run's ``video_source.json``); ``env_factory`` as in ``train_rgb2event.main``."""
     ap = parser(__doc__.splitlines()[0])
     ap.add_argument("--png", default=None, help="qualitative figure (default: <run-dir>/simulator_viz.png)")
     ap.add_argument("--json", default=None, help="also write the metrics as JSON here")
@@ -71,6 +95,8 @@ def main(argv=None, source=None):
     run_dir = a.run_dir or default_dir(a.config)
     model, cfg, side = load_simulator(run_dir, registry.get(a.config))
     _, held = split_ids(cfg.data)
+    if source is None:
+        source = trained_source(run_dir, cfg, env_factory)
     data = build_dataset(cfg.data, held, source)
     res = evaluate_simulator(model, data, cfg.data.history, cfg.data.t_min, a.batch)
     m = ms_ssim_scales(cfg.data.height, cfg.data.width)

@@ -157,4 +157,26 @@ def test_two_steps_on_env_episodes(tmp_path, cube_factory, tiny_cfg):
     assert side["step"] == 2 and side["meta"]["n_dropped_events"] == 0
     # the simulator trained on the env frames: the source's episodes made events
     assert all(r["loss"] > 0 for r in res.history)
+    # eval_rgb2event scores it on held-out episodes of the same (rebuilt) env source
+    import eval_rgb2event
+
+    n0 = len(cube_factory.calls)
+    eval_rgb2event.main(["--config", "tiny", "--run-dir", str(run), "--png", str(tmp_path / "viz.png"),
+                         "--examples", "1"], env_factory=cube_factory)
+    assert len(cube_factory.calls) > n0 and cube_factory.calls[-1][0] == "object"
+
+
+def test_eval_reads_the_trained_video_source(tmp_path, tiny_cfg):
+    import eval_rgb2event
+
+    assert eval_rgb2event.trained_source(str(tmp_path), tiny_cfg) is None  # runs older than video_source.json
+    f = tmp_path / "video_source.json"
+    f.write_text(json.dumps({"source": "synthetic", "seed": 0}))
+    assert eval_rgb2event.trained_source(str(tmp_path), tiny_cfg) is None
+    f.write_text(json.dumps({"source": "custom", "type": "MySource"}))
+    with pytest.raises(ValueError, match="caller-supplied video source"):
+        eval_rgb2event.trained_source(str(tmp_path), tiny_cfg)
+    f.write_text("{not json")
+    with pytest.raises(ValueError, match="not a readable video-source record"):
+        eval_rgb2event.trained_source(str(tmp_path), tiny_cfg)
 
