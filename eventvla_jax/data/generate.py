@@ -144,6 +144,15 @@ def _to_u8(x):
     return jnp.round(jnp.clip(x, 0.0, 1.0) * 255.0).astype(jnp.uint8)
 
 
+_RANGE_TOL = 1e-6  # event maps outside [-tol, 1 + tol] (or NaN) are refused, not clipped silently
+
+
+def _out_of_range(x):
+    """(B,) int32: values of the (B, ...) float maps outside [0, 1] beyond ``_RANGE_TOL``, or NaN."""
+    ok = (x >= -_RANGE_TOL) & (x <= 1.0 + _RANGE_TOL)
+    return jnp.sum(~ok, axis=tuple(range(1, x.ndim)), dtype=jnp.int32)
+
+
 def _encode_events(x, event_dtype: str):
     """(..., H, W, C) float32 maps in [0, 1] -> uint8 ``round(255 x)`` ('uint8') or float16 ('float16')."""
     return _to_u8(x) if event_dtype == "uint8" else x.astype(jnp.float16)
@@ -186,8 +195,11 @@ class _Collector:
                    "proprio_next": nxt.obs["proprio"], "success": nxt.success}
             if self.with_wrist:
                 rec["wrist"] = _to_u8(obs.get("wrist_clean", obs["wrist"]))
+            bad = _out_of_range(obs["prei"][:, -1])
             for k in self.extra:
                 rec[k] = _encode_events(obs[k][:, -1], self.event_dtype)
+                bad = bad + _out_of_range(obs[k][:, -1])
+            rec["events_out_of_range"] = bad
             return (nxt, es), rec
 
         _, rec = jax.lax.scan(body, (st, es), None, length=self.steps)  # leaves (T, B, ...)
@@ -199,6 +211,12 @@ class _Collector:
         """Host arrays, batch first (see :func:`rollout_batch`); one device-to-host transfer."""
         seeds = jnp.asarray(np.asarray(seeds, np.int64).astype(np.int32))
         out = jax.device_get(self.fn(seeds, jnp.asarray(np.asarray(task_ids, np.int32))))
+        bad = np.asarray(out.pop("events_out_of_range"))  # (T, B)
+        if bad.any():
+            t, b = (int(i[0]) for i in np.nonzero(bad))
+            raise ValueError(f"event maps outside [0, 1] (or NaN): {int(bad.sum())} values, first at control step {t} "
+                             f"of batch episode {b} (seed {int(np.asarray(seeds)[b])}); an event source must output "
+                             "maps in [0, 1] — they are stored as round(255 x), not clipped silently")
         return {k: (v if k in ("keep", "ok") else np.swapaxes(v, 0, 1)) for k, v in out.items()}
 
 

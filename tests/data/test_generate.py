@@ -648,3 +648,16 @@ def test_real_generation_with_learned_sources(generated, tmp_path):
     assert not np.allclose(p, dvs.events("prei"))
     ds = DemoDataset(root, history=2, chunk=4, event_field="time_surface")
     assert ds.get(np.arange(4)).events.shape == (4, 2, 16, 16, 2)
+
+
+def test_out_of_range_event_maps_are_counted_not_clipped():
+    """Values beyond [0, 1] (1e-6 tolerance) and NaNs are counted per episode (float64 NumPy reference)."""
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-0.2, 1.2, (3, 4, 4, 3)).astype(np.float32)
+    x[0] = np.clip(x[0], 0.0, 1.0)
+    x[0, 0, 0, 0] = 1.0 + 5e-7  # inside the tolerance
+    x[2, 1, 1, 1] = np.nan
+    x64 = x.astype(np.float64)
+    ref = np.sum(~((x64 >= -1e-6) & (x64 <= 1.0 + 1e-6)), axis=(1, 2, 3))
+    got = np.asarray(G._out_of_range(jax.numpy.asarray(x)))
+    assert got.dtype == np.int32 and got.tolist() == ref.tolist() and got[0] == 0 and got[1] > 0
