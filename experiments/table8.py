@@ -150,15 +150,8 @@ def get_config(name: str) -> Table8Config:
 # ----------------------------------------------------------------------------------------- helpers
 
 
-def _normal(obj: Any) -> Any:
-    return json.loads(json.dumps(obj, sort_keys=True, default=str))
-
-
-def _write_json(path: str, obj: Any) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, sort_keys=True, default=str)
-    os.replace(tmp, path)
+# the main job's JSON-normal form and atomic JSON writer (one implementation for both resumable jobs)
+from run_all import _normal, write_json_atomic as _write_json  # noqa: E402
 
 
 def _read_json(path: str) -> Optional[dict]:

@@ -512,7 +512,7 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
     """Generate ``demos_per_task`` successful expert demos per task of ``suite`` into ``out_dir``.
 
     suite: 'spatial' | 'object' | 'goal' | 'long'; out_dir: dataset root (shards go to
-    ``out_dir/suite/task/shard_XXXXX``); tasks: task names of the suite (None = all 10);
+    ``out_dir/suite/task/shard_{index:05d}``, :func:`.demos.shard_dir`); tasks: task names of the suite (None = all 10);
     env_cfg: env settings (default ``EnvConfig()``: 128 px, wrist view, events; ``events`` must be
     on; the horizon is the suite's); seed: base seed of the episode seeds; batch_envs: episodes
     per device program; max_attempts: attempts per demo allowed per task; progress: stream of
