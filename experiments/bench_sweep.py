@@ -31,22 +31,11 @@ from flax import nnx  # noqa: E402
 
 from eventvla_jax import degrade  # noqa: E402
 from eventvla_jax.eval import rollout as rollout_lib  # noqa: E402
-from eventvla_jax.eval.sweep import run_suite  # noqa: E402
+from eventvla_jax.eval.sweep import precompile_many, run_suite  # noqa: E402
 from eventvla_jax.model import EventVLAPolicy, WordTokenizer, get_config  # noqa: E402
 from eventvla_jax.sim.env import EnvConfig  # noqa: E402
 
 SUITES = ("spatial", "object", "goal", "long")
-
-
-def precompile(ro, params, levels, batch: int) -> float:
-    """Compile ``ro``'s jitted episode for ``len(levels)`` levels x ``batch`` envs (the shapes
-    ``run_suite`` calls it with) and install the executable as ``ro.fn``; returns the seconds."""
-    lv = rollout_lib.as_levels(list(levels))
-    keys = jnp.zeros((len(levels), batch, 2), jnp.uint32)
-    tasks = jnp.zeros((batch,), jnp.int32)
-    t0 = time.perf_counter()
-    ro.fn = ro.fn.lower(params, keys, tasks, lv).compile()
-    return time.perf_counter() - t0
 
 
 def main(argv=None) -> dict:
@@ -60,14 +49,16 @@ def main(argv=None) -> dict:
     ap.add_argument("--max-steps", type=int, default=None, help="control steps per episode (default: the horizon)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--coarse", action="store_true", help="the suites' opt-in coarse collision model")
+    ap.add_argument("--compile-threads", type=int, default=4,
+                    help="suites compiled concurrently before any runs (1: one after another)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     # ------------------------------------------------------------ validation before anything runs
     rollout_lib.check_suites(a.suites)
     for lv in a.levels:
         degrade.get_level(lv)
-    if a.trials < 1 or (a.batch is not None and a.batch < 1):
-        raise SystemExit("--trials and --batch must be >= 1")
+    if a.trials < 1 or (a.batch is not None and a.batch < 1) or a.compile_threads < 1:
+        raise SystemExit("--trials, --batch and --compile-threads must be >= 1")
     if a.checkpoint:
         model, side = rollout_lib.load_policy(a.checkpoint)
         tok_json = (side.get("meta") or {}).get("tokenizer")
@@ -79,17 +70,21 @@ def main(argv=None) -> dict:
     graphdef, params = nnx.split(model)
     env_cfg = EnvConfig(image_size=pcfg.image_size, history=pcfg.history_len, render_wrist=pcfg.use_wrist,
                         events=pcfg.has_events)
-    rows, t_all = [], time.perf_counter()
+    rows, t_all, jobs = [], time.perf_counter(), []
     for suite in a.suites:
         env = rollout_lib.suite_env(suite, env_cfg, coarse=a.coarse)
         tok = WordTokenizer.from_json(tok_json) if tok_json else WordTokenizer.from_instructions(
             sorted(t.instruction for t in env.tasks))
         ro = rollout_lib.make_rollout(env, model, rollout_lib.RolloutConfig(max_steps=a.max_steps), tokenizer=tok)
-        n_ep = env.num_tasks * a.trials
-        batch = a.batch or n_ep
-        # compile ahead of time for the sweep's exact shapes, then time the whole suite (no warm-up
-        # episode: a padded warm-up batch would run a whole suite-sized batch to the horizon again)
-        compile_s = precompile(ro, params, a.levels, batch)
+        jobs.append((ro, params, a.levels, a.batch or env.num_tasks * a.trials))
+    # compile every suite ahead of time for the sweep's exact shapes (concurrently), then time
+    # each suite's whole run (no warm-up episode: a padded warm-up batch would run a whole
+    # suite-sized batch to the horizon again)
+    compile_each, compile_wall = precompile_many(jobs, threads=a.compile_threads)
+    print(f"  compiled {len(jobs)} suite(s) in {compile_wall:.1f} s wall ({a.compile_threads} thread(s); "
+          + ", ".join(f"{s} {c:.1f} s" for s, c in zip(a.suites, compile_each)) + ")", flush=True)
+    for suite, (ro, _, _, batch), compile_s in zip(a.suites, jobs, compile_each):
+        n_ep = ro.env.num_tasks * a.trials
         t0 = time.perf_counter()
         counts = run_suite(ro, params, a.levels, trials=a.trials, seed=a.seed, batch_envs=batch, name=suite)
         run_s = time.perf_counter() - t0
@@ -98,7 +93,7 @@ def main(argv=None) -> dict:
         rows.append({"suite": suite, "episodes": episodes, "envs_per_call": batch * len(a.levels),
                      "compile_s": compile_s, "run_s": run_s, "episodes_s": episodes / run_s,
                      "control_steps_s": steps / run_s, "successes": int(counts.successes.sum())})
-        print(f"  {suite}: {episodes} episodes in {run_s:.1f} s (+ {compile_s:.1f} s compile), "
+        print(f"  {suite}: {episodes} episodes in {run_s:.1f} s, "
               f"{episodes / run_s:,.1f} episodes/s, {steps / run_s:,.0f} control steps/s", flush=True)
     total = time.perf_counter() - t_all
     dev = jax.devices()[0].device_kind
@@ -111,9 +106,10 @@ def main(argv=None) -> dict:
               f"{r['episodes_s']:,.1f} | {r['control_steps_s']:,.0f} |")
     eps = sum(r["episodes"] for r in rows)
     run = sum(r["run_s"] for r in rows)
-    print(f"| **all** | {eps:,} | | {sum(r['compile_s'] for r in rows):.1f} | {run:.1f} | {eps / run:,.1f} | |")
+    print(f"| **all** | {eps:,} | | {compile_wall:.1f} (wall) | {run:.1f} | {eps / run:,.1f} | |")
     print(f"\nwall time of the whole script (compiles included): {total:.1f} s")
-    out = {"device": dev, "rows": rows, "wall_s": total}
+    out = {"device": dev, "rows": rows, "wall_s": total, "compile_wall_s": compile_wall,
+           "compile_threads": a.compile_threads, "coarse": a.coarse}
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
     return out

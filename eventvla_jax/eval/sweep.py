@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Optional, Sequence, TextIO
 
 import jax
@@ -18,7 +19,7 @@ import numpy as np
 
 from .rollout import Rollout, as_levels
 
-__all__ = ["SuiteCounts", "trial_keys", "run_suite"]
+__all__ = ["SuiteCounts", "trial_keys", "run_suite", "precompile", "precompile_many"]
 
 
 @dataclasses.dataclass
@@ -107,3 +108,37 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
         _progress(progress, name, start + real, n, t0)
     return SuiteCounts(levels=levels, tasks=tasks, successes=succ, trials=cnt, nonfinite=bad,
                        mean_steps=steps / np.maximum(cnt, 1), frames=frames)
+
+
+def precompile(ro: Rollout, params, levels: Sequence[str], batch_envs: int) -> float:
+    """Compile ``ro``'s jitted episode ahead of time for ``len(levels)`` levels x ``batch_envs``
+    envs (the shapes :func:`run_suite` calls it with) and install the executable as ``ro.fn``.
+
+    Returns the seconds spent tracing, lowering and compiling.  A later call with other shapes
+    raises (an AOT executable does not retrace), so use the same ``levels`` / ``batch_envs``."""
+    ro.check_params(params)
+    lv = as_levels(list(levels))
+    if not isinstance(batch_envs, int) or batch_envs < 1:
+        raise ValueError(f"batch_envs must be an int >= 1, got {batch_envs!r}")
+    keys = jax.ShapeDtypeStruct((len(levels), batch_envs, 2), np.uint32)
+    tasks = jax.ShapeDtypeStruct((batch_envs,), np.int32)
+    t0 = time.perf_counter()
+    ro.fn = ro.fn.lower(params, keys, tasks, lv).compile()
+    return time.perf_counter() - t0
+
+
+def precompile_many(jobs: Sequence[tuple], *, threads: int = 4) -> tuple[list, float]:
+    """:func:`precompile` several rollouts, ``threads`` at a time (XLA compiles outside the GIL,
+    so suites of a sweep compile concurrently on a many-core host).
+
+    jobs: ``(ro, params, levels, batch_envs)`` tuples.  Returns ``(seconds per job, wall seconds)``;
+    the per-job times overlap when ``threads > 1``.  The first failure is re-raised."""
+    if not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be an int >= 1, got {threads!r}")
+    t0 = time.perf_counter()
+    if threads == 1 or len(jobs) <= 1:
+        secs = [precompile(*j) for j in jobs]
+    else:
+        with ThreadPoolExecutor(max_workers=min(threads, len(jobs))) as pool:
+            secs = list(pool.map(lambda j: precompile(*j), jobs))
+    return secs, time.perf_counter() - t0
