@@ -1,0 +1,62 @@
+"""experiments/bench_sweep.py's resume path: suites already in ``--json`` (same settings and
+device) are kept and not rerun, other settings / a corrupt file / ``--resume`` without ``--json``
+stop before anything compiles.  (The sweep itself is the rollout + ``sweep.run_suite``, tested in
+test_rollout.py / test_precompile.py; here nothing is compiled.)"""
+import importlib.util
+import json
+import pathlib
+import sys
+
+import jax
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / "experiments" / "bench_sweep.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    sys.path.insert(0, str(SCRIPT.parent))
+    spec = importlib.util.spec_from_file_location("bench_sweep", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+ARGS = ["--config", "tiny", "--levels", "clean", "ll_dark", "--trials", "2", "--max-steps", "12"]
+
+
+def _settings(**kw):
+    s = {"device": jax.devices()[0].device_kind, "config": "tiny", "checkpoint": None, "levels": ["clean", "ll_dark"],
+         "trials": 2, "batch": None, "max_steps": 12, "seed": 0, "coarse": False}
+    s.update(kw)
+    return s
+
+
+ROW = {"suite": "object", "episodes": 40, "envs_per_call": 40, "compile_s": 9.0, "run_s": 2.0, "episodes_s": 20.0,
+       "control_steps_s": 240.0, "successes": 0, "compile_wall_s": 9.0, "compile_threads": 4, "call": 1}
+
+
+def test_resume_keeps_finished_suites_without_compiling(bench, tmp_path, capsys):
+    p = tmp_path / "sweep.json"
+    p.write_text(json.dumps({"settings": _settings(), "rows": [ROW]}))
+    out = bench.main(ARGS + ["--suites", "object", "--json", str(p), "--resume"])
+    assert out["rows"] == [ROW]
+    text = capsys.readouterr().out
+    assert "object already measured" in text and "| object | 40 |" in text and "compiled" not in text
+    assert json.loads(p.read_text())["rows"] == [ROW]
+
+
+def test_resume_refuses_other_settings_and_bad_files(bench, tmp_path):
+    p = tmp_path / "sweep.json"
+    p.write_text(json.dumps({"settings": _settings(coarse=True), "rows": [ROW]}))
+    with pytest.raises(SystemExit, match="other settings.*coarse"):
+        bench.main(ARGS + ["--suites", "object", "--json", str(p), "--resume"])
+    p.write_text("{not json")
+    with pytest.raises(SystemExit, match="not a bench_sweep result file"):
+        bench.main(ARGS + ["--suites", "object", "--json", str(p), "--resume"])
+    assert p.read_text() == "{not json"  # nothing overwritten
+    with pytest.raises(SystemExit, match="--resume needs --json"):
+        bench.main(ARGS + ["--suites", "object", "--resume"])
+    with pytest.raises(ValueError, match="unknown suite|valid"):
+        bench.main(ARGS + ["--suites", "kitchen"])
