@@ -96,6 +96,10 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
         steps.append(t[keep])
         if first is None:
             first = time.time() - t0
+        done = min(lo + size, n)
+        if done < n:  # progress of a chunked run (so a time limit still shows how far it got)
+            print(f"   {suite}: {done}/{n} episodes, {int(sum(o.sum() for o in oks))} solved, "
+                  f"{time.time() - t0:.1f} s elapsed", flush=True)
     return {"ok": np.concatenate(oks), "tasks": tasks, "phase": np.concatenate(phases),
             "steps": np.concatenate(steps), "horizon": tasks_lib.suite_horizon(suite), "labels": ex.labels,
             "names": [t.name for t in tasks_lib.get_suite(suite)], "seconds": time.time() - t0,
