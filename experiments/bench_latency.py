@@ -57,7 +57,7 @@ import numpy as np  # noqa: E402
 from flax import nnx  # noqa: E402
 
 import configs  # noqa: E402
-from eventvla_jax.model import EventVLAPolicy, PolicyConfig, synthetic_batch  # noqa: E402
+from eventvla_jax.model import EventVLAPolicy, PolicyConfig, merge_lora, synthetic_batch  # noqa: E402
 from eventvla_jax.eval import inference  # noqa: E402
 from eventvla_jax.eval.rollout import policy_actions  # noqa: E402
 
@@ -255,11 +255,17 @@ def variant_config(base: PolicyConfig, name: str) -> tuple[PolicyConfig, bool, s
     return base.replace(**over), use_events, label
 
 
+LORA_MODES = ("adapters", "merged")
+
+
 def run(config: str, variants: Sequence[str], *, batch: int = 1, iters: int = 50, warmup: int = 5,
         dtype: Optional[str] = None, modes: Sequence[str] = MODES, scan_repeats: int = 5,
-        progress=sys.stderr) -> dict:
+        lora: Sequence[str] = ("adapters",), progress=sys.stderr) -> dict:
     """Time every variant of experiment config ``config`` in ``modes``; returns the JSON document
-    (see ``--json``)."""
+    (see ``--json``).  ``lora``: ``adapters`` times the model as trained (LoRA branches computed
+    every call), ``merged`` the copy of :func:`eventvla_jax.model.merge_lora` (adapters folded into
+    the kernels, as deployed); both give two groups of rows, each with its ΔLat against its own
+    RGB-only row."""
     exp = configs.get(config)  # unknown -> ValueError listing the names
     base = exp.policy if dtype is None else exp.policy.replace(dtype=dtype)  # bad dtype -> ValueError
     variants = list(variants)
@@ -271,20 +277,29 @@ def run(config: str, variants: Sequence[str], *, batch: int = 1, iters: int = 50
         if not isinstance(v, int) or isinstance(v, bool) or v < lo:
             raise ValueError(f"--{name} must be an int >= {lo}, got {v!r}")
     modes = check_modes(modes)
+    lora = list(lora)
+    if not lora or len(set(lora)) != len(lora) or any(m not in LORA_MODES for m in lora):
+        raise ValueError(f"lora must be distinct names from {list(LORA_MODES)}, got {lora}")
     rows = []
-    for name, cfg, use_events, label in built:
-        model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
-        r = measure(model, use_events, batch=batch, iters=iters, warmup=warmup, modes=modes,
-                    scan_repeats=scan_repeats)
-        rows.append({"name": name, "label": label, "fusion": cfg.fusion, "queries": cfg.queries, **r})
-        if progress is not None:
-            cols = ", ".join(f"{m} {r[MODE_KEYS[m][0]]:.3f} ms" for m in modes)
-            print(f"[bench_latency] {name}: {cols}, {r['kernels']} kernels", file=progress, flush=True)
-    add_deltas(rows, BASELINE)
+    for lm in lora:
+        group = []
+        for name, cfg, use_events, label in built:
+            model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
+            if lm == "merged":
+                model = merge_lora(model)
+            r = measure(model, use_events, batch=batch, iters=iters, warmup=warmup, modes=modes,
+                        scan_repeats=scan_repeats)
+            tag = "" if lora == ["adapters"] else (" (LoRA merged)" if lm == "merged" else " (LoRA adapters)")
+            group.append({"name": name, "label": label + tag, "lora": lm, "fusion": cfg.fusion,
+                          "queries": cfg.queries, **r})
+            if progress is not None:
+                cols = ", ".join(f"{m} {r[MODE_KEYS[m][0]]:.3f} ms" for m in modes)
+                print(f"[bench_latency] {name} ({lm}): {cols}, {r['kernels']} kernels", file=progress, flush=True)
+        rows += add_deltas(group, BASELINE)
     dev = jax.devices()[0]
     return {"config": config, "device": dev.device_kind, "platform": dev.platform, "jax": jax.__version__,
             "dtype": base.dtype, "batch": batch, "iters": iters, "warmup": warmup, "modes": list(modes),
-            "scan_repeats": scan_repeats, "rows": rows}
+            "scan_repeats": scan_repeats, "lora": lora, "rows": rows}
 
 
 def main(argv=None) -> dict:
@@ -299,10 +314,13 @@ def main(argv=None) -> dict:
                     help=f"columns, a subset of {list(MODES)}: host = nnx.State argument, fast = "
                          "make_policy_fn (flat leaves), scan = per call inside one lax.scan")
     ap.add_argument("--scan-repeats", type=int, default=5, help="timed scans of --iters calls (scan column)")
+    ap.add_argument("--lora", nargs="+", default=["adapters"],
+                    help=f"subset of {list(LORA_MODES)}: the LoRA branches computed every call (as trained) "
+                         "and/or folded into the kernels (model.merge_lora, as deployed); each its own ΔLat")
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
     a = ap.parse_args(argv)
     doc = run(a.config, a.variants, batch=a.batch, iters=a.iters, warmup=a.warmup, dtype=a.dtype, modes=a.modes,
-              scan_repeats=a.scan_repeats)
+              scan_repeats=a.scan_repeats, lora=a.lora)
     print(f"\n## Policy-call latency (Table 3 ΔLat) — config {a.config}, {doc['device']} ({doc['platform']}), "
           f"jax {doc['jax']}, {doc['dtype']}, batch {a.batch}; host / fast: median of {a.iters} calls, "
           f"in-scan: median of {a.scan_repeats} scans of {a.iters} chained calls\n")

@@ -144,7 +144,8 @@ def make_policy_fn(model: EventVLAPolicy, use_events: bool) -> PolicyFn:
     :func:`~eventvla_jax.eval.rollout.policy_actions` (whose outputs ``fn`` reproduces).  ``batch``:
     a :class:`~eventvla_jax.model.Batch` of float32 observations laid out as in the rollout
     (see :func:`check_batch`; mismatches raise ValueError before anything is traced).  The result is
-    asynchronous (``jax.block_until_ready`` it, or read it, to wait).
+    asynchronous (``jax.block_until_ready`` it, or read it, to wait).  For deployment pass
+    ``eventvla_jax.model.merge_lora(model)``: the LoRA adapters folded into the kernels, fewer kernels.
     """
     return PolicyFn(model, use_events)
 

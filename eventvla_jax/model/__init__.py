@@ -16,6 +16,7 @@ from .heads import ActionHead, EventHead
 from .interface import EventAdapter, EventTokenInput, GatedCrossAttention, Routed, route
 from .language import PAD_ID, UNK_ID, TextEmbed, WordTokenizer, split_words
 from .layers import Attention, Block, LoRALinear, MLP, Transformer
+from .lora import lora_layers, merge_lora
 from .policy import (BACKBONE_MODULES, NEW_MODULES, STAGES, Batch, EventVLAPolicy, PolicyFeatures, PolicyOutput,
                      abstract_policy, backbone_filter, count_params, frozen_filter, param_count, synthetic_batch,
                      trainable_filter)
@@ -28,5 +29,5 @@ __all__ = [
     "WordTokenizer", "split_words", "PAD_ID", "UNK_ID",
     "Backbone", "Queries", "VisionEncoder", "PatchEmbed", "patchify", "TextEmbed", "EventEncoder",
     "GatedCrossAttention", "EventTokenInput", "EventAdapter", "Routed", "route", "ActionHead", "EventHead",
-    "LoRALinear", "Attention", "MLP", "Block", "Transformer",
+    "LoRALinear", "Attention", "MLP", "Block", "Transformer", "merge_lora", "lora_layers",
 ]

@@ -280,3 +280,6 @@ def test_measure_and_run_bad_inputs(models):
         bench_latency.run("tiny", ["none"], scan_repeats=0)
     with pytest.raises(ValueError, match="modes must be"):
         bench_latency.run("tiny", ["none"], modes=["warp"])
+    for bad in (["fused"], [], ["merged", "merged"]):
+        with pytest.raises(ValueError, match="lora must be distinct names"):
+            bench_latency.run("tiny", ["none"], lora=bad)
