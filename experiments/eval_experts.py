@@ -85,6 +85,7 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
     oks, phases, steps = [], [], []
     t0 = time.time()
     first = None
+    reported = set()
     for lo in range(0, n, size):
         idx = np.arange(lo, lo + size)
         idx = np.where(idx < n, idx, 0)  # pad the last chunk with episode 0 (dropped below)
@@ -97,13 +98,27 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
         if first is None:
             first = time.time() - t0
         done = min(lo + size, n)
-        if done < n:  # progress of a chunked run (so a time limit still shows how far it got)
+        if done < n:  # progress of a chunked run: a time limit still leaves the finished tasks' rows
             print(f"   {suite}: {done}/{n} episodes, {int(sum(o.sum() for o in oks))} solved, "
                   f"{time.time() - t0:.1f} s elapsed", flush=True)
+            part = {"ok": np.concatenate(oks), "tasks": tasks[:done], "phase": np.concatenate(phases),
+                    "steps": np.concatenate(steps), "horizon": tasks_lib.suite_horizon(suite), "labels": ex.labels,
+                    "names": [t.name for t in tasks_lib.get_suite(suite)]}
+            for r in summarize(part, finished_tasks(tasks, done, reported)):
+                print("   finished " + row_line(r), flush=True)
+                reported.add(r["index"])
     return {"ok": np.concatenate(oks), "tasks": tasks, "phase": np.concatenate(phases),
             "steps": np.concatenate(steps), "horizon": tasks_lib.suite_horizon(suite), "labels": ex.labels,
             "names": [t.name for t in tasks_lib.get_suite(suite)], "seconds": time.time() - t0,
             "compile_seconds": first}
+
+
+def finished_tasks(tasks, done: int, reported=()) -> list:
+    """Task indices (in episode order) all of whose episodes are among the first ``done`` of
+    ``tasks`` (E,), leaving out those in ``reported``."""
+    tasks = np.asarray(tasks)
+    head, tail = tasks[:done], tasks[done:]
+    return [int(i) for i in dict.fromkeys(head.tolist()) if i not in reported and not np.any(tail == i)]
 
 
 def summarize(res: dict, task_ids) -> list:
@@ -131,10 +146,15 @@ def print_table(suite: str, rows: list, seconds: float, compile_seconds: float) 
     print(f"  {'#':>2} {'task':44s} {'succ':>7} {'rate':>6}  {'wilson 95 %':14s} {'steps med/max':>13} (of {h})"
           f"  failures: final segment")
     for r in rows:
-        fails = ", ".join(f"{k} x{v}" for k, v in r["failure_phases"].items())
-        st = f"{r['steps_median']:.0f}/{r['steps_max']}" if r["successes"] else "-"
-        print(f"  {r['index']:2d} {r['task']:44s} {r['successes']:3d}/{r['n']:<3d} {r['rate'] * 100:5.1f}%  "
-              f"[{r['wilson_lo'] * 100:5.1f}, {r['wilson_hi'] * 100:5.1f}] {st:>13}         {fails}")
+        print("  " + row_line(r))
+
+
+def row_line(r: dict) -> str:
+    """One task's row of the table (a row of :func:`summarize`)."""
+    fails = ", ".join(f"{k} x{v}" for k, v in r["failure_phases"].items())
+    st = f"{r['steps_median']:.0f}/{r['steps_max']}" if r["successes"] else "-"
+    return (f"{r['index']:2d} {r['task']:44s} {r['successes']:3d}/{r['n']:<3d} {r['rate'] * 100:5.1f}%  "
+            f"[{r['wilson_lo'] * 100:5.1f}, {r['wilson_hi'] * 100:5.1f}] {st:>13}         {fails}")
 
 
 def main(argv=None) -> int:

@@ -166,6 +166,12 @@ def test_eval_experts_helpers():
     assert rows[0]["wilson_lo"] == pytest.approx(lo) and rows[0]["wilson_hi"] == pytest.approx(hi)
     assert rows[0]["failure_phases"] == {"0:pick/lift": 2} and rows[0]["steps_max"] == 70
     assert rows[1]["rate"] == 1.0 and rows[1]["failure_phases"] == {} and rows[1]["steps_median"] == 35
+    line = ev.row_line(rows[0])
+    assert " a " in line and "2/4" in line and " 50.0%" in line and "0:pick/lift x2" in line
+    # a chunked run prints each task's row once all of its episodes are done
+    t = np.array([0, 0, 1, 1, 2, 2])
+    assert ev.finished_tasks(t, 1) == [] and ev.finished_tasks(t, 3) == [0] and ev.finished_tasks(t, 4) == [0, 1]
+    assert ev.finished_tasks(t, 6, {0}) == [1, 2] and ev.finished_tasks(t, 0) == []
     for argv, match in [(["--suite", "libero_90"], "--suite"), (["--seeds", "0"], "--seeds"),
                         (["--min-rate", "1.5"], "--min-rate"), (["--suite", "goal", "--tasks", "unicorn"], "unknown task")]:
         with pytest.raises(ValueError, match=match):
