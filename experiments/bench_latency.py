@@ -151,7 +151,8 @@ def measure(model: EventVLAPolicy, use_events: bool, *, batch: int = 1, iters: i
     ``iters`` calls after ``warmup`` + 1 compiling call); fast: ``fast_median_ms``, ``fast_p90_ms``,
     ``fast_min_ms``, ``fast_compile_s``; scan: ``scan_ms`` (median over ``scan_repeats`` scans of
     ``iters`` chained calls of the wall time / ``iters``), ``scan_min_ms``, ``scan_repeats``,
-    ``scan_compile_s``, ``scan_body_kernels``; with ``kernels``: ``kernels`` (ENTRY kernels of the
+    ``scan_compile_s``, ``scan_body_kernels``; ``leaves`` (parameter arrays per dispatched call) with
+    ``fast`` or ``kernels``; with ``kernels``: ``kernels`` (ENTRY kernels of the
     compiled call), ``kernels_fusion``, ``kernels_custom_call``, ``kernels_other``."""
     for name, v, lo in (("iters", iters, 1), ("warmup", warmup, 0), ("scan_repeats", scan_repeats, 1),
                         ("batch", batch, 1)):
@@ -191,6 +192,8 @@ def measure(model: EventVLAPolicy, use_events: bool, *, batch: int = 1, iters: i
             body = inference.while_bodies(text)
             if len(body) == 1:
                 res["scan_body_kernels"] = inference.kernel_counts(text, body[0])["total"]
+    if fast is not None:
+        res["leaves"] = len(fast.leaves)  # parameter arrays passed per dispatched call
     if kernels:
         k = inference.kernel_counts(fast.lower(b).compile().as_text())
         res.update(kernels=k["total"], kernels_fusion=k["fusion"], kernels_custom_call=k["custom_call"],
@@ -294,7 +297,8 @@ def run(config: str, variants: Sequence[str], *, batch: int = 1, iters: int = 50
                           "queries": cfg.queries, **r})
             if progress is not None:
                 cols = ", ".join(f"{m} {r[MODE_KEYS[m][0]]:.3f} ms" for m in modes)
-                print(f"[bench_latency] {name} ({lm}): {cols}, {r['kernels']} kernels", file=progress, flush=True)
+                print(f"[bench_latency] {name} ({lm}): {cols}, {r['kernels']} kernels, {r['leaves']} parameter leaves",
+                      file=progress, flush=True)
         rows += add_deltas(group, BASELINE)
     dev = jax.devices()[0]
     return {"config": config, "device": dev.device_kind, "platform": dev.platform, "jax": jax.__version__,

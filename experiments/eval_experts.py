@@ -83,6 +83,13 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
     n = len(tasks)
     size = n if batch <= 0 else min(batch, n)
     oks, phases, steps = [], [], []
+    meta = {"horizon": tasks_lib.suite_horizon(suite), "labels": ex.labels,
+            "names": [t.name for t in tasks_lib.get_suite(suite)]}
+
+    def collected(done):  # the first ``done`` episodes' outcomes, in the layout summarize() reads
+        return {"ok": np.concatenate(oks), "tasks": tasks[:done], "phase": np.concatenate(phases),
+                "steps": np.concatenate(steps), **meta}
+
     t0 = time.time()
     first = None
     reported = set()
@@ -101,16 +108,10 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
         if done < n:  # progress of a chunked run: a time limit still leaves the finished tasks' rows
             print(f"   {suite}: {done}/{n} episodes, {int(sum(o.sum() for o in oks))} solved, "
                   f"{time.time() - t0:.1f} s elapsed", flush=True)
-            part = {"ok": np.concatenate(oks), "tasks": tasks[:done], "phase": np.concatenate(phases),
-                    "steps": np.concatenate(steps), "horizon": tasks_lib.suite_horizon(suite), "labels": ex.labels,
-                    "names": [t.name for t in tasks_lib.get_suite(suite)]}
-            for r in summarize(part, finished_tasks(tasks, done, reported)):
+            for r in summarize(collected(done), finished_tasks(tasks, done, reported)):
                 print("   finished " + row_line(r), flush=True)
                 reported.add(r["index"])
-    return {"ok": np.concatenate(oks), "tasks": tasks, "phase": np.concatenate(phases),
-            "steps": np.concatenate(steps), "horizon": tasks_lib.suite_horizon(suite), "labels": ex.labels,
-            "names": [t.name for t in tasks_lib.get_suite(suite)], "seconds": time.time() - t0,
-            "compile_seconds": first}
+    return {**collected(n), "seconds": time.time() - t0, "compile_seconds": first}
 
 
 def finished_tasks(tasks, done: int, reported=()) -> list:

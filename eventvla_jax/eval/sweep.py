@@ -136,9 +136,6 @@ def precompile_many(jobs: Sequence[tuple], *, threads: int = 4) -> tuple[list, f
     if not isinstance(threads, int) or threads < 1:
         raise ValueError(f"threads must be an int >= 1, got {threads!r}")
     t0 = time.perf_counter()
-    if threads == 1 or len(jobs) <= 1:
-        secs = [precompile(*j) for j in jobs]
-    else:
-        with ThreadPoolExecutor(max_workers=min(threads, len(jobs))) as pool:
-            secs = list(pool.map(lambda j: precompile(*j), jobs))
+    with ThreadPoolExecutor(max_workers=max(1, min(threads, len(jobs)))) as pool:
+        secs = list(pool.map(lambda j: precompile(*j), jobs))
     return secs, time.perf_counter() - t0

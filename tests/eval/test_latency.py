@@ -255,6 +255,7 @@ def test_measure_all_modes_and_table(models):
         assert r[key] > 0, key
     assert r["iters"] == 2 and r["batch"] == 1 and r["use_events"] is True and r["scan_body_kernels"] >= r["kernels"]
     assert r["kernels"] == r["kernels_fusion"] + r["kernels_custom_call"] + r["kernels_other"]
+    assert r["leaves"] == len(jax.tree.leaves(nnx.state(models["none"])))
     rows = bench_latency.add_deltas([{"name": "none", "label": "RGB", **r},
                                      {"name": "x", "label": "X", **{**r, "scan_ms": 2 * r["scan_ms"]}}], "none")
     assert rows[0]["scan_dlat_ms"] == 0.0 and rows[1]["scan_dlat_pct"] == pytest.approx(100.0)
