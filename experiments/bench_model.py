@@ -37,6 +37,7 @@ import jax.numpy as jnp  # noqa: E402
 from flax import nnx  # noqa: E402
 
 from eventvla_jax.model import EventVLAPolicy, get_config, synthetic_batch, trainable_filter  # noqa: E402
+from eventvla_jax.model.config import ATTENTION_IMPLS  # noqa: E402
 from eventvla_jax.model.flops import forward_flops, train_flops  # noqa: E402
 from eventvla_jax.train.losses import compute_loss  # noqa: E402
 from eventvla_jax.train.optim import TrainConfig, make_optimizer  # noqa: E402
@@ -100,6 +101,7 @@ def bench_train(size, batch_size, steps, dtype, **overrides):
     state, m = step(state, batch)
     block(m)
     compile_s = time.perf_counter() - t0
+    first_loss = float(m["loss"])  # same init, same batch: the attention cores must agree on it
     for _ in range(2):
         state, m = step(state, batch)
     block(m)
@@ -112,7 +114,7 @@ def bench_train(size, batch_size, steps, dtype, **overrides):
     return {"size": size, "dtype": dtype, "batch": batch_size, "params_M": n_params / 1e6, "step_ms": dt * 1e3,
             "variant": ", ".join(f"{k}={v}" for k, v in overrides.items()) or "default",
             "samples_s": batch_size / dt, "flops_step": flops, "compile_s": compile_s,
-            "loss": float(m["loss"]), "finite": bool(m["finite"])}
+            "loss": float(m["loss"]), "first_loss": first_loss, "finite": bool(m["finite"])}
 
 
 def bench_breakdown(size, batch_size, repeats, dtype):
@@ -184,7 +186,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", nargs="+", default=["small", "base"])
     ap.add_argument("--latency-size", default=None, help="size for the Table 3 latency rows (default: last of --sizes)")
-    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--batch", type=int, nargs="+", default=[64], help="train-step batch size(s)")
+    ap.add_argument("--attention", nargs="+", default=["einsum"], choices=list(ATTENTION_IMPLS),
+                    help="attention core(s) of the train-step rows (cudnn: fused kernel, GPU + bf16 only)")
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--calls", type=int, default=200)
     ap.add_argument("--dtype", default="bfloat16")
@@ -199,9 +203,9 @@ def main(argv=None):
     if a.breakdown:
         out = {}
         for size in a.sizes:
-            rows = bench_breakdown(size, a.batch, a.steps, a.dtype)
+            rows = bench_breakdown(size, a.batch[0], a.steps, a.dtype)
             out[size] = rows
-            print(f"\n## Train-step breakdown — {kind}, size {size}, batch {a.batch}, {a.dtype}\n")
+            print(f"\n## Train-step breakdown — {kind}, size {size}, batch {a.batch[0]}, {a.dtype}\n")
             print(f"bf16 matmul ceiling measured here: {ceiling / 1e12:.0f} TFLOP/s\n")
             print("| what | ms | GFLOP (lowered HLO) | TFLOP/s | % of ceiling |")
             print("|---|---|---|---|---|")
@@ -213,18 +217,31 @@ def main(argv=None):
         if a.json:
             a.json.write_text(json.dumps({"device": kind, "ceiling": ceiling, "breakdown": out}, indent=1))
         return
-    train_rows = [bench_train(s, a.batch, a.steps, a.dtype) for s in a.sizes]
+    train_rows = []
+    for s in a.sizes:
+        for b in a.batch:
+            for impl in a.attention:
+                ov = {} if impl == "einsum" else {"attention_impl": impl}
+                try:
+                    train_rows.append(bench_train(s, b, a.steps, a.dtype, **ov))
+                except Exception as e:  # one variant the card cannot run must not cost the others' rows
+                    print(f"  {s} batch {b} attention {impl}: failed: {type(e).__name__}: {e}"[:600], flush=True)
+                    continue
+                r = train_rows[-1]
+                print(f"  {s} batch {b} attention {impl}: {r['step_ms']:.2f} ms, loss {r['loss']:.5f}", flush=True)
 
     print(f"\n## Train step — {kind}, jax {jax.__version__}, {a.dtype} compute / f32 master weights, stage train_eventvla\n")
     print(f"bf16 matmul ceiling measured here: {ceiling / 1e12:.0f} TFLOP/s" + (f" (vendor dense peak {vendor / 1e12:.0f})" if vendor else ""))
-    print("\n| size | params | batch | step (ms) | samples/s | GFLOP/step (model) | MFU vs measured | MFU vs vendor | compile (s) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("\n| size | params | batch | variant | step (ms) | samples/s | GFLOP/step (model) | MFU vs measured | MFU vs vendor | "
+          "first-step loss | compile (s) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in train_rows:
         f = r["flops_step"]
         mfu = f"{100 * f / (r['step_ms'] / 1e3) / ceiling:.1f} %" if f else "—"
         mfu_v = f"{100 * f / (r['step_ms'] / 1e3) / vendor:.1f} %" if (f and vendor) else "—"
-        print(f"| {r['size']} | {r['params_M']:.1f} M | {r['batch']} | {r['step_ms']:.2f} | {r['samples_s']:,.0f} | "
-              f"{(f or 0) / 1e9:,.1f} | {mfu} | {mfu_v} | {r['compile_s']:.1f} |")
+        print(f"| {r['size']} | {r['params_M']:.1f} M | {r['batch']} | {r['variant']} | {r['step_ms']:.2f} | "
+              f"{r['samples_s']:,.0f} | {(f or 0) / 1e9:,.1f} | {mfu} | {mfu_v} | {r['first_loss']:.5f} | "
+              f"{r['compile_s']:.1f} |")
     sys.stdout.flush()
     if a.no_latency:
         if a.json:

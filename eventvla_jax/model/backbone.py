@@ -43,7 +43,8 @@ class Backbone(nnx.Module):
         self.text = TextEmbed(cfg, rngs=rngs)
         self.action_tokens = nnx.Param(0.02 * jax.random.normal(rngs.params(), (cfg.chunk_len, d), pdt))
         self.lm = Transformer(d, cfg.num_layers, cfg.num_heads, cfg.mlp_ratio, rank=cfg.lora_rank,
-                              alpha=cfg.lora_alpha, dropout_rate=cfg.dropout, dtype=dt, param_dtype=pdt, rngs=rngs)
+                              alpha=cfg.lora_alpha, dropout_rate=cfg.dropout, attention_impl=cfg.attention_impl,
+                              dtype=dt, param_dtype=pdt, rngs=rngs)
         self.final_norm = nnx.LayerNorm(d, epsilon=1e-6, dtype=dt, param_dtype=pdt, rngs=rngs)
 
     def visual_tokens(self, rgb: Array, wrist: Optional[Array], dropout_key=None) -> Array:

@@ -41,6 +41,7 @@ EVENT_REPRS = ("prei", "time_surface", "count")
 AUX_MODES = ("full", "none", "no_mask")
 DTYPES = ("float32", "bfloat16", "float16")
 UPSAMPLERS = ("deconv", "subpixel")
+ATTENTION_IMPLS = ("einsum", "xla", "cudnn")  # = layers.ATTENTION_IMPLS (checked in the tests)
 EVENT_CHANNELS = {"prei": 3, "time_surface": 2, "count": 2}
 
 
@@ -120,6 +121,9 @@ class PolicyConfig(JsonConfig):
     # --- numerics ---
     dtype: str = "float32"  # compute dtype
     param_dtype: str = "float32"  # master weights
+    # attention core of every attention layer: "einsum" (default), "xla" or "cudnn"
+    # (jax.nn.dot_product_attention; cuDNN's fused kernel: CUDA GPU, bf16/fp16, dropout 0)
+    attention_impl: str = "einsum"
 
     def __post_init__(self):
         _choice("fusion", self.fusion, FUSIONS)
@@ -127,6 +131,7 @@ class PolicyConfig(JsonConfig):
         _choice("event_repr", self.event_repr, EVENT_REPRS)
         _choice("aux", self.aux, AUX_MODES)
         _choice("event_head_upsample", self.event_head_upsample, UPSAMPLERS)
+        _choice("attention_impl", self.attention_impl, ATTENTION_IMPLS)
         object.__setattr__(self, "dtype", _dtype_name("dtype", self.dtype))
         object.__setattr__(self, "param_dtype", _dtype_name("param_dtype", self.param_dtype))
         positive = (
@@ -159,6 +164,11 @@ class PolicyConfig(JsonConfig):
             raise ValueError(f"vocab_size must be >= 2 (<pad>, <unk>), got {self.vocab_size}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.attention_impl != "einsum" and self.dropout > 0:
+            raise ValueError(f"attention_impl={self.attention_impl!r} has no attention dropout; use 'einsum' "
+                             f"with dropout={self.dropout}")
+        if self.attention_impl == "cudnn" and self.dtype not in ("bfloat16", "float16"):
+            raise ValueError(f"attention_impl='cudnn' needs dtype bfloat16 or float16, got {self.dtype!r}")
         if self.mlp_ratio <= 0 or self.lora_alpha <= 0:
             raise ValueError(f"mlp_ratio and lora_alpha must be > 0, got {self.mlp_ratio}, {self.lora_alpha}")
         if self.lambda_evt < 0 or self.lambda_deriv < 0 or self.loss_eps <= 0:

@@ -39,7 +39,8 @@ class EventEncoder(nnx.Module):
         self.embed = PatchEmbed(cfg.history_len * cfg.event_channels, cfg.event_width, cfg.patch_size,
                                 cfg.num_patches, dtype=dt, param_dtype=pdt, rngs=rngs)
         self.encoder = Transformer(cfg.event_width, cfg.event_layers, cfg.event_heads, cfg.mlp_ratio,
-                                   dropout_rate=cfg.dropout, dtype=dt, param_dtype=pdt, rngs=rngs)
+                                   dropout_rate=cfg.dropout, attention_impl=cfg.attention_impl, dtype=dt,
+                                   param_dtype=pdt, rngs=rngs)
         self.norm = nnx.LayerNorm(cfg.event_width, epsilon=1e-6, dtype=dt, param_dtype=pdt, rngs=rngs)
         self.w_e = nnx.Linear(cfg.event_width, cfg.width, dtype=dt, param_dtype=pdt, rngs=rngs)
 

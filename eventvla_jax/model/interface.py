@@ -76,7 +76,8 @@ class GatedCrossAttention(nnx.Module):
         dt, pdt = cfg.compute_dtype, cfg.weight_dtype
         self.dtype = dt
         self.t_pos = nnx.Param(0.02 * jax.random.normal(rngs.params(), (1 + cfg.num_patches, d), pdt))
-        self.cross = Attention(d, cfg.fusion_heads, zero_init_out=True, dropout_rate=cfg.dropout, dtype=dt,
+        self.cross = Attention(d, cfg.fusion_heads, zero_init_out=True, dropout_rate=cfg.dropout,
+                               impl=cfg.attention_impl, dtype=dt,
                                param_dtype=pdt, rngs=rngs)
         self.gate = nnx.Linear((2 + num_query_groups) * d, d, dtype=dt, param_dtype=pdt,
                                bias_init=nnx.initializers.constant(cfg.gate_bias_init), rngs=rngs)

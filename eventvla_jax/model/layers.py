@@ -5,7 +5,10 @@
   (a subclass of ``nnx.Param``) with ``B = 0`` at init, so an adapted layer equals its base
   layer exactly until ``B`` is trained.  ``rank = 0`` builds no adapter.
 * :class:`Attention` -- multi-head (self- or cross-) attention, separate q, k, v, o
-  projections (each a :class:`LoRALinear`); logits and softmax in float32.
+  projections (each a :class:`LoRALinear`); logits and softmax in float32.  ``impl`` picks
+  the attention core: ``"einsum"`` (two einsums around a float32 softmax, the default),
+  ``"xla"`` / ``"cudnn"`` (``jax.nn.dot_product_attention`` with that implementation; cuDNN's
+  fused kernel needs a CUDA GPU, bf16/fp16 compute and no attention dropout).
 * :class:`MLP`, :class:`Block` (pre-LN transformer block).
 
 All modules take ``dtype`` (compute) and ``param_dtype`` (storage) and cast their inputs to
@@ -39,6 +42,9 @@ def split_key(key: Optional[Array], n: int) -> list[Optional[Array]]:
     if key is None:
         return [None] * n
     return list(jax.random.split(key, n))
+
+
+ATTENTION_IMPLS = ("einsum", "xla", "cudnn")
 
 
 def masked_mean(x: Array, mask: Optional[Array], axis: int = -2) -> Array:
@@ -86,6 +92,19 @@ class LoRALinear(nnx.Module):
         return y
 
 
+def check_attention_impl(impl: str, dtype, dropout_rate: float) -> None:
+    """ValueError (before any trace) for an unknown ``impl`` or one this setting cannot run."""
+    if impl not in ATTENTION_IMPLS:
+        raise ValueError(f"unknown attention impl {impl!r}; expected one of {ATTENTION_IMPLS}")
+    if impl != "einsum" and dropout_rate > 0:
+        raise ValueError(f"attention impl {impl!r} has no attention dropout; use 'einsum' with dropout={dropout_rate}")
+    if impl == "cudnn":
+        if jnp.dtype(dtype) not in (jnp.dtype(jnp.bfloat16), jnp.dtype(jnp.float16)):
+            raise ValueError(f"attention impl 'cudnn' needs bfloat16 or float16 compute, not {jnp.dtype(dtype).name}")
+        if jax.default_backend() != "gpu":
+            raise ValueError(f"attention impl 'cudnn' needs a CUDA GPU; the default backend is {jax.default_backend()!r}")
+
+
 class Attention(nnx.Module):
     """Multi-head attention ``(B, Tq, d_q), (B, Tk, d_kv) -> (B, Tq, d_out)``.
 
@@ -96,8 +115,10 @@ class Attention(nnx.Module):
 
     def __init__(self, dim: int, num_heads: int, *, kv_dim: Optional[int] = None, out_dim: Optional[int] = None,
                  rank: int = 0, alpha: float = 1.0, zero_init_out: bool = False, dropout_rate: float = 0.0,
-                 dtype=jnp.float32, param_dtype=jnp.float32, rngs: nnx.Rngs):
+                 impl: str = "einsum", dtype=jnp.float32, param_dtype=jnp.float32, rngs: nnx.Rngs):
         kv_dim = dim if kv_dim is None else kv_dim
+        check_attention_impl(impl, dtype, dropout_rate)
+        self.impl = impl
         out_dim = dim if out_dim is None else out_dim
         if dim % num_heads:
             raise ValueError(f"num_heads={num_heads} must divide dim={dim}")
@@ -121,6 +142,10 @@ class Attention(nnx.Module):
         q = self.q(x).reshape(b, tq, h, dh)
         k = self.k(kv).reshape(b, tk, h, dh)
         v = self.v(kv).reshape(b, tk, h, dh)
+        if self.impl != "einsum":
+            mask = None if key_mask is None else key_mask[:, None, None, :]
+            out = jax.nn.dot_product_attention(q, k, v, mask=mask, implementation=self.impl)
+            return self.o(out.reshape(b, tq, h * dh))
         logits = jnp.einsum("bqhd,bkhd->bhqk", q, k, preferred_element_type=jnp.float32)
         logits = logits / jnp.sqrt(jnp.float32(dh))
         if key_mask is not None:
@@ -149,11 +174,12 @@ class Block(nnx.Module):
     ``x + Attn(LN(x))`` then ``x + MLP(LN(x))`` (dropout on both branches when training)."""
 
     def __init__(self, dim: int, num_heads: int, mlp_ratio: float = 4.0, *, rank: int = 0, alpha: float = 1.0,
-                 dropout_rate: float = 0.0, dtype=jnp.float32, param_dtype=jnp.float32, rngs: nnx.Rngs):
+                 dropout_rate: float = 0.0, attention_impl: str = "einsum", dtype=jnp.float32,
+                 param_dtype=jnp.float32, rngs: nnx.Rngs):
         self.dropout_rate = dropout_rate
         self.ln1 = nnx.LayerNorm(dim, epsilon=1e-6, dtype=dtype, param_dtype=param_dtype, rngs=rngs)
-        self.attn = Attention(dim, num_heads, rank=rank, alpha=alpha, dropout_rate=dropout_rate, dtype=dtype,
-                              param_dtype=param_dtype, rngs=rngs)
+        self.attn = Attention(dim, num_heads, rank=rank, alpha=alpha, dropout_rate=dropout_rate,
+                              impl=attention_impl, dtype=dtype, param_dtype=param_dtype, rngs=rngs)
         self.ln2 = nnx.LayerNorm(dim, epsilon=1e-6, dtype=dtype, param_dtype=param_dtype, rngs=rngs)
         self.mlp = MLP(dim, int(round(dim * mlp_ratio)), rank=rank, alpha=alpha, dtype=dtype,
                        param_dtype=param_dtype, rngs=rngs)
@@ -169,11 +195,12 @@ class Transformer(nnx.Module):
     """Stack of ``depth`` :class:`Block` s ``(B, T, d) -> (B, T, d)`` (no final norm)."""
 
     def __init__(self, dim: int, depth: int, num_heads: int, mlp_ratio: float = 4.0, *, rank: int = 0,
-                 alpha: float = 1.0, dropout_rate: float = 0.0, dtype=jnp.float32, param_dtype=jnp.float32,
-                 rngs: nnx.Rngs):
+                 alpha: float = 1.0, dropout_rate: float = 0.0, attention_impl: str = "einsum", dtype=jnp.float32,
+                 param_dtype=jnp.float32, rngs: nnx.Rngs):
         self.blocks = nnx.List([
-            Block(dim, num_heads, mlp_ratio, rank=rank, alpha=alpha, dropout_rate=dropout_rate, dtype=dtype,
-                  param_dtype=param_dtype, rngs=rngs) for _ in range(depth)
+            Block(dim, num_heads, mlp_ratio, rank=rank, alpha=alpha, dropout_rate=dropout_rate,
+                  attention_impl=attention_impl, dtype=dtype, param_dtype=param_dtype, rngs=rngs)
+            for _ in range(depth)
         ])
 
     def __call__(self, x: Array, key_mask: Optional[Array] = None, dropout_key: Optional[Array] = None) -> Array:

@@ -57,7 +57,8 @@ class VisionEncoder(nnx.Module):
         self.embed = PatchEmbed(3, cfg.width, cfg.patch_size, cfg.num_patches, dtype=dt, param_dtype=pdt, rngs=rngs)
         self.camera = nnx.Param(0.02 * jax.random.normal(rngs.params(), (2, cfg.width), pdt))
         self.encoder = Transformer(cfg.width, cfg.vision_layers, cfg.num_heads, cfg.mlp_ratio, rank=cfg.lora_rank,
-                                   alpha=cfg.lora_alpha, dropout_rate=cfg.dropout, dtype=dt, param_dtype=pdt,
+                                   alpha=cfg.lora_alpha, dropout_rate=cfg.dropout, attention_impl=cfg.attention_impl,
+                                   dtype=dt, param_dtype=pdt,
                                    rngs=rngs)
         self.norm = nnx.LayerNorm(cfg.width, epsilon=1e-6, dtype=dt, param_dtype=pdt, rngs=rngs)
 

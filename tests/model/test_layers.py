@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from flax import nnx
 
 from eventvla_jax.model import Attention, LoRALinear, patchify
@@ -58,9 +59,10 @@ def _attention_ref(x, kv, mask, att):
 
 
 @highest
-def test_cross_attention_matches_reference_with_mask():
+@pytest.mark.parametrize("impl", ["einsum", "xla"])
+def test_cross_attention_matches_reference_with_mask(impl):
     d = TINY.width
-    att = Attention(d, 4, rngs=nnx.Rngs(0))
+    att = Attention(d, 4, impl=impl, rngs=nnx.Rngs(0))
     for lin in (att.q, att.k, att.v, att.o):  # non-zero biases, so they are checked too
         lin.bias[...] = jnp.asarray(np.random.default_rng(3).normal(size=(d,)), jnp.float32)
     rng = np.random.default_rng(0)
@@ -70,7 +72,7 @@ def test_cross_attention_matches_reference_with_mask():
     run = nnx.jit(lambda a, x, kv, m: a(x, kv, m))
     np.testing.assert_allclose(_np(run(att, x, kv, jnp.asarray(mask))), _attention_ref(x, kv, mask, att),
                                rtol=1e-4, atol=1e-5)
-    zero = Attention(d, 4, zero_init_out=True, rngs=nnx.Rngs(0))
+    zero = Attention(d, 4, zero_init_out=True, impl=impl, rngs=nnx.Rngs(0))
     np.testing.assert_array_equal(np.asarray(run(zero, x, kv, jnp.asarray(mask))), 0.0)
 
 
@@ -93,3 +95,27 @@ def test_rgb_and_event_patch_grids_match():
     y = np.asarray(features(model, batch, True).event_tokens)
     assert y.shape == (2, 1 + p, d)
     np.testing.assert_allclose(y[:, 0], y[:, 1:].mean(1), rtol=1e-5, atol=1e-6)
+
+
+def test_attention_impl_errors_before_any_trace():
+    from eventvla_jax.model import get_config
+    from eventvla_jax.model.config import ATTENTION_IMPLS
+    from eventvla_jax.model.layers import ATTENTION_IMPLS as LAYER_IMPLS
+
+    assert ATTENTION_IMPLS == LAYER_IMPLS
+    d = TINY.width
+    with pytest.raises(ValueError, match="unknown attention impl"):
+        Attention(d, 4, impl="flash", rngs=nnx.Rngs(0))
+    with pytest.raises(ValueError, match="no attention dropout"):
+        Attention(d, 4, impl="xla", dropout_rate=0.1, rngs=nnx.Rngs(0))
+    with pytest.raises(ValueError, match="bfloat16 or float16"):
+        Attention(d, 4, impl="cudnn", rngs=nnx.Rngs(0))
+    if jax.default_backend() != "gpu":
+        with pytest.raises(ValueError, match="needs a CUDA GPU"):
+            Attention(d, 4, impl="cudnn", dtype=jnp.bfloat16, rngs=nnx.Rngs(0))
+    with pytest.raises(ValueError, match="attention_impl"):
+        get_config("tiny", attention_impl="flash")
+    with pytest.raises(ValueError, match="dtype bfloat16 or float16"):
+        get_config("tiny", attention_impl="cudnn")
+    with pytest.raises(ValueError, match="no attention dropout"):
+        get_config("tiny", attention_impl="xla", dropout=0.1)
