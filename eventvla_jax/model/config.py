@@ -24,6 +24,10 @@ took 42 % of the base train step (``experiments/bench_model.py --breakdown``, BE
 step 28.8 -> 18.1 ms); ``base`` keeps x2 stages to full resolution (``1``), the fastest base
 step measured (33.3 ms vs 56.0 ms with the 4x4 output, an unexplained cuDNN case to profile).
 ``deconv`` remains available.  Sizes are counted by :func:`eventvla_jax.model.param_count`.
+
+``attention_impl`` is a speed knob, not an ablation axis: ``einsum`` (default; float32 logits and
+softmax), ``xla`` or ``cudnn`` (``jax.nn.dot_product_attention``; cuDNN's fused kernel needs a CUDA
+GPU, bf16/fp16 compute and ``dropout == 0``).  It is recorded with a checkpoint like every field.
 """
 
 from __future__ import annotations
