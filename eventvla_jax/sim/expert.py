@@ -331,7 +331,10 @@ class _Builder:
             Seg(WORLD, s, (0, 0, 0.1), yaw_mode=YAW_ABS, grip=CLOSED, tol=0.015, max_steps=80, label="above"),
             Seg(WORLD, s, yaw_mode=YAW_ABS, grip=CLOSED, tol=0.006, max_steps=40, speed=0.5, label="lower"),
             Seg(WORLD, e, yaw_mode=YAW_ABS, grip=CLOSED, tol=0.008, max_steps=50, speed=0.4, label="push"),
-            Seg(START, woff=(0, 0, 0.12), grip=CLOSED, tol=0.02, max_steps=30, label="retreat"),
+            # up 18 cm (TCP ~0.25 m): the next segment may turn the jaw by ~90 degrees right here, and the
+            # opening fingers must sweep above a neighbour's top (the long suite's microwave, 0.20 m high,
+            # beside the stove: at 12 cm the jaw caught on it whenever it turned clockwise)
+            Seg(START, woff=(0, 0, 0.18), grip=CLOSED, tol=0.02, max_steps=40, label="retreat"),
         ]
 
     def push(self, obj, delta):

@@ -121,6 +121,54 @@ def test_segment_tables_of_all_suites():
             assert grip[i, L[i] - 1] == E.OPEN  # every plan ends holding still with an open gripper
 
 
+def _geom_tops_near(m, d, point, radius, skip_root):
+    """Top z (m) of every colliding geom whose world footprint comes within ``radius`` m (xy) of
+    ``point``, except those of bodies under ``skip_root``'s root body."""
+    import mujoco
+
+    tops = []
+    for g in range(m.ngeom):
+        b = m.geom_bodyid[g]
+        if m.body_rootid[b] == skip_root or b == 0 or (m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0):
+            continue
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:  # world AABB of the (possibly rotated) box
+            half = np.abs(d.geom_xmat[g].reshape(3, 3)) @ m.geom_size[g]
+        else:
+            half = np.full(3, m.geom_rbound[g])
+        gap = np.maximum(np.abs(point[:2] - d.geom_xpos[g][:2]) - half[:2], 0.0)
+        if np.linalg.norm(gap) < radius:
+            tops.append(float(d.geom_xpos[g][2] + half[2]))
+    return tops
+
+
+def test_turn_on_retreat_clears_the_neighbours():
+    """After turning the knob the jaw may turn ~90 degrees in place (the next pick's yaw) with its
+    fingers opening: the retreat must lift the TCP above every neighbour within the fingers' sweep.
+    Regression: at 12 cm the jaw caught on the long suite's microwave (0.20 m high) whenever it
+    turned clockwise, and stove_on_moka_on_it failed 16 of 50 seeds on the GPU."""
+    import mujoco
+
+    n = 0
+    for s in T.SUITE_NAMES:
+        m, info = T.build_suite_scene(s)
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        builder = E._Builder(m, info)
+        for t in T.SUITES[s]:
+            for step in t.plan:
+                if step[0] != "turn_on":
+                    continue
+                segs = builder.turn_on(step[1])
+                push, retreat = segs[-2], segs[-1]
+                assert retreat.body == E.START and push.body == E.WORLD
+                tcp = np.asarray(push.local) + np.asarray(retreat.woff)
+                stove = m.body_rootid[info.parts[step[1]][0]]
+                tops = _geom_tops_near(m, d, tcp, radius=0.10, skip_root=stove)
+                assert max(tops, default=0.0) < tcp[2] - 0.03, (s, t.name, tcp, max(tops))
+                n += 1
+    assert n >= 2  # goal's turn_on_stove and long's stove_on_moka_on_it
+
+
 def test_expert_validation(mini):
     env = mini[0]
     with pytest.raises(ValueError, match="one plan per task"):
