@@ -45,7 +45,7 @@ EVENT_REPRS = ("prei", "time_surface", "count")
 AUX_MODES = ("full", "none", "no_mask")
 DTYPES = ("float32", "bfloat16", "float16")
 UPSAMPLERS = ("deconv", "subpixel")
-ATTENTION_IMPLS = ("einsum", "xla", "cudnn")  # = layers.ATTENTION_IMPLS (checked in the tests)
+ATTENTION_IMPLS = ("einsum", "xla", "cudnn")  # attention cores (layers.Attention)
 EVENT_CHANNELS = {"prei": 3, "time_surface": 2, "count": 2}
 
 

@@ -24,6 +24,8 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from .config import ATTENTION_IMPLS
+
 Array = jax.Array
 
 default_kernel_init = nnx.initializers.lecun_normal()
@@ -42,9 +44,6 @@ def split_key(key: Optional[Array], n: int) -> list[Optional[Array]]:
     if key is None:
         return [None] * n
     return list(jax.random.split(key, n))
-
-
-ATTENTION_IMPLS = ("einsum", "xla", "cudnn")
 
 
 def masked_mean(x: Array, mask: Optional[Array], axis: int = -2) -> Array:

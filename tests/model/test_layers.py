@@ -99,10 +99,7 @@ def test_rgb_and_event_patch_grids_match():
 
 def test_attention_impl_errors_before_any_trace():
     from eventvla_jax.model import get_config
-    from eventvla_jax.model.config import ATTENTION_IMPLS
-    from eventvla_jax.model.layers import ATTENTION_IMPLS as LAYER_IMPLS
 
-    assert ATTENTION_IMPLS == LAYER_IMPLS
     d = TINY.width
     with pytest.raises(ValueError, match="unknown attention impl"):
         Attention(d, 4, impl="flash", rngs=nnx.Rngs(0))
