@@ -54,6 +54,25 @@ def _choice(name: str, value: Any, valid: tuple[str, ...]) -> None:
         raise ValueError(f"PolicyConfig.{name}={value!r} is not valid; expected one of {list(valid)}")
 
 
+def check_attention_impl(impl: str, dtype, dropout: float, *, device: bool = True) -> None:
+    """ValueError for an attention core (``ATTENTION_IMPLS``) this setting cannot run: an unknown
+    name, attention dropout with a fused core, cuDNN without bf16/fp16 compute or (``device``)
+    without a CUDA GPU as the default backend.  Called by the config and by ``layers.Attention``."""
+    if impl not in ATTENTION_IMPLS:
+        raise ValueError(f"unknown attention impl {impl!r}; expected one of {ATTENTION_IMPLS}")
+    if impl != "einsum" and dropout > 0:
+        raise ValueError(f"attention_impl={impl!r} has no attention dropout; use 'einsum' with dropout={dropout}")
+    if impl == "cudnn":
+        if jnp.dtype(dtype) not in (jnp.dtype(jnp.bfloat16), jnp.dtype(jnp.float16)):
+            raise ValueError(f"attention_impl='cudnn' needs dtype bfloat16 or float16, not {jnp.dtype(dtype).name}")
+        if device:
+            import jax
+
+            if jax.default_backend() != "gpu":
+                raise ValueError(f"attention_impl='cudnn' needs a CUDA GPU; the default backend is "
+                                 f"{jax.default_backend()!r}")
+
+
 def _dtype_name(name: str, value: Any) -> str:
     try:
         s = jnp.dtype(value).name
@@ -168,11 +187,7 @@ class PolicyConfig(JsonConfig):
             raise ValueError(f"vocab_size must be >= 2 (<pad>, <unk>), got {self.vocab_size}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
-        if self.attention_impl != "einsum" and self.dropout > 0:
-            raise ValueError(f"attention_impl={self.attention_impl!r} has no attention dropout; use 'einsum' "
-                             f"with dropout={self.dropout}")
-        if self.attention_impl == "cudnn" and self.dtype not in ("bfloat16", "float16"):
-            raise ValueError(f"attention_impl='cudnn' needs dtype bfloat16 or float16, got {self.dtype!r}")
+        check_attention_impl(self.attention_impl, self.dtype, self.dropout, device=False)
         if self.mlp_ratio <= 0 or self.lora_alpha <= 0:
             raise ValueError(f"mlp_ratio and lora_alpha must be > 0, got {self.mlp_ratio}, {self.lora_alpha}")
         if self.lambda_evt < 0 or self.lambda_deriv < 0 or self.loss_eps <= 0:

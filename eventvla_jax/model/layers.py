@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from .config import ATTENTION_IMPLS
+from .config import check_attention_impl
 
 Array = jax.Array
 
@@ -89,19 +89,6 @@ class LoRALinear(nnx.Module):
             delta = (x @ self.lora_a[...].astype(self.dtype)) @ self.lora_b[...].astype(self.dtype)
             y = y + jnp.asarray(self.scale, self.dtype) * delta
         return y
-
-
-def check_attention_impl(impl: str, dtype, dropout_rate: float) -> None:
-    """ValueError (before any trace) for an unknown ``impl`` or one this setting cannot run."""
-    if impl not in ATTENTION_IMPLS:
-        raise ValueError(f"unknown attention impl {impl!r}; expected one of {ATTENTION_IMPLS}")
-    if impl != "einsum" and dropout_rate > 0:
-        raise ValueError(f"attention impl {impl!r} has no attention dropout; use 'einsum' with dropout={dropout_rate}")
-    if impl == "cudnn":
-        if jnp.dtype(dtype) not in (jnp.dtype(jnp.bfloat16), jnp.dtype(jnp.float16)):
-            raise ValueError(f"attention impl 'cudnn' needs bfloat16 or float16 compute, not {jnp.dtype(dtype).name}")
-        if jax.default_backend() != "gpu":
-            raise ValueError(f"attention impl 'cudnn' needs a CUDA GPU; the default backend is {jax.default_backend()!r}")
 
 
 class Attention(nnx.Module):
