@@ -228,7 +228,7 @@ def main(argv=None):
                     print(f"  {s} batch {b} attention {impl}: failed: {type(e).__name__}: {e}"[:600], flush=True)
                     continue
                 r = train_rows[-1]
-                print(f"  {s} batch {b} attention {impl}: {r['step_ms']:.2f} ms, loss {r['loss']:.5f}", flush=True)
+                print(f"  {s} batch {b} attention {impl}: {r['step_ms']:.2f} ms, first-step loss {r['first_loss']:.5f}, last {r['loss']:.5f}", flush=True)
 
     print(f"\n## Train step — {kind}, jax {jax.__version__}, {a.dtype} compute / f32 master weights, stage train_eventvla\n")
     print(f"bf16 matmul ceiling measured here: {ceiling / 1e12:.0f} TFLOP/s" + (f" (vendor dense peak {vendor / 1e12:.0f})" if vendor else ""))

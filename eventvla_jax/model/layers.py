@@ -91,6 +91,32 @@ class LoRALinear(nnx.Module):
         return y
 
 
+SEQ_ALIGN = 8  # fused cores get query / key lengths padded to a multiple of this
+
+
+def fused_attention(q: Array, k: Array, v: Array, key_mask: Optional[Array], impl: str) -> Array:
+    """``jax.nn.dot_product_attention`` with ``implementation=impl`` on ``(B, T, heads, head_dim)``
+    q / k / v and an optional ``(B, Tk)`` bool key mask; returns ``(B, Tq, heads, head_dim)``.
+
+    Query and key lengths are zero-padded to a multiple of :data:`SEQ_ALIGN`, the padded keys
+    masked out and the padded queries' rows dropped, so the result is that of the unpadded call:
+    cuDNN's kernel rejects a masked (biased) training call with an odd length (the backbone has
+    129 tokens at ``base``).  The mask goes in as ``(B, 1, Tq, Tk)``: cuDNN takes it as a bias of
+    the full query length and rejects the broadcastable ``(B, 1, 1, Tk)``.
+    """
+    b, tq = q.shape[:2]
+    tk = k.shape[1]
+    pq, pk = -tq % SEQ_ALIGN, -tk % SEQ_ALIGN
+    mask = None
+    if key_mask is not None or pk:
+        valid = jnp.ones((b, tk), bool) if key_mask is None else key_mask.astype(bool)
+        valid = jnp.pad(valid, ((0, 0), (0, pk)))  # padded keys are invalid
+        mask = jnp.broadcast_to(valid[:, None, None, :], (b, 1, tq + pq, tk + pk))
+    pad = lambda a, n: jnp.pad(a, ((0, 0), (0, n), (0, 0), (0, 0))) if n else a
+    out = jax.nn.dot_product_attention(pad(q, pq), pad(k, pk), pad(v, pk), mask=mask, implementation=impl)
+    return out[:, :tq]
+
+
 class Attention(nnx.Module):
     """Multi-head attention ``(B, Tq, d_q), (B, Tk, d_kv) -> (B, Tq, d_out)``.
 
@@ -129,8 +155,7 @@ class Attention(nnx.Module):
         k = self.k(kv).reshape(b, tk, h, dh)
         v = self.v(kv).reshape(b, tk, h, dh)
         if self.impl != "einsum":
-            mask = None if key_mask is None else key_mask[:, None, None, :]
-            out = jax.nn.dot_product_attention(q, k, v, mask=mask, implementation=self.impl)
+            out = fused_attention(q, k, v, key_mask, self.impl)
             return self.o(out.reshape(b, tq, h * dh))
         logits = jnp.einsum("bqhd,bkhd->bhqk", q, k, preferred_element_type=jnp.float32)
         logits = logits / jnp.sqrt(jnp.float32(dh))

@@ -76,6 +76,24 @@ def test_cross_attention_matches_reference_with_mask(impl):
     np.testing.assert_array_equal(np.asarray(run(zero, x, kv, jnp.asarray(mask))), 0.0)
 
 
+@highest
+@pytest.mark.parametrize("masked", [False, True])
+def test_fused_attention_pads_to_the_alignment_exactly(masked):
+    # self-attention over 9 tokens (odd, as the backbone's 129): the fused path pads q / k / v to
+    # 16, masks the padded keys and drops the padded queries; without a key mask the padding alone
+    # makes the mask. Same numbers as the float64 reference (the CPU runs it with impl "xla").
+    d = TINY.width
+    att = Attention(d, 4, impl="xla", rngs=nnx.Rngs(1))
+    rng = np.random.default_rng(5)
+    x = jnp.asarray(rng.normal(size=(2, 9, d)), jnp.float32)
+    mask = rng.random((2, 9)) < 0.7 if masked else np.ones((2, 9), bool)
+    mask[:, 0] = True
+    run = nnx.jit(lambda a, x, m: a(x, None, m))
+    out = run(att, x, jnp.asarray(mask) if masked else None)
+    assert out.shape == (2, 9, d)
+    np.testing.assert_allclose(_np(out), _attention_ref(x, x, mask, att), rtol=1e-4, atol=1e-5)
+
+
 def test_patchify_matches_reference():
     x = np.random.default_rng(0).normal(size=(2, 8, 12, 3)).astype(np.float32)
     p = 4
