@@ -401,12 +401,18 @@ def _safe(x):
     return jnp.where(x == 0, jnp.float32(1.0), x)
 
 
-def _interval(state: DVSState, log_new, luma_new, t_b, cfg: DVSConfig):
+def _interval(state: DVSState, log_new, luma_new, t_b, cfg: DVSConfig, fold=None):
     """Events of one frame interval ``(state.t_frame, t_b]``.
 
     Returns ``(new_state, (t, p, valid), n_dropped)`` with ``t`` (H, W, K)
     int32 µs, ``p`` (H, W, K) int8, ``valid`` (H, W, K) bool, in time order
     along K, and ``n_dropped`` () int32 (per-pixel cap).
+
+    ``fold = (f, acc0)``: the events are not stacked; each of the K event slots is folded into an
+    accumulator as it is found, ``acc = f(acc, t (H, W) int32 µs, valid (H, W) bool)``, and the
+    returned ``(t, p, valid)`` is replaced by the final ``acc``: no (H, W, K) slot arrays are
+    written and read back (the fused PREI path uses it).  The slot loop stays rolled: unrolled,
+    XLA's CPU fusion recomputed the slot chain and ran 14x slower.
     """
     f32 = jnp.float32
     h, w = log_new.shape
@@ -491,9 +497,23 @@ def _interval(state: DVSState, log_new, luma_new, t_b, cfg: DVSConfig):
         pol = jnp.where((kind == 0) | (kind == 2), 1, -1).astype(jnp.int8)
         return (d, t_evt, son, soff), (t_evt, pol, valid)
 
-    (d, u_last, son, soff), (t_rel, pol, valid) = jax.lax.scan(
-        step, (d0, u_last0, son0, soff0), None, length=k_max
-    )
+    if fold is None:
+        (d, u_last, son, soff), (t_rel, pol, valid) = jax.lax.scan(
+            step, (d0, u_last0, son0, soff0), None, length=k_max
+        )
+        any_evt = jnp.any(valid, axis=0)
+    else:
+        f_fold, acc = fold
+
+        def step_fold(carry, _):
+            (d, u_last, son, soff), acc, any_evt = carry
+            c, (t_evt, _, valid) = step((d, u_last, son, soff), None)
+            acc = f_fold(acc, t_a + t_evt.astype(jnp.int32), valid)
+            return (c, acc, any_evt | valid), None
+
+        ((d, u_last, son, soff), acc, any_evt), _ = jax.lax.scan(
+            step_fold, ((d0, u_last0, son0, soff0), acc, jnp.zeros((h, w), bool)), None, length=k_max
+        )
     # cap: would the pixel have fired again in this interval?
     _, _, more, r = candidates(d, u_last, son, soff)
     d_end = d + slope
@@ -503,7 +523,6 @@ def _interval(state: DVSState, log_new, luma_new, t_b, cfg: DVSConfig):
     d = d - n_on * th_on + n_off * th_off
     n_drop = jnp.sum(n_on.astype(jnp.int32) + n_off.astype(jnp.int32) + n_shot, dtype=jnp.int32)
 
-    any_evt = jnp.any(valid, axis=0)
     new_state = DVSState(
         ref_log=state.ref_log + (d0 - d) - rho_dt,
         lp_log=lp_new,
@@ -514,21 +533,29 @@ def _interval(state: DVSState, log_new, luma_new, t_b, cfg: DVSConfig):
         key=noise_key,
         n_capped=state.n_capped + n_drop,
     )
+    if fold is not None:
+        return new_state, acc, n_drop
     t_abs = t_a + t_rel.astype(jnp.int32)  # (K, H, W)
     out = (jnp.moveaxis(t_abs, 0, -1), jnp.moveaxis(pol, 0, -1), jnp.moveaxis(valid, 0, -1))
     return new_state, out, n_drop
 
 
-def _scan(state, frames, ts, cfg, body, acc0):
-    """Run ``_interval`` over the frames; ``body(acc, events) -> (acc, out)``."""
+def _scan(state, frames, ts, cfg, body, acc0, fold=None):
+    """Run ``_interval`` over the frames; ``body(acc, events) -> (acc, out)``, or with
+    ``fold`` (a per-slot ``f(acc, t, valid) -> acc``, see :func:`_interval`) the events of each
+    interval are folded into ``acc`` slot by slot and ``body`` is not used."""
     log_f = frames_to_log_luma(frames, cfg)
     luma = _luma(frames, cfg)
 
     def f(carry, x):
         st, acc, nd = carry
         lg, lu, tb = x
-        st, ev, n = _interval(st, lg, lu, tb, cfg)
-        acc, out = body(acc, ev)
+        if fold is None:
+            st, ev, n = _interval(st, lg, lu, tb, cfg)
+            acc, out = body(acc, ev)
+        else:
+            st, acc, n = _interval(st, lg, lu, tb, cfg, fold=(fold, acc))
+            out = None
         return (st, acc, nd + n), out
 
     (state, acc, nd), outs = jax.lax.scan(f, (state, acc0, jnp.int32(0)), (log_f, luma, ts))
@@ -624,24 +651,24 @@ def dvs(frames, ts_us, cfg: Optional[DVSConfig] = None, key=None, state: Optiona
 
 
 # ------------------------------------------------------------- fused PREI
-def _activity(t_ends, ev, pcfg: PREIConfig):
-    """(T_h, H, W, 3) Σ exp(-age/τ_ins), Σ exp(-age/τ_sal), count of the events."""
-    t, _, v = ev
-    age_i = t_ends[:, None, None, None] - t[None]  # (T_h, H, W, K) int32
+def _activity_slot(t_ends, t, v, pcfg: PREIConfig):
+    """One event slot's activity: (T_h, H, W, 3) exp(-age/τ_ins), exp(-age/τ_sal) and 1 for the slot's
+    events inside each end time's window, 0 elsewhere; t (H, W) int32 µs, v (H, W) bool."""
+    age_i = t_ends[:, None, None] - t[None]  # (T_h, H, W)
     age = age_i.astype(jnp.float32)
     keep = v[None] & (age_i >= 0) & (age < jnp.float32(pcfg.window_us))
     age = jnp.where(keep, age, 0.0)
     a_ins = jnp.where(keep, jnp.exp(-age / pcfg.tau_ins_us), 0.0)
     a_sal = jnp.where(keep, jnp.exp(-age / pcfg.tau_sal_us), 0.0)
-    return jnp.stack([a_ins.sum(-1), a_sal.sum(-1), keep.astype(jnp.float32).sum(-1)], axis=-1)
+    return jnp.stack([a_ins, a_sal, keep.astype(jnp.float32)], axis=-1)
 
 
 def _prei_core(frames, ts, t_ends, key, state, cfg, pcfg):
     state, frames, ts = _start(frames, ts, key, state, cfg)
     h, w = frames.shape[1:3]
     acc0 = jnp.zeros((t_ends.shape[0], h, w, 3), jnp.float32)
-    body = lambda acc, ev: (acc + _activity(t_ends, ev, pcfg), None)
-    state, acc, _, _ = _scan(state, frames, ts, cfg, body, acc0)
+    fold = lambda acc, t, v: acc + _activity_slot(t_ends, t, v, pcfg)
+    state, acc, _, _ = _scan(state, frames, ts, cfg, None, acc0, fold=fold)
     maps = jax.vmap(lambda a: prei_from_activity(a[..., 0], a[..., 1], a[..., 2], pcfg))(acc)
     return maps, state
 
