@@ -35,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
 from ..config_base import JsonConfig
@@ -65,12 +66,9 @@ def check_attention_impl(impl: str, dtype, dropout: float, *, device: bool = Tru
     if impl == "cudnn":
         if jnp.dtype(dtype) not in (jnp.dtype(jnp.bfloat16), jnp.dtype(jnp.float16)):
             raise ValueError(f"attention_impl='cudnn' needs dtype bfloat16 or float16, not {jnp.dtype(dtype).name}")
-        if device:
-            import jax
-
-            if jax.default_backend() != "gpu":
-                raise ValueError(f"attention_impl='cudnn' needs a CUDA GPU; the default backend is "
-                                 f"{jax.default_backend()!r}")
+        if device and jax.default_backend() != "gpu":
+            raise ValueError(f"attention_impl='cudnn' needs a CUDA GPU; the default backend is "
+                             f"{jax.default_backend()!r}")
 
 
 def _dtype_name(name: str, value: Any) -> str:
