@@ -12,6 +12,8 @@ An untrained policy succeeds at nothing, so every episode runs to the suite's ho
 ``skip_done`` never shortens a batch): the figure is the sweep's worst case.
 
     python experiments/bench_sweep.py --config small                          # GPU, 8,000 episodes
+    python experiments/bench_sweep.py --config small --suites long --levels-per-call 1 \\
+        --json sweep.json --resume                # the same in time-limited pieces, one row per level
     python experiments/bench_sweep.py --config tiny --suites object --trials 1 \\
         --levels clean ll_severe --max-steps 12 --batch 10                   # CPU smoke run
 """
@@ -57,6 +59,31 @@ def _resumed_rows(path: str, settings: dict) -> list:
     return rows
 
 
+def _row_levels(row: dict, levels: list) -> list:
+    """The levels a result row measured (rows written before level groups existed: all of them)."""
+    return list(row.get("levels", levels))
+
+
+def _label(row: dict, levels: list) -> str:
+    lv = _row_levels(row, levels)
+    return row["suite"] if lv == list(levels) else f"{row['suite']} ({', '.join(lv)})"
+
+
+def _todo_units(suites: list, levels: list, per_call: int, done_rows: list) -> dict:
+    """``{suite: [level group, ...]}`` still to run: each suite's levels not in ``done_rows``, in
+    groups of ``per_call`` (every group of a suite has the same size, so one executable serves
+    them); SystemExit if the levels left cannot be split so."""
+    units = {}
+    for suite in suites:
+        done = {lv for r in done_rows if r["suite"] == suite for lv in _row_levels(r, levels)}
+        left = [lv for lv in levels if lv not in done]
+        if len(left) % per_call:
+            raise SystemExit(f"{suite}: {len(left)} level(s) left to run ({', '.join(left)}) cannot be split "
+                             f"into calls of --levels-per-call {per_call}")
+        units[suite] = [left[i:i + per_call] for i in range(0, len(left), per_call)]
+    return units
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="small", help="policy size (tiny / small / base) for random weights")
@@ -70,9 +97,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--coarse", action="store_true", help="the suites' opt-in coarse collision model")
     ap.add_argument("--compile-threads", type=int, default=4,
                     help="suites compiled concurrently before any runs (1: one after another)")
-    ap.add_argument("--json", default=None, help="results, rewritten after every suite")
+    ap.add_argument("--levels-per-call", type=int, default=None,
+                    help="levels vmapped in one call (default: all); a suite then runs as several calls, "
+                         "each its own row, so a time-limited job can resume between them")
+    ap.add_argument("--compile-cache", default=None,
+                    help="JAX persistent compilation cache directory (a rerun of the same shapes skips the compile)")
+    ap.add_argument("--json", default=None, help="results, rewritten after every suite (or level group)")
     ap.add_argument("--resume", action="store_true",
-                    help="keep the suites already in --json (same settings and device) and run only the others")
+                    help="keep the suites / levels already in --json (same settings and device) and run only the others")
     a = ap.parse_args(argv)
     # ------------------------------------------------------------ validation before anything runs
     rollout_lib.check_suites(a.suites)
@@ -82,11 +114,20 @@ def main(argv=None) -> dict:
         raise SystemExit("--trials, --batch and --compile-threads must be >= 1")
     if a.resume and not a.json:
         raise SystemExit("--resume needs --json (the file whose finished suites are kept)")
+    if len(set(a.levels)) != len(a.levels):
+        raise SystemExit(f"--levels names a level twice: {a.levels}")
+    per_call = len(a.levels) if a.levels_per_call is None else a.levels_per_call
+    if not 1 <= per_call <= len(a.levels):
+        raise SystemExit(f"--levels-per-call must be in [1, {len(a.levels)}] (the number of --levels), got {per_call}")
+    if a.compile_cache:
+        jax.config.update("jax_compilation_cache_dir", a.compile_cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     dev = jax.devices()[0].device_kind
-    settings = {"device": dev, "config": None if a.checkpoint else a.config, "checkpoint": a.checkpoint,
-                "levels": list(a.levels), "trials": a.trials, "batch": a.batch, "max_steps": a.max_steps,
-                "seed": a.seed, "coarse": a.coarse}
+    settings = {"device": dev, "jax": jax.__version__, "config": None if a.checkpoint else a.config,
+                "checkpoint": a.checkpoint, "levels": list(a.levels), "trials": a.trials, "batch": a.batch,
+                "max_steps": a.max_steps, "seed": a.seed, "coarse": a.coarse}
     done_rows = _resumed_rows(a.json, settings) if a.resume else []
+    units = _todo_units(a.suites, a.levels, per_call, done_rows)
     if a.checkpoint:
         model, side = rollout_lib.load_policy(a.checkpoint)
         tok_json = (side.get("meta") or {}).get("tokenizer")
@@ -99,15 +140,16 @@ def main(argv=None) -> dict:
     env_cfg = EnvConfig(image_size=pcfg.image_size, history=pcfg.history_len, render_wrist=pcfg.use_wrist,
                         events=pcfg.has_events)
     rows, t_all, jobs = list(done_rows), time.perf_counter(), []
-    todo = [s for s in a.suites if s not in {r["suite"] for r in done_rows}]
+    todo = [s for s in a.suites if units[s]]
     if done_rows:
-        print(f"  resumed from {a.json}: " + ", ".join(r["suite"] for r in done_rows) + " already measured", flush=True)
+        print(f"  resumed from {a.json}: " + ", ".join(_label(r, a.levels) for r in done_rows) + " already measured",
+              flush=True)
     for suite in todo:
         env = rollout_lib.suite_env(suite, env_cfg, coarse=a.coarse)
         tok = WordTokenizer.from_json(tok_json) if tok_json else WordTokenizer.from_instructions(
             sorted(t.instruction for t in env.tasks))
         ro = rollout_lib.make_rollout(env, model, rollout_lib.RolloutConfig(max_steps=a.max_steps), tokenizer=tok)
-        jobs.append((ro, params, a.levels, a.batch or env.num_tasks * a.trials))
+        jobs.append((ro, params, units[suite][0], a.batch or env.num_tasks * a.trials))
     # compile every suite ahead of time for the sweep's exact shapes (concurrently), then time
     # each suite's whole run (no warm-up episode: a padded warm-up batch would run a whole
     # suite-sized batch to the horizon again)
@@ -118,26 +160,29 @@ def main(argv=None) -> dict:
               + ", ".join(f"{s} {c:.1f} s" for s, c in zip(todo, compile_each)) + ")", flush=True)
     for suite, (ro, _, _, batch), compile_s in zip(todo, jobs, compile_each):
         n_ep = ro.env.num_tasks * a.trials
-        t0 = time.perf_counter()
-        counts = run_suite(ro, params, a.levels, trials=a.trials, seed=a.seed, batch_envs=batch, name=suite)
-        run_s = time.perf_counter() - t0
-        episodes = n_ep * len(a.levels)
-        steps = float((counts.mean_steps * counts.trials).sum())
-        rows.append({"suite": suite, "episodes": episodes, "envs_per_call": batch * len(a.levels),
-                     "compile_s": compile_s, "run_s": run_s, "episodes_s": episodes / run_s,
-                     "control_steps_s": steps / run_s, "successes": int(counts.successes.sum()),
-                     "compile_wall_s": compile_wall, "compile_threads": a.compile_threads, "call": call})
-        if a.json:  # after every suite, so a time limit keeps what finished
-            write_json_atomic(a.json, {"settings": settings, "rows": rows})
-        print(f"  {suite}: {episodes} episodes in {run_s:.1f} s, "
-              f"{episodes / run_s:,.1f} episodes/s, {steps / run_s:,.0f} control steps/s", flush=True)
+        for group in units[suite]:
+            t0 = time.perf_counter()
+            counts = run_suite(ro, params, group, trials=a.trials, seed=a.seed, batch_envs=batch, name=suite)
+            run_s = time.perf_counter() - t0
+            episodes = n_ep * len(group)
+            steps = float((counts.mean_steps * counts.trials).sum())
+            rows.append({"suite": suite, "levels": list(group), "episodes": episodes,
+                         "envs_per_call": batch * len(group), "compile_s": compile_s, "run_s": run_s,
+                         "episodes_s": episodes / run_s, "control_steps_s": steps / run_s,
+                         "successes": int(counts.successes.sum()), "compile_wall_s": compile_wall,
+                         "compile_threads": a.compile_threads, "call": call})
+            compile_s = 0.0  # the suite's later level groups reuse its executable
+            if a.json:  # after every suite / level group, so a time limit keeps what finished
+                write_json_atomic(a.json, {"settings": settings, "rows": rows})
+            print(f"  {_label(rows[-1], a.levels)}: {episodes} episodes in {run_s:.1f} s, "
+                  f"{episodes / run_s:,.1f} episodes/s, {steps / run_s:,.0f} control steps/s", flush=True)
     total = time.perf_counter() - t_all
     print(f"\n## Evaluation sweep — {dev}, jax {jax.__version__}, policy {pcfg.image_size}px "
           f"{'checkpoint ' + a.checkpoint if a.checkpoint else a.config + ' (random weights)'}\n")
     print("| suite | episodes | envs / call | compile (s) | run (s) | episodes / s | control steps / s |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['suite']} | {r['episodes']:,} | {r['envs_per_call']:,} | {r['compile_s']:.1f} | {r['run_s']:.1f} | "
+        print(f"| {_label(r, a.levels)} | {r['episodes']:,} | {r['envs_per_call']:,} | {r['compile_s']:.1f} | {r['run_s']:.1f} | "
               f"{r['episodes_s']:,.1f} | {r['control_steps_s']:,.0f} |")
     eps = sum(r["episodes"] for r in rows)
     run = sum(r["run_s"] for r in rows)

@@ -27,7 +27,7 @@ ARGS = ["--config", "tiny", "--levels", "clean", "ll_dark", "--trials", "2", "--
 
 
 def _settings(**kw):
-    s = {"device": jax.devices()[0].device_kind, "config": "tiny", "checkpoint": None, "levels": ["clean", "ll_dark"],
+    s = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "config": "tiny", "checkpoint": None, "levels": ["clean", "ll_dark"],
          "trials": 2, "batch": None, "max_steps": 12, "seed": 0, "coarse": False}
     s.update(kw)
     return s
@@ -60,3 +60,26 @@ def test_resume_refuses_other_settings_and_bad_files(bench, tmp_path):
         bench.main(ARGS + ["--suites", "object", "--resume"])
     with pytest.raises(ValueError, match="unknown suite|valid"):
         bench.main(ARGS + ["--suites", "kitchen"])
+
+
+def test_level_groups_resume_per_level_and_refuse_uneven_splits(bench, tmp_path, capsys):
+    units = bench._todo_units(["object", "long"], ["clean", "ll_mild", "ll_dark", "ll_severe"], 2,
+                              [{"suite": "object", "levels": ["clean", "ll_mild"]}])
+    assert units == {"object": [["ll_dark", "ll_severe"]],
+                     "long": [["clean", "ll_mild"], ["ll_dark", "ll_severe"]]}
+    # a row without "levels" (written before level groups) covers all of the sweep's levels
+    assert bench._todo_units(["object"], ["clean", "ll_dark"], 1, [{"suite": "object"}]) == {"object": []}
+    with pytest.raises(SystemExit, match="3 level.*cannot be split.*--levels-per-call 2"):
+        bench._todo_units(["object"], ["clean", "ll_mild", "ll_dark", "ll_severe"], 2,
+                          [{"suite": "object", "levels": ["clean"]}])
+    # both levels of object measured one per call: nothing left, nothing compiled, one row per level
+    p = tmp_path / "sweep.json"
+    rows = [dict(ROW, levels=["clean"], episodes=20), dict(ROW, levels=["ll_dark"], episodes=20, call=2)]
+    p.write_text(json.dumps({"settings": _settings(), "rows": rows}))
+    out = bench.main(ARGS + ["--suites", "object", "--levels-per-call", "1", "--json", str(p), "--resume"])
+    assert out["rows"] == rows
+    text = capsys.readouterr().out
+    assert "| object (clean) | 20 |" in text and "| object (ll_dark) | 20 |" in text and "compiled" not in text
+    for bad in (["--levels-per-call", "3"], ["--levels-per-call", "0"], ["--levels", "clean", "clean"]):
+        with pytest.raises(SystemExit, match="levels-per-call|twice"):
+            bench.main(ARGS + ["--suites", "object"] + bad)
