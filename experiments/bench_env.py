@@ -61,14 +61,18 @@ def default_env(cfg: env_lib.EnvConfig) -> env_lib.Env:
     return env_lib.Env(model, info, [env_lib.TaskSpec("lift_cube", "lift the cube", init_fn, success_fn)], cfg)
 
 
-def make_env(suite, cfg, coarse=False):
+def make_env(suite, cfg, coarse=False, task_subset=None):
     if suite:
         from eventvla_jax.sim import tasks
 
-        return tasks.make_suite_env(suite, cfg, coarse=coarse)
-    if coarse:
-        raise ValueError("--coarse needs --suite (the coarse collision model is derived from a suite's tasks)")
+        return tasks.make_suite_env(suite, cfg, coarse=coarse, tasks=task_subset)
+    if coarse or task_subset:
+        raise ValueError("--coarse and --tasks need --suite (both are derived from a suite's tasks)")
     return default_env(cfg)
+
+
+def _task_arg(s: str):
+    return int(s) if s.isdigit() else s
 
 
 def physics_rollout(env, n_envs, steps):
@@ -140,11 +144,13 @@ def main(argv=None):
     ap.add_argument("--suite", default=None)
     ap.add_argument("--pipelines", nargs="+", default=["a", "b", "c", "d"], choices=["a", "b", "c", "d"])
     ap.add_argument("--coarse", action="store_true", help="the suite's opt-in coarse collision model")
+    ap.add_argument("--tasks", nargs="+", type=_task_arg, default=None,
+                    help="with --suite: the scene of these tasks only (names or indices; tasks.task_groups)")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
     base = env_lib.EnvConfig(image_size=a.size, render_wrist=True, events=False)
-    envs = {"b": make_env(a.suite, base, a.coarse),
-            "c": make_env(a.suite, dataclasses.replace(base, events=True), a.coarse)}
+    envs = {"b": make_env(a.suite, base, a.coarse, a.tasks),
+            "c": make_env(a.suite, dataclasses.replace(base, events=True), a.coarse, a.tasks)}
     envs["a"], envs["d"] = envs["b"], envs["c"]
     levels = degrade.stack_levels()
     names = {"a": "physics only", "b": "+ RGB agentview & wrist", "c": "+ event camera & PREI",
@@ -165,7 +171,8 @@ def main(argv=None):
     dev = jax.devices()[0].device_kind
     n_sub = envs["a"].cfg.n_substeps
     size = scene_size(envs["a"].mj_model)
-    print(f"\nscene: {a.suite or 'default tabletop'}{' (coarse collisions)' if a.coarse else ''}: {size['ngeom']} geoms, nv {size['nv']}, {size['ncon']} contact "
+    sub = f" tasks {a.tasks}" if a.tasks else ""
+    print(f"\nscene: {a.suite or 'default tabletop'}{sub}{' (coarse collisions)' if a.coarse else ''}: {size['ngeom']} geoms, nv {size['nv']}, {size['ncon']} contact "
           f"slots, {size['nefc']} constraint rows per physics step (MJX evaluates every slot every step)")
     print(f"\n## Env control steps/s — {dev}, jax {jax.__version__}, {a.size}x{a.size}, "
           f"{n_sub} physics sub-steps / control step, {envs['c'].cfg.frames_per_step} event frames / step\n")

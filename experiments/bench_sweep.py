@@ -35,6 +35,7 @@ from eventvla_jax import degrade  # noqa: E402
 from eventvla_jax.eval import rollout as rollout_lib  # noqa: E402
 from eventvla_jax.eval.sweep import precompile_many, run_suite  # noqa: E402
 from eventvla_jax.model import EventVLAPolicy, WordTokenizer, get_config  # noqa: E402
+from eventvla_jax.sim import tasks as tasks_lib  # noqa: E402
 from eventvla_jax.sim.env import EnvConfig  # noqa: E402
 from run_all import write_json_atomic  # noqa: E402
 
@@ -64,23 +65,36 @@ def _row_levels(row: dict, levels: list) -> list:
     return list(row.get("levels", levels))
 
 
+def _row_tasks(row: dict):
+    """The suite task indices a result row measured (None: the whole suite in its shared scene)."""
+    return tuple(row["tasks"]) if row.get("tasks") is not None else None
+
+
 def _label(row: dict, levels: list) -> str:
     lv = _row_levels(row, levels)
-    return row["suite"] if lv == list(levels) else f"{row['suite']} ({', '.join(lv)})"
+    tk = _row_tasks(row)
+    out = row["suite"] + (f" tasks {','.join(map(str, tk))}" if tk is not None else "")
+    return out if lv == list(levels) else f"{out} ({', '.join(lv)})"
 
 
-def _todo_units(suites: list, levels: list, per_call: int, done_rows: list) -> dict:
-    """``{suite: [level group, ...]}`` still to run: each suite's levels not in ``done_rows``, in
-    groups of ``per_call`` (every group of a suite has the same size, so one executable serves
-    them); SystemExit if the levels left cannot be split so."""
+def _todo_units(suites: list, levels: list, per_call: int, done_rows: list, groups=None) -> dict:
+    """``{(suite, task group): [level group, ...]}`` still to run, in order: each (suite, task
+    group)'s levels not in ``done_rows``, in groups of ``per_call`` (every level group of a unit
+    has the same size, so one executable serves them).  groups: ``{suite: [task index tuple,
+    ...]}`` for a split sweep (default: one group None per suite, the shared scene).  SystemExit
+    if the levels left cannot be split so."""
     units = {}
     for suite in suites:
-        done = {lv for r in done_rows if r["suite"] == suite for lv in _row_levels(r, levels)}
-        left = [lv for lv in levels if lv not in done]
-        if len(left) % per_call:
-            raise SystemExit(f"{suite}: {len(left)} level(s) left to run ({', '.join(left)}) cannot be split "
-                             f"into calls of --levels-per-call {per_call}")
-        units[suite] = [left[i:i + per_call] for i in range(0, len(left), per_call)]
+        for g in (groups or {}).get(suite, [None]):
+            g = tuple(g) if g is not None else None
+            done = {lv for r in done_rows if r["suite"] == suite and _row_tasks(r) == g
+                    for lv in _row_levels(r, levels)}
+            left = [lv for lv in levels if lv not in done]
+            name = suite + (f" tasks {','.join(map(str, g))}" if g is not None else "")
+            if len(left) % per_call:
+                raise SystemExit(f"{name}: {len(left)} level(s) left to run ({', '.join(left)}) cannot be split "
+                                 f"into calls of --levels-per-call {per_call}")
+            units[(suite, g)] = [left[i:i + per_call] for i in range(0, len(left), per_call)]
     return units
 
 
@@ -95,6 +109,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--max-steps", type=int, default=None, help="control steps per episode (default: the horizon)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--coarse", action="store_true", help="the suites' opt-in coarse collision model")
+    ap.add_argument("--split", action="store_true",
+                    help="one env per tasks.task_groups group: scenes without the other groups' parked objects "
+                         "(cheaper physics; same episode starts)")
     ap.add_argument("--compile-threads", type=int, default=4,
                     help="suites compiled concurrently before any runs (1: one after another)")
     ap.add_argument("--levels-per-call", type=int, default=None,
@@ -125,9 +142,10 @@ def main(argv=None) -> dict:
     dev = jax.devices()[0].device_kind
     settings = {"device": dev, "jax": jax.__version__, "config": None if a.checkpoint else a.config,
                 "checkpoint": a.checkpoint, "levels": list(a.levels), "trials": a.trials, "batch": a.batch,
-                "max_steps": a.max_steps, "seed": a.seed, "coarse": a.coarse}
+                "max_steps": a.max_steps, "seed": a.seed, "coarse": a.coarse, "split": a.split}
     done_rows = _resumed_rows(a.json, settings) if a.resume else []
-    units = _todo_units(a.suites, a.levels, per_call, done_rows)
+    groups = {s: tasks_lib.task_groups(s) for s in a.suites} if a.split else None
+    units = _todo_units(a.suites, a.levels, per_call, done_rows, groups)
     if a.checkpoint:
         model, side = rollout_lib.load_policy(a.checkpoint)
         tok_json = (side.get("meta") or {}).get("tokenizer")
@@ -140,33 +158,37 @@ def main(argv=None) -> dict:
     env_cfg = EnvConfig(image_size=pcfg.image_size, history=pcfg.history_len, render_wrist=pcfg.use_wrist,
                         events=pcfg.has_events)
     rows, t_all, jobs = list(done_rows), time.perf_counter(), []
-    todo = [s for s in a.suites if units[s]]
+    todo = [u for u in units if units[u]]
     if done_rows:
         print(f"  resumed from {a.json}: " + ", ".join(_label(r, a.levels) for r in done_rows) + " already measured",
               flush=True)
-    for suite in todo:
-        env = rollout_lib.suite_env(suite, env_cfg, coarse=a.coarse)
+    for suite, group in todo:
+        env = rollout_lib.suite_env(suite, env_cfg, coarse=a.coarse, tasks=group)
+        # the suite's vocabulary either way (a split sweep's envs hold a few of its instructions)
         tok = WordTokenizer.from_json(tok_json) if tok_json else WordTokenizer.from_instructions(
-            sorted(t.instruction for t in env.tasks))
+            sorted(t.instruction for t in tasks_lib.get_suite(suite)))
         ro = rollout_lib.make_rollout(env, model, rollout_lib.RolloutConfig(max_steps=a.max_steps), tokenizer=tok)
-        jobs.append((ro, params, units[suite][0], a.batch or env.num_tasks * a.trials))
+        jobs.append((ro, params, units[(suite, group)][0], a.batch or env.num_tasks * a.trials))
     # compile every suite ahead of time for the sweep's exact shapes (concurrently), then time
     # each suite's whole run (no warm-up episode: a padded warm-up batch would run a whole
     # suite-sized batch to the horizon again)
     compile_each, compile_wall = precompile_many(jobs, threads=a.compile_threads)
     call = 1 + max((r.get("call", 0) for r in done_rows), default=0)
     if jobs:
-        print(f"  compiled {len(jobs)} suite(s) in {compile_wall:.1f} s wall ({a.compile_threads} thread(s); "
-              + ", ".join(f"{s} {c:.1f} s" for s, c in zip(todo, compile_each)) + ")", flush=True)
-    for suite, (ro, _, _, batch), compile_s in zip(todo, jobs, compile_each):
+        print(f"  compiled {len(jobs)} env(s) in {compile_wall:.1f} s wall ({a.compile_threads} thread(s); "
+              + ", ".join(f"{_label({'suite': s, 'tasks': g}, a.levels)} {c:.1f} s"
+                          for (s, g), c in zip(todo, compile_each)) + ")", flush=True)
+    for (suite, tgroup), (ro, _, _, batch), compile_s in zip(todo, jobs, compile_each):
         n_ep = ro.env.num_tasks * a.trials
-        for group in units[suite]:
+        for group in units[(suite, tgroup)]:
             t0 = time.perf_counter()
-            counts = run_suite(ro, params, group, trials=a.trials, seed=a.seed, batch_envs=batch, name=suite)
+            counts = run_suite(ro, params, group, trials=a.trials, seed=a.seed, batch_envs=batch, name=suite,
+                               key_ids=tgroup)
             run_s = time.perf_counter() - t0
             episodes = n_ep * len(group)
             steps = float((counts.mean_steps * counts.trials).sum())
-            rows.append({"suite": suite, "levels": list(group), "episodes": episodes,
+            rows.append({"suite": suite, "tasks": list(tgroup) if tgroup is not None else None,
+                         "levels": list(group), "episodes": episodes,
                          "envs_per_call": batch * len(group), "compile_s": compile_s, "run_s": run_s,
                          "episodes_s": episodes / run_s, "control_steps_s": steps / run_s,
                          "successes": int(counts.successes.sum()), "compile_wall_s": compile_wall,

@@ -67,51 +67,73 @@ def episode_keys(seed: int, task_ids, seeds: int) -> tuple:
 
 
 def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int = 0, seed: int = 0,
-              coarse: bool = False) -> dict:
+              coarse: bool = False, split: bool = False) -> dict:
     """Roll the suite's expert over ``seeds`` episodes of each task in ``task_ids``.
 
-    Returns {'ok': (E,) bool, 'tasks': (E,) int32, 'phase': (E,) int32 final segment index,
-    'steps': (E,) int32 control steps taken (a solved episode stops at its success step),
-    'horizon': control steps per episode, 'labels': labels[task][phase], 'names': task names,
-    'seconds': wall time incl. compile, 'compile_seconds': the first chunk's time}.
+    split: one env per group of :func:`tasks.task_groups` (each group's scene without the other
+    groups' parked objects; same episode keys, so the same starts); default: the shared scene.
+    Returns {'ok': (E,) bool, 'tasks': (E,) int32 suite task indices, 'phase': (E,) int32 final
+    segment index, 'steps': (E,) int32 control steps taken (a solved episode stops at its success
+    step), 'horizon': control steps per episode, 'labels': {task index: labels}, 'names': task
+    names, 'seconds': wall time incl. compile, 'compile_seconds': the first chunk's time (of every
+    group, summed, with split)}.
     """
-    cfg = EnvConfig(image_size=image_size, render_wrist=False, events=False)
-    env = tasks_lib.make_suite_env(suite, cfg, coarse=coarse)
-    ex = expert_lib.make_expert(env, suite)
-    roll = expert_lib.make_rollout(env, ex, tasks_lib.suite_horizon(suite))
-    keys, tasks = episode_keys(seed, task_ids, seeds)
-    n = len(tasks)
-    size = n if batch <= 0 else min(batch, n)
-    oks, phases, steps = [], [], []
-    meta = {"horizon": tasks_lib.suite_horizon(suite), "labels": ex.labels,
+    task_ids = list(task_ids)
+    groups = ([[i for i in g if i in task_ids] for g in tasks_lib.task_groups(suite)] if split
+              else [task_ids])
+    order = {i: k for k, i in enumerate(task_ids)}
+    groups = [sorted(g, key=order.get) for g in groups if g]
+    meta = {"horizon": tasks_lib.suite_horizon(suite), "labels": {},
             "names": [t.name for t in tasks_lib.get_suite(suite)]}
-
-    def collected(done):  # the first ``done`` episodes' outcomes, in the layout summarize() reads
-        return {"ok": np.concatenate(oks), "tasks": tasks[:done], "phase": np.concatenate(phases),
-                "steps": np.concatenate(steps), **meta}
-
+    oks, phases, steps, done_tasks = [], [], [], []
     t0 = time.time()
-    first = None
+    first_total = 0.0
     reported = set()
-    for lo in range(0, n, size):
-        idx = np.arange(lo, lo + size)
-        idx = np.where(idx < n, idx, 0)  # pad the last chunk with episode 0 (dropped below)
-        ok, st, es = roll(jnp.asarray(keys[idx]), jnp.asarray(tasks[idx]))
-        ok, ph, t = np.asarray(ok), np.asarray(es.phase), np.asarray(st.t)
-        keep = np.arange(lo, lo + size) < n
-        oks.append(ok[keep])
-        phases.append(ph[keep])
-        steps.append(t[keep])
-        if first is None:
-            first = time.time() - t0
-        done = min(lo + size, n)
-        if done < n:  # progress of a chunked run: a time limit still leaves the finished tasks' rows
-            print(f"   {suite}: {done}/{n} episodes, {int(sum(o.sum() for o in oks))} solved, "
-                  f"{time.time() - t0:.1f} s elapsed", flush=True)
-            for r in summarize(collected(done), finished_tasks(tasks, done, reported)):
-                print("   finished " + row_line(r), flush=True)
-                reported.add(r["index"])
-    return {**collected(n), "seconds": time.time() - t0, "compile_seconds": first}
+    for g in groups:
+        cfg = EnvConfig(image_size=image_size, render_wrist=False, events=False)
+        env = tasks_lib.make_suite_env(suite, cfg, coarse=coarse, tasks=g if split else None)
+        ex = expert_lib.make_expert(env, suite, tasks=g if split else None)
+        local = (lambda i: g.index(i)) if split else (lambda i: i)
+        for i in g:
+            meta["labels"][i] = ex.labels[local(i)]
+        roll = expert_lib.make_rollout(env, ex, tasks_lib.suite_horizon(suite))
+        keys, tasks = episode_keys(seed, g, seeds)  # suite-level task indices: the same keys with or without split
+        local_tasks = np.asarray([local(int(i)) for i in tasks], np.int32)
+        n = len(tasks)
+        size = n if batch <= 0 else min(batch, n)
+        first = None
+        for lo in range(0, n, size):
+            idx = np.arange(lo, lo + size)
+            idx = np.where(idx < n, idx, 0)  # pad the last chunk with episode 0 (dropped below)
+            t_chunk = time.time()
+            ok, st, es = roll(jnp.asarray(keys[idx]), jnp.asarray(local_tasks[idx]))
+            ok, ph, t = np.asarray(ok), np.asarray(es.phase), np.asarray(st.t)
+            keep = np.arange(lo, lo + size) < n
+            oks.append(ok[keep])
+            phases.append(ph[keep])
+            steps.append(t[keep])
+            done_tasks.append(tasks[lo:lo + size][: int(keep.sum())])
+            if first is None:
+                first = time.time() - t_chunk
+            all_tasks = np.concatenate(done_tasks)
+            if lo + size < n or len(groups) > 1:  # progress: a time limit still leaves the finished tasks' rows
+                print(f"   {suite}: {len(all_tasks)} episodes done, {int(sum(o.sum() for o in oks))} solved, "
+                      f"{time.time() - t0:.1f} s elapsed", flush=True)
+                pending = np.concatenate([tasks[lo + size:]] + [np.repeat(np.asarray(h, np.int32), seeds)
+                                                                 for h in groups[groups.index(g) + 1:]])
+                res = _collected(oks, phases, steps, all_tasks, meta)
+                for r in summarize(res, finished_tasks(np.concatenate([all_tasks, pending]), len(all_tasks), reported)):
+                    print("   finished " + row_line(r), flush=True)
+                    reported.add(r["index"])
+        first_total += first
+    return {**_collected(oks, phases, steps, np.concatenate(done_tasks), meta), "seconds": time.time() - t0,
+            "compile_seconds": first_total}
+
+
+def _collected(oks, phases, steps, tasks, meta) -> dict:
+    """The outcomes so far, in the layout :func:`summarize` reads."""
+    return {"ok": np.concatenate(oks), "tasks": np.asarray(tasks, np.int32), "phase": np.concatenate(phases),
+            "steps": np.concatenate(steps), **meta}
 
 
 def finished_tasks(tasks, done: int, reported=()) -> list:
@@ -169,6 +191,8 @@ def main(argv=None) -> int:
     ap.add_argument("--min-rate", type=float, default=0.95, help="exit 1 if a task's rate is below this")
     ap.add_argument("--json", default="", help="write the per-task results here")
     ap.add_argument("--coarse", action="store_true", help="the opt-in coarse collision model (tasks.coarse_collisions)")
+    ap.add_argument("--split", action="store_true",
+                    help="one env per tasks.task_groups group (scenes without the other groups' parked objects)")
     args = ap.parse_args(argv)
     if args.suite != "all" and args.suite not in tasks_lib.SUITE_NAMES:
         raise ValueError(f"--suite must be one of {list(tasks_lib.SUITE_NAMES)} or 'all', got {args.suite!r}")
@@ -192,7 +216,8 @@ def main(argv=None) -> int:
     for s in suites:
         if not selected[s]:
             continue
-        res = run_suite(s, selected[s], args.seeds, args.image_size, args.batch, args.seed, coarse=args.coarse)
+        res = run_suite(s, selected[s], args.seeds, args.image_size, args.batch, args.seed, coarse=args.coarse,
+                        split=args.split)
         rows = summarize(res, selected[s])
         print_table(s, rows, res["seconds"], res["compile_seconds"])
         report["suites"][s] = {"seconds": res["seconds"], "compile_seconds": res["compile_seconds"], "tasks": rows}

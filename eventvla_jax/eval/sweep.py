@@ -19,7 +19,7 @@ import numpy as np
 
 from .rollout import Rollout, as_levels
 
-__all__ = ["SuiteCounts", "trial_keys", "run_suite", "precompile", "precompile_many"]
+__all__ = ["SuiteCounts", "trial_keys", "sweep_episodes", "run_suite", "precompile", "precompile_many"]
 
 
 @dataclasses.dataclass
@@ -53,6 +53,22 @@ def trial_keys(seed: int, tasks: Sequence[int], trials: int) -> tuple[np.ndarray
     return t_idx, np.asarray(keys)
 
 
+def sweep_episodes(seed: int, tasks: Sequence[int], trials: int, key_ids: Optional[Sequence[int]] = None, *,
+                   num_tasks: Optional[int] = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(env task index (N,) int32, key (N, 2) uint32)`` of every task x trial of ``tasks`` (env
+    indices).  key_ids: the suite-level index of each env task (an env of a subset of a suite):
+    keys are those of :func:`trial_keys` for the suite indices, so a task's episodes start alike
+    in its subset scene and in the shared one.  ValueError unless key_ids gives ``num_tasks``
+    distinct indices."""
+    if key_ids is None:
+        return trial_keys(seed, tasks, trials)
+    key_ids = [int(k) for k in key_ids]
+    if (num_tasks is not None and len(key_ids) != num_tasks) or len(set(key_ids)) != len(key_ids):
+        raise ValueError(f"key_ids must give {num_tasks} distinct suite indices (one per env task), got {key_ids}")
+    _, keys = trial_keys(seed, [key_ids[t] for t in tasks], trials)
+    return np.repeat(np.asarray(tasks, np.int32), trials), keys
+
+
 def _progress(out: Optional[TextIO], name: str, done: int, total: int, t0: float) -> None:
     if out is None:
         return
@@ -65,10 +81,13 @@ def _progress(out: Optional[TextIO], name: str, done: int, total: int, t0: float
 
 
 def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: int, batch_envs: int,
-              tasks: Optional[Sequence[int]] = None, name: str = "eval",
+              tasks: Optional[Sequence[int]] = None, key_ids: Optional[Sequence[int]] = None, name: str = "eval",
               progress: Optional[TextIO] = sys.stderr) -> SuiteCounts:
     """Run ``trials`` episodes of each task (default: all of ``ro.env``) under every level.
 
+    key_ids: the suite-level index of each of ``ro.env``'s tasks, for an env of a subset of a
+    suite's tasks (``make_suite_env(suite, tasks=...)``): episodes are keyed by it, so they start
+    as in the shared scene's sweep (default: the env's own indices).
     Validates names and sizes before anything runs; prints a progress line with an ETA to
     ``progress`` (None: silent)."""
     levels = list(levels)
@@ -81,7 +100,7 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
     tasks = list(range(ro.env.num_tasks)) if tasks is None else [int(t) for t in tasks]
     if not tasks or min(tasks) < 0 or max(tasks) >= ro.env.num_tasks:
         raise ValueError(f"tasks must be indices in [0, {ro.env.num_tasks}), got {tasks}")
-    t_idx, keys = trial_keys(seed, tasks, trials)
+    t_idx, keys = sweep_episodes(seed, tasks, trials, key_ids, num_tasks=ro.env.num_tasks)
     n, n_lv = len(t_idx), len(levels)
     pos = {t: i for i, t in enumerate(tasks)}
     succ = np.zeros((n_lv, len(tasks)), np.int64)

@@ -488,9 +488,11 @@ class Expert:
         return a, new
 
 
-def make_expert(env: Env, suite: str) -> Expert:
-    """The expert of ``suite``'s tasks on ``env`` (from :func:`tasks.make_suite_env`)."""
-    return Expert(env, [t.plan for t in tasks_lib.get_suite(suite)])
+def make_expert(env: Env, suite: str, tasks=None) -> Expert:
+    """The expert of ``suite``'s tasks on ``env`` (from :func:`tasks.make_suite_env`; ``tasks``:
+    the same subset of task names / indices the env was made with, None: all)."""
+    suite_tasks = tasks_lib.get_suite(suite)
+    return Expert(env, [suite_tasks[i].plan for i in tasks_lib.task_indices_of(suite, tasks)])
 
 
 def make_rollout(env: Env, expert: Expert, steps: int):

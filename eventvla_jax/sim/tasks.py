@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Mapping, Optional
+from typing import Mapping, Optional, Sequence, Union
 
 import jax
 import jax.numpy as jnp
@@ -89,8 +89,12 @@ class Task:
         """() bool: every goal holds and the moved objects are at rest."""
         return P.And(*self.goals, P.AtRest(*self.movers))(info, data)
 
-    def init_fn(self, info: scene_lib.SceneInfo):
-        """``(key, qpos0 (nq,)) -> qpos (nq,)`` float32: this task's objects jittered, the rest parked."""
+    def init_fn(self, info: scene_lib.SceneInfo, draw: Optional[Sequence[str]] = None):
+        """``(key, qpos0 (nq,)) -> qpos (nq,)`` float32: this task's objects jittered, the rest parked.
+
+        draw: the free objects the key's jitter is drawn for, in order (default: the scene's own);
+        a scene of a subset of a suite's objects passes the suite's list, so one key gives the same
+        start in both."""
         placed = {p.name: p for p in self.poses}
         unknown = [n for n in placed if n not in info.qpos_adr]
         if unknown:
@@ -111,9 +115,18 @@ class Task:
             if k not in info.parts:
                 raise ValueError(f"task {self.name!r}: unknown part {k!r}; valid: {sorted(info.parts)}")
         base_j, jit_j = jnp.asarray(base), jnp.asarray(jit)
+        if draw is not None:
+            draw = list(draw)
+            missing = [n for n in free if n not in draw]
+            if missing:
+                raise ValueError(f"task {self.name!r}: draw list lacks the scene's free objects {missing}")
+            pick = np.array([draw.index(n) for n in free], np.int32)
 
         def init(key, qpos0):
-            u = jax.random.uniform(key, (len(free), 3), minval=-1.0, maxval=1.0)
+            if draw is None:
+                u = jax.random.uniform(key, (len(free), 3), minval=-1.0, maxval=1.0)
+            else:
+                u = jax.random.uniform(key, (len(draw), 3), minval=-1.0, maxval=1.0)[pick]
             xy = base_j[:, :2] + u[:, :2] * jit_j[:, :2]
             yaw = base_j[:, 3] + u[:, 2] * jit_j[:, 2]
             quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw), jnp.sin(yaw / 2)], -1)
@@ -126,8 +139,8 @@ class Task:
 
         return init
 
-    def spec(self, info: scene_lib.SceneInfo) -> TaskSpec:
-        return TaskSpec(self.name, self.instruction, self.init_fn(info), self.success)
+    def spec(self, info: scene_lib.SceneInfo, draw: Optional[Sequence[str]] = None) -> TaskSpec:
+        return TaskSpec(self.name, self.instruction, self.init_fn(info, draw), self.success)
 
 
 def park_position(info, name: str) -> tuple:
@@ -519,26 +532,87 @@ def coarse_collisions(objects, tasks) -> CoarseCollisions:
     return CoarseCollisions(tuple(sorted(exclude)), hulls, detail)
 
 
-def suite_scene_xml(suite: str, *, coarse: bool = False) -> str:
-    """MJCF text of the suite's shared scene (see :func:`build_suite_scene`)."""
-    layout = suite_layout(suite)
+def task_indices_of(suite: str, tasks: Optional[Sequence[Union[int, str]]]) -> list:
+    """Suite-level indices of ``tasks`` (indices or names; None: all 10), in the given order;
+    ValueError for an unknown name, an index out of range, a repeat or an empty list."""
+    names = [t.name for t in get_suite(suite)]
+    if tasks is None:
+        return list(range(len(names)))
+    if isinstance(tasks, (str, int)):
+        raise ValueError(f"tasks must be a sequence of task names or indices, got {tasks!r}")
+    out = []
+    for t in tasks:
+        if isinstance(t, str):
+            if t not in names:
+                raise ValueError(f"unknown task {t!r} in suite {suite!r}; valid: {names}")
+            out.append(names.index(t))
+        elif isinstance(t, (int, np.integer)) and not isinstance(t, bool) and 0 <= int(t) < len(names):
+            out.append(int(t))
+        else:
+            raise ValueError(f"task index {t!r} of suite {suite!r} must be an int in [0, {len(names)})")
+    if not out or len(set(out)) != len(out):
+        raise ValueError(f"tasks of suite {suite!r} must be a non-empty list without repeats, got {list(tasks)}")
+    return out
+
+
+def scene_objects(suite: str, tasks: Optional[Sequence[Union[int, str]]] = None) -> tuple:
+    """Objects of the scene of ``tasks`` of ``suite`` (None: the shared scene, :data:`SUITE_OBJECTS`):
+    every fixture of the suite and the free objects some of the tasks poses, in the suite's order."""
+    if tasks is None:
+        get_suite(suite)
+        return tuple(SUITE_OBJECTS[suite])
+    sel = [get_suite(suite)[i] for i in task_indices_of(suite, tasks)]
+    posed = {p.name for t in sel for p in t.poses}
+    return tuple(n for n in SUITE_OBJECTS[suite] if scene_lib.OBJECTS[n].kind != "free" or n in posed)
+
+
+def task_groups(suite: str, max_free: int = 5) -> tuple:
+    """A partition of ``suite``'s task indices into groups that together pose at most ``max_free``
+    free objects (a task that poses more joins only a group it adds nothing to): each group's scene
+    (``make_suite_env(suite, tasks=group)``) drops the parked objects of the other groups, whose
+    dofs and contact rows the MJX solver pays for at every physics step.  Greedy, deterministic:
+    each task (in index order) joins the group its objects enlarge least, else starts one."""
+    if not isinstance(max_free, int) or max_free < 1:
+        raise ValueError(f"max_free must be an int >= 1, got {max_free!r}")
+    groups, objs = [], []
+    for i, t in enumerate(get_suite(suite)):
+        mine = {p.name for p in t.poses if scene_lib.OBJECTS[p.name].kind == "free"}
+        cap = max(max_free, len(mine))
+        fits = [(len(mine - o), len(o | mine), g) for g, o in enumerate(objs) if len(o | mine) <= cap]
+        if fits:
+            _, _, g = min(fits)
+            groups[g].append(i)
+            objs[g] |= mine
+        else:
+            groups.append([i])
+            objs.append(set(mine))
+    return tuple(tuple(g) for g in groups)
+
+
+def suite_scene_xml(suite: str, *, coarse: bool = False, tasks: Optional[Sequence[Union[int, str]]] = None) -> str:
+    """MJCF text of the suite's shared scene, or of the scene of ``tasks`` only (see
+    :func:`build_suite_scene`)."""
     if not isinstance(coarse, bool):
         raise ValueError(f"coarse must be a bool, got {coarse!r}")
+    objects = list(scene_objects(suite, tasks))
+    sel = [get_suite(suite)[i] for i in task_indices_of(suite, tasks)]
+    layout = {k: v for k, v in suite_layout(suite).items() if k in objects}
     if not coarse:
-        return scene_lib.scene_xml(list(SUITE_OBJECTS[suite]), layout, exclude=suite_exclusions(suite))
-    cc = coarse_collisions(SUITE_OBJECTS[suite], get_suite(suite))
-    return scene_lib.scene_xml(list(SUITE_OBJECTS[suite]), layout, exclude=cc.exclude, hulls=cc.hulls,
-                               detail=cc.detail)
+        excl = suite_exclusions(suite) if tasks is None else exclusions(objects, sel)
+        return scene_lib.scene_xml(objects, layout, exclude=excl)
+    cc = coarse_collisions(objects, sel)
+    return scene_lib.scene_xml(objects, layout, exclude=cc.exclude, hulls=cc.hulls, detail=cc.detail)
 
 
-def build_suite_scene(suite: str, *, coarse: bool = False):
+def build_suite_scene(suite: str, *, coarse: bool = False, tasks: Optional[Sequence[Union[int, str]]] = None):
     """(mujoco.MjModel, SceneInfo) of the suite's shared scene (pairs that never meet excluded,
     see :func:`suite_exclusions`).  coarse=True (opt-in): the coarser collision model of
     :func:`coarse_collisions` (fewer MJX contact slots / constraint rows; same bodies with joints,
-    masses and drawn geoms; extra hidden hull bodies and geoms)."""
-    xml = suite_scene_xml(suite, coarse=coarse)
+    masses and drawn geoms; extra hidden hull bodies and geoms).  tasks: the scene of those tasks
+    only (:func:`scene_objects`; exclusions from those tasks)."""
+    xml = suite_scene_xml(suite, coarse=coarse, tasks=tasks)
     m = mujoco.MjModel.from_xml_string(xml)
-    return m, scene_lib.scene_info(m, list(SUITE_OBJECTS[suite]))
+    return m, scene_lib.scene_info(m, list(scene_objects(suite, tasks)))
 
 
 def suite_horizon(suite: str) -> int:
@@ -547,16 +621,27 @@ def suite_horizon(suite: str) -> int:
     return SUITE_HORIZON[suite] + WAIT_STEPS
 
 
-def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None, *, coarse: bool = False) -> Env:
+def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None, *, coarse: bool = False,
+                   tasks: Optional[Sequence[Union[int, str]]] = None) -> Env:
     """One :class:`Env` over all 10 tasks of ``suite`` (task index = position in ``SUITES[suite]``).
 
     cfg: env settings (default ``EnvConfig()``); its horizon is replaced by :func:`suite_horizon`.
     coarse: opt-in coarser collision model (:func:`coarse_collisions`); default off.
+    tasks: opt-in, a subset of the suite's tasks (names or indices; e.g. a group of
+    :func:`task_groups`): the env holds only those (task index = position in ``tasks``) in a scene
+    without the other tasks' parked objects (fewer dofs and contact rows: cheaper physics).  A key
+    starts a task in the same state as in the shared scene (the parked objects lie outside the
+    views, so the first observations agree too); later states differ within the solver's
+    tolerance (its line search is shared by all dofs of an env).
     """
-    tasks = get_suite(suite)
+    idx = task_indices_of(suite, tasks)
     cfg = EnvConfig() if cfg is None else cfg
     if not isinstance(cfg, EnvConfig):
         raise ValueError(f"cfg must be an EnvConfig, got {type(cfg).__name__}")
     cfg = dataclasses.replace(cfg, horizon=suite_horizon(suite))
-    m, info = build_suite_scene(suite, coarse=coarse)
-    return Env(m, info, [t.spec(info) for t in tasks], cfg)
+    m, info = build_suite_scene(suite, coarse=coarse, tasks=tasks)
+    sel = [get_suite(suite)[i] for i in idx]
+    if tasks is None:
+        return Env(m, info, [t.spec(info) for t in sel], cfg)
+    draw = [n for n in SUITE_OBJECTS[suite] if scene_lib.OBJECTS[n].kind == "free"]
+    return Env(m, info, [t.spec(info, draw) for t in sel], cfg)

@@ -28,7 +28,7 @@ ARGS = ["--config", "tiny", "--levels", "clean", "ll_dark", "--trials", "2", "--
 
 def _settings(**kw):
     s = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "config": "tiny", "checkpoint": None, "levels": ["clean", "ll_dark"],
-         "trials": 2, "batch": None, "max_steps": 12, "seed": 0, "coarse": False}
+         "trials": 2, "batch": None, "max_steps": 12, "seed": 0, "coarse": False, "split": False}
     s.update(kw)
     return s
 
@@ -65,10 +65,15 @@ def test_resume_refuses_other_settings_and_bad_files(bench, tmp_path):
 def test_level_groups_resume_per_level_and_refuse_uneven_splits(bench, tmp_path, capsys):
     units = bench._todo_units(["object", "long"], ["clean", "ll_mild", "ll_dark", "ll_severe"], 2,
                               [{"suite": "object", "levels": ["clean", "ll_mild"]}])
-    assert units == {"object": [["ll_dark", "ll_severe"]],
-                     "long": [["clean", "ll_mild"], ["ll_dark", "ll_severe"]]}
+    assert units == {("object", None): [["ll_dark", "ll_severe"]],
+                     ("long", None): [["clean", "ll_mild"], ["ll_dark", "ll_severe"]]}
     # a row without "levels" (written before level groups) covers all of the sweep's levels
-    assert bench._todo_units(["object"], ["clean", "ll_dark"], 1, [{"suite": "object"}]) == {"object": []}
+    assert bench._todo_units(["object"], ["clean", "ll_dark"], 1, [{"suite": "object"}]) == {("object", None): []}
+    # a split sweep: one unit per task group, rows count for their own group only
+    units = bench._todo_units(["long"], ["clean", "ll_dark"], 2,
+                              [{"suite": "long", "tasks": [0, 1, 7], "levels": ["clean", "ll_dark"]}],
+                              {"long": [(0, 1, 7), (2, 3, 5, 8)]})
+    assert units == {("long", (0, 1, 7)): [], ("long", (2, 3, 5, 8)): [["clean", "ll_dark"]]}
     with pytest.raises(SystemExit, match="3 level.*cannot be split.*--levels-per-call 2"):
         bench._todo_units(["object"], ["clean", "ll_mild", "ll_dark", "ll_severe"], 2,
                           [{"suite": "object", "levels": ["clean"]}])

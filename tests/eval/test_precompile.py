@@ -60,3 +60,19 @@ def test_precompile_validation(env_plain, tokenizer):
     other["w"] = nnx.Param(jnp.zeros((2,), jnp.float32))
     with pytest.raises(ValueError, match="policy params mismatch"):
         sweep.precompile(ro, other, LEVELS, 2)
+
+
+def test_sweep_episodes_key_a_subset_env_by_suite_index(env_plain, tokenizer):
+    t, k = sweep.sweep_episodes(3, [0, 1], 2, key_ids=[9, 4], num_tasks=2)
+    np.testing.assert_array_equal(t, [0, 0, 1, 1])
+    _, k_suite = sweep.trial_keys(3, [9, 4], 2)
+    np.testing.assert_array_equal(k, k_suite)
+    t0, k0 = sweep.sweep_episodes(3, [0, 1], 2)
+    np.testing.assert_array_equal(t0, t)
+    assert not np.array_equal(k0, k)
+    with pytest.raises(ValueError, match="distinct suite indices"):
+        sweep.sweep_episodes(3, [0, 1], 2, key_ids=[4, 4], num_tasks=2)
+    pol = ConstPolicy(PCFG)
+    ro = R.make_rollout(env_plain, pol, R.RolloutConfig(wait_steps=WAIT, use_events=False), tokenizer=tokenizer)
+    with pytest.raises(ValueError, match="key_ids must give 2"):  # before anything compiles or runs
+        sweep.run_suite(ro, nnx.state(pol), LEVELS, trials=1, seed=0, batch_envs=2, key_ids=[3], progress=None)
