@@ -183,6 +183,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="event camera of every event method: the frozen RGB-to-event simulator of this "
                          "train_rgb2event.py run (run dir or its checkpoints) instead of the DVS emulator; KIND "
                          "(learned_prei | learned_ts) pins the head, default: the one of each policy's event_repr")
+    ap.add_argument("--split", action="store_true",
+                    help="one env per sim.tasks.task_groups group (scenes without the other groups' parked objects: "
+                         "cheaper physics, same episode starts; results within the solver's tolerance of the shared scene)")
     ap.add_argument("--out", default="results")
     ap.add_argument("--quiet", action="store_true")
     return ap
@@ -193,13 +196,16 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
              tasks: Union[None, Sequence[str], Mapping[str, Sequence[str]]] = None, replan: Optional[int] = None,
              wait_steps: int = 10, max_steps: Optional[int] = None, videos: bool = False, video_every: int = 2,
              env_factory: Optional[Callable] = None, progress: Optional[TextIO] = sys.stderr,
-             extra_meta: Optional[dict] = None, event_source: Union[None, str, EventSourceSpec] = None) -> dict:
+             extra_meta: Optional[dict] = None, event_source: Union[None, str, EventSourceSpec] = None,
+             split: bool = False) -> dict:
     """Evaluate ``methods`` on every (suite, task, level), ``trials`` episodes each; write the report.
 
     tasks: None (every task of each suite), task names applied to every suite, or a mapping
     ``suite -> task names`` (suites not in it: every task).  ``env_factory(suite, EnvConfig) -> Env``
     replaces the suite registry (tests use a tiny env).  event_source: None (the env's DVS) or a
     learned event camera ``PATH[:KIND]`` / :class:`EventSourceSpec` (module doc, :func:`load_event_source`).
+    split: each suite runs as one env per group of ``sim.tasks.task_groups`` (episodes keyed by the
+    suite's task indices, so they start as in the shared scene; not with ``env_factory``).
     Every name, checkpoint and policy / env combination is checked before any rollout runs.  Returns ``{"counts":
     {method: {level: {suite: (successes, n)}}}, "meta": dict, "markdown", "json", "plot": paths,
     "videos": [paths]}``.
@@ -208,6 +214,8 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     # ---------------------------------------------------------------- validation, nothing runs yet
     for lv in levels:
         degrade.get_level(lv)
+    if split and env_factory is not None:
+        raise ValueError("split builds the suites' task-group scenes itself; it takes no env_factory")
     if env_factory is None:
         rollout.check_suites(suites)
         env_factory = rollout.suite_env
@@ -245,12 +253,23 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         return EnvConfig(image_size=pc.image_size, history=pc.history_len, render_wrist=pc.use_wrist,
                          events=bool(use_events and pc.has_events and kind is None))
 
+    groups = {}  # suite -> [(task group (suite indices) or None: the shared scene), ...]
+    for suite in suites:
+        if split:
+            from eventvla_jax.sim import tasks as tasks_lib
+
+            sel = tasks_lib.task_indices_of(suite, suite_tasks[suite])  # unknown task names -> ValueError
+            groups[suite] = [g2 for g2 in (tuple(i for i in g if i in sel) for g in tasks_lib.task_groups(suite)) if g2]
+        else:
+            groups[suite] = [None]
     envs = {}
     for suite in suites:
         for name, (model, _, use_events, _) in policies.items():
             ecfg = env_cfg(model, use_events, kind_of.get(name))
-            if (suite, ecfg) not in envs:
-                envs[(suite, ecfg)] = env_factory(suite, ecfg)
+            for g in groups[suite]:
+                if (suite, g, ecfg) not in envs:
+                    envs[(suite, g, ecfg)] = (env_factory(suite, ecfg) if g is None
+                                              else rollout.suite_env(suite, ecfg, tasks=g))
     # one default vocabulary over every evaluated suite (sorted: independent of the order)
     default_tok = WordTokenizer.from_instructions(sorted({t.instruction for e in envs.values() for t in e.tasks}))
     used_default = False
@@ -261,17 +280,20 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         for name, (model, side, use_events, _) in policies.items():
             kind = kind_of.get(name)
             ecfg = env_cfg(model, use_events, kind)
-            env = envs[(suite, ecfg)]
-            task_idx = rollout.task_indices(env, suite_tasks[suite])  # unknown task names -> ValueError
-            tok_json = (side.get("meta") or {}).get("tokenizer")
-            tok = WordTokenizer.from_json(tok_json) if tok_json else default_tok
-            used_default |= not tok_json
-            key = (suite, ecfg, model.cfg, use_events, tok.to_json(), kind)
-            if key not in compiled:  # methods of one config share one compiled rollout
-                rc = rollout.RolloutConfig(use_events=use_events, **cfg_rollout)
-                src = None if kind is None else learned["sources"][kind]
-                compiled[key] = rollout.make_rollout(env, model, rc, tokenizer=tok, event_source=src)  # compat errors
-            rollouts[(suite, name)] = (compiled[key], task_idx)
+            rollouts[(suite, name)] = []
+            for g in groups[suite]:
+                env = envs[(suite, g, ecfg)]
+                # unknown task names -> ValueError; a group env holds just its selected tasks
+                task_idx = rollout.task_indices(env, suite_tasks[suite] if g is None else None)
+                tok_json = (side.get("meta") or {}).get("tokenizer")
+                tok = WordTokenizer.from_json(tok_json) if tok_json else default_tok
+                used_default |= not tok_json
+                key = (suite, g, ecfg, model.cfg, use_events, tok.to_json(), kind)
+                if key not in compiled:  # methods of one config share one compiled rollout
+                    rc = rollout.RolloutConfig(use_events=use_events, **cfg_rollout)
+                    src = None if kind is None else learned["sources"][kind]
+                    compiled[key] = rollout.make_rollout(env, model, rc, tokenizer=tok, event_source=src)  # compat
+                rollouts[(suite, name)].append((compiled[key], task_idx, g))
     # ---------------------------------------------------------------- run
     from flax import nnx
 
@@ -280,22 +302,26 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     video_paths = []
     for suite in suites:
         for name in names:
-            ro, task_idx = rollouts[(suite, name)]
             model = policies[name][0]
-            res = sweep.run_suite(ro, nnx.state(model), levels, trials=trials, seed=seed, batch_envs=batch,
-                                  tasks=task_idx, name=f"{name} / {suite}", progress=progress)
-            for lv, cell in res.totals().items():
-                counts[name][lv][suite] = cell
-            if videos and res.frames is not None:
+            frames = None
+            for ro, task_idx, g in rollouts[(suite, name)]:
+                res = sweep.run_suite(ro, nnx.state(model), levels, trials=trials, seed=seed, batch_envs=batch,
+                                      tasks=task_idx, key_ids=g, name=f"{name} / {suite}"
+                                      + ("" if g is None else f" tasks {','.join(map(str, g))}"), progress=progress)
+                for lv, (s_, n_) in res.totals().items():
+                    s0, n0 = counts[name][lv].get(suite, (0, 0))
+                    counts[name][lv][suite] = (s0 + s_, n0 + n_)
+                frames = res.frames if frames is None else frames  # the videos show the first group
+            if videos and frames is not None:
                 os.makedirs(os.path.join(out_dir, "videos"), exist_ok=True)
                 for i, lv in enumerate(levels):
-                    fr = {k: res.frames[k][i] for k in ("rgb", "degraded", "events")}
+                    fr = {k: frames[k][i] for k in ("rgb", "degraded", "events")}
                     p = os.path.join(out_dir, "videos", f"{_slug(name)}_{suite}_{lv}.gif")
                     video_paths.append(report.write_gif(p, fr, fps=20.0 / video_every))
     meta = {
         "seed": seed, "trials_per_task": trials, "batch": batch, "suites": suites, "levels": levels,
         "tasks": tasks if not isinstance(tasks, Mapping) else {s: list(v) for s, v in tasks.items()},
-        "replan": replan, "wait_steps": wait_steps, "max_steps": max_steps,
+        "replan": replan, "wait_steps": wait_steps, "max_steps": max_steps, "split": bool(split),
         "methods": {n: {"checkpoint": d, "step": int(side["step"]), "use_events": ue,
                         "policy_config": m.cfg.to_dict(), "tokenizer_from_checkpoint": bool(
                             (side.get("meta") or {}).get("tokenizer"))}
@@ -330,7 +356,8 @@ def main(argv=None, env_factory: Optional[Callable] = None) -> dict:
                      seed=a.seed, batch=a.batch, tasks=a.tasks, replan=a.replan, wait_steps=a.wait_steps,
                      max_steps=a.max_steps, videos=a.videos, video_every=a.video_every, env_factory=env_factory,
                      progress=None if a.quiet else sys.stderr, extra_meta={"argv": list(argv or sys.argv[1:])},
-                     event_source=None if a.event_source is None else parse_event_source(a.event_source))
+                     event_source=None if a.event_source is None else parse_event_source(a.event_source),
+                     split=a.split)
     if not a.quiet:
         print(report.markdown_table(paths["counts"], a.levels, a.suites))
         print(f"wrote {paths['markdown']}, {paths['json']}" + (f", {paths['plot']}" if paths["plot"] else ""))

@@ -70,6 +70,11 @@ def test_bad_inputs_fail_before_running(tmp_path, ckpt, env_ev):
         m.main(_args(tmp_path, ckpt, "--replan", "9"), env_factory=f)
     with pytest.raises(ValueError, match="--trials must be >= 1"):
         m.main(_args(tmp_path, ckpt) + ["--trials", "0"], env_factory=f)
+    with pytest.raises(ValueError, match="takes no env_factory"):
+        m.main(_args(tmp_path, ckpt) + ["--split"], env_factory=f)
+    with pytest.raises(ValueError, match="unknown task 'lift' in suite 'long'"):  # the real registry, split
+        m.main(["--run", "r", "--out", str(tmp_path), "--suites", "long", "--tasks", "lift", "--split",
+                "--method", f"A={ckpt}"])
     assert not os.path.exists(tmp_path / "r")  # nothing was written
 
 
