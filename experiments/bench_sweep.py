@@ -144,7 +144,7 @@ def main(argv=None) -> dict:
                 "checkpoint": a.checkpoint, "levels": list(a.levels), "trials": a.trials, "batch": a.batch,
                 "max_steps": a.max_steps, "seed": a.seed, "coarse": a.coarse, "split": a.split}
     done_rows = _resumed_rows(a.json, settings) if a.resume else []
-    groups = {s: tasks_lib.task_groups(s) for s in a.suites} if a.split else None
+    groups = {s: tasks_lib.scene_groups(s) for s in a.suites} if a.split else None
     units = _todo_units(a.suites, a.levels, per_call, done_rows, groups)
     if a.checkpoint:
         model, side = rollout_lib.load_policy(a.checkpoint)

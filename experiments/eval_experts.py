@@ -79,6 +79,7 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
     group, summed, with split)}.
     """
     task_ids = list(task_ids)
+    split = split and tasks_lib.scene_groups(suite) != [None]  # one group of all tasks: the shared scene
     groups = ([[i for i in g if i in task_ids] for g in tasks_lib.task_groups(suite)] if split
               else [task_ids])
     order = {i: k for k, i in enumerate(task_ids)}

@@ -589,6 +589,13 @@ def task_groups(suite: str, max_free: int = 5) -> tuple:
     return tuple(tuple(g) for g in groups)
 
 
+def scene_groups(suite: str, max_free: int = 5) -> list:
+    """:func:`task_groups` as the envs of a split run: a group of all of the suite's tasks is
+    None (the shared scene, ``make_suite_env(suite)``), others are tuples of task indices."""
+    groups = task_groups(suite, max_free)
+    return [None] if len(groups) == 1 else list(groups)
+
+
 def suite_scene_xml(suite: str, *, coarse: bool = False, tasks: Optional[Sequence[Union[int, str]]] = None) -> str:
     """MJCF text of the suite's shared scene, or of the scene of ``tasks`` only (see
     :func:`build_suite_scene`)."""

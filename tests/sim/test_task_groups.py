@@ -32,6 +32,7 @@ def test_groups_partition_every_suite_within_the_object_cap(max_free):
     # spatial, object and goal pose the same objects in every task: one group, nothing to gain
     assert all(len(T.task_groups(s)) == 1 for s in ("spatial", "object", "goal"))
     assert T.task_groups("long") == ((0, 1, 7), (2, 3, 5, 8), (4, 6, 9))
+    assert T.scene_groups("long") == [(0, 1, 7), (2, 3, 5, 8), (4, 6, 9)] and T.scene_groups("goal") == [None]
 
 
 def _rows(m):
