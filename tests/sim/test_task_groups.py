@@ -113,3 +113,20 @@ def test_bad_subsets_and_caps_are_refused():
     m, info = T.build_suite_scene("long", tasks=[6])
     with pytest.raises(ValueError, match="draw list lacks"):
         T.get_suite("long")[6].init_fn(info, ["plate"])
+
+
+@pytest.mark.slow
+def test_first_observation_is_the_shared_scenes():
+    """The rendered first observation of a task (agentview, wrist, proprio) is the same in its
+    group's scene and in the shared scene: the parked objects lie outside both views."""
+    from eventvla_jax.sim.env import EnvConfig
+
+    cfg = EnvConfig(image_size=16, render_wrist=True, events=False)
+    group = T.task_groups("long")[2]
+    full, sub = T.make_suite_env("long", cfg), T.make_suite_env("long", cfg, tasks=group)
+    key = jax.random.PRNGKey(5)
+    for i in (group[0], group[-1]):
+        a = jax.jit(full.reset)(key, i)
+        b = jax.jit(sub.reset)(key, group.index(i))
+        for name in ("rgb", "wrist", "proprio"):
+            np.testing.assert_allclose(np.asarray(b.obs[name]), np.asarray(a.obs[name]), atol=1e-5, err_msg=name)
