@@ -638,8 +638,9 @@ def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None, *, coarse: bool 
     :func:`task_groups`): the env holds only those (task index = position in ``tasks``) in a scene
     without the other tasks' parked objects (fewer dofs and contact rows: cheaper physics).  A key
     starts a task in the same state as in the shared scene (the parked objects lie outside the
-    views, so the first observations agree too); later states differ within the solver's
-    tolerance (its line search is shared by all dofs of an env).
+    views, so the first observations agree too); later states differ only through the solver
+    (its line search is shared by all dofs of an env): sub-millimetre over a long-suite episode
+    (``experiments/check_split_scene.py``).
     """
     idx = task_indices_of(suite, tasks)
     cfg = EnvConfig() if cfg is None else cfg

@@ -130,3 +130,23 @@ def test_first_observation_is_the_shared_scenes():
         b = jax.jit(sub.reset)(key, group.index(i))
         for name in ("rgb", "wrist", "proprio"):
             np.testing.assert_allclose(np.asarray(b.obs[name]), np.asarray(a.obs[name]), atol=1e-5, err_msg=name)
+
+
+@pytest.mark.slow
+def test_group_scene_episode_stays_within_a_millimetre_of_the_shared_one(capsys):
+    """experiments/check_split_scene.py: the expert's episode of a long task drifts < 1 mm (TCP and
+    posed objects) from the shared scene's over its first 120 control steps (grasp included)."""
+    import importlib.util
+    import pathlib
+    import sys
+
+    path = pathlib.Path(__file__).resolve().parents[2] / "experiments" / "check_split_scene.py"
+    sys.path.insert(0, str(path.parent))
+    spec = importlib.util.spec_from_file_location("check_split_scene", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = mod.main(["--suite", "long", "--task", "6", "--seeds", "1", "--steps", "120"])
+    assert out["tcp_mm"].max() < 1.0 and out["objects_mm"].max() < 1.0
+    assert "| 100 |" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="one task group"):
+        mod.main(["--suite", "goal", "--task", "0", "--steps", "2"])
