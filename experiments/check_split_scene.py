@@ -18,11 +18,11 @@ import os
 import sys
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
+from eventvla_jax.eval.sweep import trial_keys  # noqa: E402
 from eventvla_jax.sim import expert as expert_lib  # noqa: E402
 from eventvla_jax.sim import tasks as tasks_lib  # noqa: E402
 from eventvla_jax.sim.env import EnvConfig  # noqa: E402
@@ -63,9 +63,7 @@ def main(argv=None) -> dict:
     cfg = EnvConfig(image_size=16, render_wrist=False, events=False)
     full = tasks_lib.make_suite_env(a.suite, cfg)
     sub = tasks_lib.make_suite_env(a.suite, cfg, tasks=group)
-    # the episode keys of eval_experts (fold_in(fold_in(seed, task), j)), suite-level task index
-    base = jax.random.PRNGKey(a.seed)
-    keys = jax.vmap(lambda j: jax.random.fold_in(jax.random.fold_in(base, task), j))(jnp.arange(a.seeds))
+    _, keys = trial_keys(a.seed, [task], a.seeds)  # the sweep's / eval_experts' keys, suite-level task index
     tf, xf, okf = trajectories(full, expert_lib.make_expert(full, a.suite), task, keys, a.steps)
     ts, xs, oks = trajectories(sub, expert_lib.make_expert(sub, a.suite, tasks=group), group.index(task), keys, a.steps)
     names = [p.name for p in tasks_lib.get_suite(a.suite)[task].poses]

@@ -258,10 +258,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         if split:
             from eventvla_jax.sim import tasks as tasks_lib
 
-            sel = tasks_lib.task_indices_of(suite, suite_tasks[suite])  # unknown task names -> ValueError
-            whole = tasks_lib.scene_groups(suite) == [None]
-            groups[suite] = [None] if whole else [
-                g2 for g2 in (tuple(i for i in g if i in sel) for g in tasks_lib.task_groups(suite)) if g2]
+            groups[suite] = tasks_lib.scene_groups(suite, suite_tasks[suite])  # unknown task names -> ValueError
         else:
             groups[suite] = [None]
     envs = {}

@@ -79,27 +79,24 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
     group, summed, with split)}.
     """
     task_ids = list(task_ids)
-    split = split and tasks_lib.scene_groups(suite) != [None]  # one group of all tasks: the shared scene
-    groups = ([[i for i in g if i in task_ids] for g in tasks_lib.task_groups(suite)] if split
-              else [task_ids])
-    order = {i: k for k, i in enumerate(task_ids)}
-    groups = [sorted(g, key=order.get) for g in groups if g]
+    groups = tasks_lib.scene_groups(suite, task_ids) if split else [None]  # None: the shared scene
     meta = {"horizon": tasks_lib.suite_horizon(suite), "labels": {},
             "names": [t.name for t in tasks_lib.get_suite(suite)]}
     oks, phases, steps, done_tasks = [], [], [], []
     t0 = time.time()
     first_total = 0.0
     reported = set()
-    for g in groups:
-        cfg = EnvConfig(image_size=image_size, render_wrist=False, events=False)
-        env = tasks_lib.make_suite_env(suite, cfg, coarse=coarse, tasks=g if split else None)
-        ex = expert_lib.make_expert(env, suite, tasks=g if split else None)
-        local = (lambda i: g.index(i)) if split else (lambda i: i)
-        for i in g:
-            meta["labels"][i] = ex.labels[local(i)]
+    cfg = EnvConfig(image_size=image_size, render_wrist=False, events=False)
+    for gi, g in enumerate(groups):
+        env = tasks_lib.make_suite_env(suite, cfg, coarse=coarse, tasks=g)
+        ex = expert_lib.make_expert(env, suite, tasks=g)
+        ids = task_ids if g is None else list(g)
+        local = {i: (i if g is None else g.index(i)) for i in ids}  # suite index -> env task index
+        for i in ids:
+            meta["labels"][i] = ex.labels[local[i]]
         roll = expert_lib.make_rollout(env, ex, tasks_lib.suite_horizon(suite))
-        keys, tasks = episode_keys(seed, g, seeds)  # suite-level task indices: the same keys with or without split
-        local_tasks = np.asarray([local(int(i)) for i in tasks], np.int32)
+        keys, tasks = episode_keys(seed, ids, seeds)  # suite-level task indices: the same keys with or without split
+        local_tasks = np.asarray([local[int(i)] for i in tasks], np.int32)
         n = len(tasks)
         size = n if batch <= 0 else min(batch, n)
         first = None
@@ -120,8 +117,9 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
             if lo + size < n or len(groups) > 1:  # progress: a time limit still leaves the finished tasks' rows
                 print(f"   {suite}: {len(all_tasks)} episodes done, {int(sum(o.sum() for o in oks))} solved, "
                       f"{time.time() - t0:.1f} s elapsed", flush=True)
+                later = groups[gi + 1:]  # split groups still to run (tuples)
                 pending = np.concatenate([tasks[lo + size:]] + [np.repeat(np.asarray(h, np.int32), seeds)
-                                                                 for h in groups[groups.index(g) + 1:]])
+                                                                 for h in later])
                 res = _collected(oks, phases, steps, all_tasks, meta)
                 for r in summarize(res, finished_tasks(np.concatenate([all_tasks, pending]), len(all_tasks), reported)):
                     print("   finished " + row_line(r), flush=True)

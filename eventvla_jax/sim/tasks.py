@@ -589,11 +589,16 @@ def task_groups(suite: str, max_free: int = 5) -> tuple:
     return tuple(tuple(g) for g in groups)
 
 
-def scene_groups(suite: str, max_free: int = 5) -> list:
-    """:func:`task_groups` as the envs of a split run: a group of all of the suite's tasks is
-    None (the shared scene, ``make_suite_env(suite)``), others are tuples of task indices."""
+def scene_groups(suite: str, tasks: Optional[Sequence[Union[int, str]]] = None, max_free: int = 5) -> list:
+    """The envs of a split run of ``tasks`` (names or indices; None: all): ``[None]`` (the shared
+    scene, ``make_suite_env(suite)``) when :func:`task_groups` gives one group, else each group's
+    selected tasks as a tuple of suite indices (in the order of ``tasks``; empty groups dropped)."""
+    idx = task_indices_of(suite, tasks)
     groups = task_groups(suite, max_free)
-    return [None] if len(groups) == 1 else list(groups)
+    if len(groups) == 1:
+        return [None]
+    out = [tuple(i for i in idx if i in g) for g in groups]
+    return [g for g in out if g]
 
 
 def suite_scene_xml(suite: str, *, coarse: bool = False, tasks: Optional[Sequence[Union[int, str]]] = None) -> str:

@@ -33,6 +33,11 @@ def test_groups_partition_every_suite_within_the_object_cap(max_free):
     assert all(len(T.task_groups(s)) == 1 for s in ("spatial", "object", "goal"))
     assert T.task_groups("long") == ((0, 1, 7), (2, 3, 5, 8), (4, 6, 9))
     assert T.scene_groups("long") == [(0, 1, 7), (2, 3, 5, 8), (4, 6, 9)] and T.scene_groups("goal") == [None]
+    # a selection keeps its own order and drops the groups it does not touch
+    assert T.scene_groups("long", [9, "stove_on_moka_on_it", 4]) == [(2,), (9, 4)]
+    assert T.scene_groups("goal", [3]) == [None]
+    with pytest.raises(ValueError, match="unknown task"):
+        T.scene_groups("long", ["nope"])
 
 
 def _rows(m):
