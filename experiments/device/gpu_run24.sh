@@ -15,3 +15,6 @@ else
   cp results/sweep_split_h100.json $OUT/sweep.json || exit 1
   timeout 580 python3 experiments/bench_sweep.py --config small --split --suites spatial object goal long --resume --compile-cache .cache/jax --json $OUT/sweep.json 2>&1 | grep -v -i warp | tee $OUT/sweep_b.md
 fi
+# the compile cache comes back too (extract it to .cache/jax here and carry it: a fresh machine then
+# skips the compiles of the rows already compiled)
+tar -C .cache -czf $OUT/jax_cache.tgz jax && ls -la $OUT/jax_cache.tgz
