@@ -10,10 +10,10 @@ nvidia-smi --query-gpu=name,memory.total --format=csv | tee $OUT/gpu.txt
 mkdir -p .cache/jax
 if [ "$1" = a ]; then
   [ -f results/sweep_split_h100.json ] && cp results/sweep_split_h100.json $OUT/sweep.json
-  timeout 580 python3 experiments/bench_sweep.py --config small --split --suites spatial object goal --resume --compile-cache .cache/jax --json $OUT/sweep.json 2>&1 | grep -v -i warp | tee $OUT/sweep_a.md
+  timeout 555 python3 experiments/bench_sweep.py --config small --split --suites spatial object goal --resume --compile-cache .cache/jax --json $OUT/sweep.json 2>&1 | grep -v -i warp | tee $OUT/sweep_a.md
 else
   cp results/sweep_split_h100.json $OUT/sweep.json || exit 1
-  timeout 580 python3 experiments/bench_sweep.py --config small --split --suites spatial object goal long --resume --compile-cache .cache/jax --json $OUT/sweep.json 2>&1 | grep -v -i warp | tee $OUT/sweep_b.md
+  timeout 555 python3 experiments/bench_sweep.py --config small --split --suites spatial object goal long --resume --compile-cache .cache/jax --json $OUT/sweep.json 2>&1 | grep -v -i warp | tee $OUT/sweep_b.md
 fi
 # the compile cache comes back too (extract it to .cache/jax here and carry it: a fresh machine then
 # skips the compiles of the rows already compiled)
