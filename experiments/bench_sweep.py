@@ -9,7 +9,9 @@ episodes.
 
 The policy is the ``--config`` size with random weights unless ``--checkpoint`` is given.
 An untrained policy succeeds at nothing, so every episode runs to the suite's horizon (and
-``skip_done`` never shortens a batch): the figure is the sweep's worst case.
+``skip_done`` never shortens a batch): the figure is the sweep's worst case.  Long runs on its
+task-group scenes by default (``--split``, ``tasks.task_groups``; ``--no-split``: the shared
+scene, 85 instead of 43 dofs), as eval_cross does.
 
     python experiments/bench_sweep.py --config small                          # GPU, 8,000 episodes
     python experiments/bench_sweep.py --config small --suites long --levels-per-call 1 \\
@@ -109,9 +111,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--max-steps", type=int, default=None, help="control steps per episode (default: the horizon)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--coarse", action="store_true", help="the suites' opt-in coarse collision model")
-    ap.add_argument("--split", action="store_true",
+    ap.add_argument("--split", action=argparse.BooleanOptionalAction, default=True,
                     help="one env per tasks.task_groups group: scenes without the other groups' parked objects "
-                         "(cheaper physics; same episode starts)")
+                         "(cheaper physics; same episode starts; default); --no-split: every suite in its shared scene")
     ap.add_argument("--compile-threads", type=int, default=4,
                     help="suites compiled concurrently before any runs (1: one after another)")
     ap.add_argument("--levels-per-call", type=int, default=None,

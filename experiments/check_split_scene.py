@@ -1,6 +1,6 @@
 """How far a task's episode in its task-group scene drifts from the same episode in the shared scene.
 
-``make_suite_env(suite, tasks=group)`` (``--split`` in eval_experts / eval_cross / bench_sweep)
+``make_suite_env(suite, tasks=group)`` (``--split``, the default of eval_experts / eval_cross / bench_sweep)
 drops the other groups' parked objects.  A key starts a task in the same state in both scenes;
 afterwards the physics differs only through the solver, whose line search is shared by all dofs
 of an env.  This script rolls the scripted expert over the same ``--seeds`` episodes of one task

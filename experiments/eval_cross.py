@@ -183,9 +183,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="event camera of every event method: the frozen RGB-to-event simulator of this "
                          "train_rgb2event.py run (run dir or its checkpoints) instead of the DVS emulator; KIND "
                          "(learned_prei | learned_ts) pins the head, default: the one of each policy's event_repr")
-    ap.add_argument("--split", action="store_true",
+    ap.add_argument("--split", action=argparse.BooleanOptionalAction, default=None,
                     help="one env per sim.tasks.task_groups group (scenes without the other groups' parked objects: "
-                         "cheaper physics, same episode starts; results within the solver's tolerance of the shared scene)")
+                         "cheaper physics, same episode starts; results within the solver's tolerance of the shared "
+                         "scene). Default: on (off with a test env_factory); --no-split: every suite in its shared scene")
     ap.add_argument("--out", default="results")
     ap.add_argument("--quiet", action="store_true")
     return ap
@@ -197,7 +198,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
              wait_steps: int = 10, max_steps: Optional[int] = None, videos: bool = False, video_every: int = 2,
              env_factory: Optional[Callable] = None, progress: Optional[TextIO] = sys.stderr,
              extra_meta: Optional[dict] = None, event_source: Union[None, str, EventSourceSpec] = None,
-             split: bool = False) -> dict:
+             split: Optional[bool] = None) -> dict:
     """Evaluate ``methods`` on every (suite, task, level), ``trials`` episodes each; write the report.
 
     tasks: None (every task of each suite), task names applied to every suite, or a mapping
@@ -205,7 +206,8 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     replaces the suite registry (tests use a tiny env).  event_source: None (the env's DVS) or a
     learned event camera ``PATH[:KIND]`` / :class:`EventSourceSpec` (module doc, :func:`load_event_source`).
     split: each suite runs as one env per group of ``sim.tasks.task_groups`` (episodes keyed by the
-    suite's task indices, so they start as in the shared scene; not with ``env_factory``).
+    suite's task indices, so they start as in the shared scene; not with ``env_factory``); None (the
+    default): on unless ``env_factory`` is given; False: every suite in its shared scene.
     Every name, checkpoint and policy / env combination is checked before any rollout runs.  Returns ``{"counts":
     {method: {level: {suite: (successes, n)}}}, "meta": dict, "markdown", "json", "plot": paths,
     "videos": [paths]}``.
@@ -214,6 +216,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     # ---------------------------------------------------------------- validation, nothing runs yet
     for lv in levels:
         degrade.get_level(lv)
+    split = (env_factory is None) if split is None else bool(split)
     if split and env_factory is not None:
         raise ValueError("split builds the suites' task-group scenes itself; it takes no env_factory")
     if env_factory is None:

@@ -190,8 +190,9 @@ def main(argv=None) -> int:
     ap.add_argument("--min-rate", type=float, default=0.95, help="exit 1 if a task's rate is below this")
     ap.add_argument("--json", default="", help="write the per-task results here")
     ap.add_argument("--coarse", action="store_true", help="the opt-in coarse collision model (tasks.coarse_collisions)")
-    ap.add_argument("--split", action="store_true",
-                    help="one env per tasks.task_groups group (scenes without the other groups' parked objects)")
+    ap.add_argument("--split", action=argparse.BooleanOptionalAction, default=True,
+                    help="one env per tasks.task_groups group (scenes without the other groups' parked objects; "
+                         "default, validated at 50 seeds on the GPU); --no-split: the shared scene")
     args = ap.parse_args(argv)
     if args.suite != "all" and args.suite not in tasks_lib.SUITE_NAMES:
         raise ValueError(f"--suite must be one of {list(tasks_lib.SUITE_NAMES)} or 'all', got {args.suite!r}")

@@ -28,7 +28,7 @@ ARGS = ["--config", "tiny", "--levels", "clean", "ll_dark", "--trials", "2", "--
 
 def _settings(**kw):
     s = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "config": "tiny", "checkpoint": None, "levels": ["clean", "ll_dark"],
-         "trials": 2, "batch": None, "max_steps": 12, "seed": 0, "coarse": False, "split": False}
+         "trials": 2, "batch": None, "max_steps": 12, "seed": 0, "coarse": False, "split": True}
     s.update(kw)
     return s
 
@@ -52,6 +52,11 @@ def test_resume_refuses_other_settings_and_bad_files(bench, tmp_path):
     p.write_text(json.dumps({"settings": _settings(coarse=True), "rows": [ROW]}))
     with pytest.raises(SystemExit, match="other settings.*coarse"):
         bench.main(ARGS + ["--suites", "object", "--json", str(p), "--resume"])
+    # a shared-scene sweep (written with --no-split) is another experiment than the default split one
+    p.write_text(json.dumps({"settings": _settings(split=False), "rows": [ROW]}))
+    with pytest.raises(SystemExit, match=r"other settings.*'split': \(False, True\)"):
+        bench.main(ARGS + ["--suites", "object", "--json", str(p), "--resume"])
+    assert bench.main(ARGS + ["--suites", "object", "--json", str(p), "--resume", "--no-split"])["rows"] == [ROW]
     p.write_text("{not json")
     with pytest.raises(SystemExit, match="not a bench_sweep result file"):
         bench.main(ARGS + ["--suites", "object", "--json", str(p), "--resume"])

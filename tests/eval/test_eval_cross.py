@@ -79,6 +79,14 @@ def test_bad_inputs_fail_before_running(tmp_path, ckpt, env_ev):
 
 
 @pytest.mark.slow
+def test_split_defaults_on_for_the_registry():
+    """--split is the CLI's default (None: on unless a test env_factory is given); --no-split turns it off."""
+    p = _script().build_parser()
+    base = ["--run", "r", "--method", "A=x"]
+    assert p.parse_args(base).split is None
+    assert p.parse_args(base + ["--split"]).split is True and p.parse_args(base + ["--no-split"]).split is False
+
+
 def test_end_to_end_on_the_tiny_env(tmp_path, ckpt, env_ev, env_plain):
     m = _script()
 
@@ -93,6 +101,7 @@ def test_end_to_end_on_the_tiny_env(tmp_path, ckpt, env_ev, env_plain):
         assert r["cells"]["tiny"]["n"] == 2 and r["cells"]["tiny"]["successes"] == 1  # "timed" succeeds
     assert doc["meta"]["methods"]["Ours"]["step"] == 7 and doc["meta"]["methods"]["Ours w/o event"]["use_events"] is False
     assert len(paths["videos"]) == 4 and all(os.path.exists(p) for p in paths["videos"])
+    assert doc["meta"]["split"] is False  # a test env_factory: no task-group scenes (the registry's default is on)
     again = m.main(_args(tmp_path / "b", ckpt, "--method", f"Ours w/o event={ckpt}:no_events"), env_factory=factory)
     assert json.load(open(again["json"]))["rows"] == doc["rows"]  # reproducible (videos off: same episodes)
 
