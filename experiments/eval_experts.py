@@ -33,6 +33,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from eventvla_jax.eval.stats import wilson  # noqa: E402
+from eventvla_jax.eval.sweep import trial_keys  # noqa: E402
 from eventvla_jax.sim import expert as expert_lib  # noqa: E402
 from eventvla_jax.sim import tasks as tasks_lib  # noqa: E402
 from eventvla_jax.sim.env import EnvConfig  # noqa: E402
@@ -58,12 +59,11 @@ def select_tasks(suite: str, spec: str) -> list:
 
 
 def episode_keys(seed: int, task_ids, seeds: int) -> tuple:
-    """(keys (E, 2) uint32, tasks (E,) int32) for every (task, seed index) pair, task-major."""
-    tasks = np.repeat(np.asarray(task_ids, np.int32), seeds)
-    reps = np.tile(np.arange(seeds, dtype=np.int32), len(task_ids))
-    base = jax.random.PRNGKey(seed)
-    keys = jax.vmap(lambda t, r: jax.random.fold_in(jax.random.fold_in(base, t), r))(jnp.asarray(tasks), jnp.asarray(reps))
-    return np.asarray(keys), tasks
+    """(keys (E, 2) uint32, tasks (E,) int32) for every (task, seed index) pair, task-major: the
+    keys of :func:`eventvla_jax.eval.sweep.trial_keys`, so the experts' episode ``(task, i)`` starts
+    as the policy sweep's trial ``i`` of that task."""
+    tasks, keys = trial_keys(seed, task_ids, seeds)
+    return keys, tasks
 
 
 def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int = 0, seed: int = 0,

@@ -204,6 +204,8 @@ def test_eval_experts_helpers():
     assert k_all.shape == (12, 2) and t_all.tolist() == [0] * 4 + [1] * 4 + [2] * 4
     np.testing.assert_array_equal(k_all[t_all == 2], k_sub)  # a subset replays the same episodes
     assert len({tuple(k) for k in k_all.tolist()}) == 12
+    from eventvla_jax.eval.sweep import trial_keys  # the policy sweep keys its trials alike
+    np.testing.assert_array_equal(trial_keys(0, [0, 1, 2], 4)[1], k_all)
     labels = [["0:pick/above", "0:pick/lift", "hold"]] * 2
     res = {"ok": np.array([True, True, False, False, True, True]), "tasks": np.array([0, 0, 0, 0, 1, 1]),
            "phase": np.array([2, 2, 1, 1, 2, 2]), "steps": np.array([50, 70, 90, 90, 30, 40]), "horizon": 90,
