@@ -8,7 +8,9 @@ Runs :func:`eventvla_jax.data.generate.generate_demos` per suite (the scripted e
 ``--batch`` episodes in one jit; only successful episodes, truncated at success, no-op steps
 dropped) and writes per-task shards under ``--out/<suite>/<task>/``.  A rerun resumes: complete
 tasks are skipped.  ``--event-dtype`` picks the stored event maps: ``uint8`` (default, ``round(255 x)``,
-error <= 1/510) or ``float16`` (the older, larger format).  Prints demos/s and, at the end, the
+error <= 1/510) or ``float16`` (the older, larger format).  Each task runs in its
+``tasks.task_groups`` group's scene (``--split``, the default; only long has several groups:
+scenes without the other groups' parked objects, the same starts; ``--no-split``: the shared scene).  Prints demos/s and, at the end, the
 dataset size (bytes per control step measured on disk and expected from the layout, total) and the
 estimated size of a full suite (all its tasks x ``--demos-per-task`` demos, at the measured mean
 steps per demo) for both event dtypes.  All arguments are checked before anything runs.
@@ -103,6 +105,9 @@ def parse(argv=None):
     ap.add_argument("--max-attempts", type=int, default=4, help="attempts per demo allowed per task")
     ap.add_argument("--event-dtype", default="uint8", choices=list(EVENT_ITEMSIZE),
                     help="stored event maps: uint8 round(255 x) (default, error <= 1/510) or float16 (old format)")
+    ap.add_argument("--split", action=argparse.BooleanOptionalAction, default=True,
+                    help="run each task in the scene of its tasks.task_groups group (long: 3 scenes without the "
+                         "other groups' parked objects, 5x cheaper physics; default); --no-split: the shared scene")
     args = ap.parse_args(argv)
     for name in ("demos_per_task", "batch", "max_attempts"):
         if getattr(args, name) < 1:
@@ -146,7 +151,7 @@ def main(argv=None) -> int:
               + (f" of {', '.join(tasks)}" if tasks else "") + f" -> {out / suite}", flush=True)
         st = generate_demos(suite, out, demos_per_task=args.demos_per_task, tasks=tasks, env_cfg=cfg,
                             seed=args.seed, batch_envs=args.batch, max_attempts=args.max_attempts,
-                            event_dtype=args.event_dtype)
+                            event_dtype=args.event_dtype, split=args.split)
         demos, steps, written, seconds = demos + st["demos"], steps + st["steps"], written + st["bytes"], seconds + st["seconds"]
         if st["skipped_tasks"]:
             print(f"  skipped (complete): {', '.join(st['skipped_tasks'])}")

@@ -130,7 +130,8 @@ def _fmt_s(s: float) -> str:
 class Backend:
     """The heavy functions a job calls (tests substitute cheap ones).
 
-    generate_demos(suite, out_dir, *, demos_per_task, tasks, env_cfg, seed, batch_envs, progress) -> dict;
+    generate_demos(suite, out_dir, *, demos_per_task, tasks, env_cfg, seed, batch_envs, progress, split) -> dict
+    (``split=True``: each task in its task group's scene, as the evaluation runs it);
     pretrain_rgb / distill_events / train_eventvla: ``eventvla_jax.train.stages``;
     evaluate: ``eval_cross.evaluate`` (given ``event_source=`` only under ``--event-source``);
     measure_latency(model, use_events, *, batch, iters, warmup) -> dict.
@@ -508,7 +509,7 @@ class Job:
         for suite in r.suites:
             st = self.backend.generate_demos(suite, self._demos_dir(), demos_per_task=r.demos_per_task,
                                              tasks=r.task_names(suite), env_cfg=self.env_cfg, seed=r.demo_seed,
-                                             batch_envs=r.demo_batch, progress=self.progress)
+                                             batch_envs=r.demo_batch, progress=self.progress, split=True)
             per_suite[suite] = {k: st.get(k) for k in ("demos", "steps", "bytes", "seconds", "skipped_tasks")}
             for k in tot:
                 tot[k] += st.get(k) or 0

@@ -87,7 +87,8 @@ class Fakes:
         return SimpleNamespace(history=[{"loss": 0.5}], evals=[], start_step=steps[-1] if steps else 0,
                                end_step=exp.train.num_steps)
 
-    def generate_demos(self, suite, out_dir, *, demos_per_task, tasks, env_cfg, seed, batch_envs, progress):
+    def generate_demos(self, suite, out_dir, *, demos_per_task, tasks, env_cfg, seed, batch_envs, progress, split):
+        assert split is True  # demos in the task-group scenes, as the evaluation runs them
         self.calls.append(("demos", suite, tuple(tasks), env_cfg.image_size, env_cfg.events))
         os.makedirs(os.path.join(out_dir, suite), exist_ok=True)
         return {"demos": demos_per_task * len(tasks), "steps": 10, "bytes": 1000, "seconds": 1.0,

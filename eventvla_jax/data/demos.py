@@ -4,7 +4,9 @@ Layout::
 
     <root>/<suite>/<task_name>/shard_00000/
         meta.json            schema, suite, task, instruction, image size, control rate,
-                             per-episode seeds, number of steps, event encoding, event provenance
+                             per-episode seeds, number of steps, event encoding, event provenance,
+                             scene_tasks (suite task indices of the task-group scene the
+                             episodes ran in, ``sim.tasks.scene_groups``; None: the shared scene)
         episodes.npy         (E, 3) int64 [start step, length, seed]
         agentview.npy        (N, H, W, 3) uint8   RGB at each control step (clean)
         wrist.npy            (N, H, W, 3) uint8   (optional)
@@ -250,6 +252,7 @@ class ShardWriter:
     event_sources: Optional[dict] = None  # {event field: source kind}; None = {'prei': 'dvs_prei'}
     event_dtype: str = "uint8"  # 'uint8' (encoding uint8_255) | 'float16' (the schema-1 format); module doc
     event_provenance: Optional[dict] = None  # {event field: {"source": kind, ...}}; None = {"source": kind}
+    scene_tasks: Optional[list] = None  # suite task indices of the task-group scene made in; None: the shared scene
 
     def __post_init__(self):
         self.root = Path(self.root)
@@ -299,6 +302,7 @@ class ShardWriter:
                 "event_sources": self.event_sources,
                 "event_channels": {k: SOURCE_CHANNELS[v] for k, v in self.event_sources.items()},
                 "event_encoding": self.event_encoding, "event_provenance": self.event_provenance,
+                "scene_tasks": None if self.scene_tasks is None else [int(i) for i in self.scene_tasks],
                 "num_episodes": len(lengths), "num_steps": int(sum(lengths)), "seeds": self._seeds}
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
         os.replace(tmp, final)

@@ -61,6 +61,13 @@ instruction, ``seed``, event sources (kinds) or event provenance raise ValueErro
 must not share a task folder).  Shards of the other event encoding do not: a task folder (and a
 dataset) may mix ``uint8_255`` and ``float16`` shards, each decoded by its own attribute.
 
+Scenes: by default a suite's tasks run in its shared scene; ``split=True`` runs each task in the
+scene of its whole group of :func:`sim.tasks.task_groups` (whichever tasks a call generates), without
+the other groups' parked objects (only long has several groups: 43 instead of 85 dofs).  An episode seed starts a task in the same state in
+both (the parked objects lie outside the views), the episodes then drift apart by well under a
+millimetre (``experiments/check_split_scene.py``).  Shards record the scene as ``meta['scene_tasks']``
+(the group's suite task indices, None: shared); resuming with another scene raises ValueError.
+
 Provenance (``meta['event_provenance']``, see :mod:`.demos`): the DVS field records the emulator
 settings of ``env_cfg`` (``dvs``, ``prei``, ``event_fps``, low light); a learned source records its
 kind, channels, history and ``checkpoint``: the string given in ``event_provenance={field: path}``
@@ -167,13 +174,13 @@ class _Collector:
     the same as without skipping."""
 
     def __init__(self, suite: str, cfg: EnvConfig, event_source=None, extra_event_sources: tuple = (),
-                 event_dtype: str = "uint8"):
+                 event_dtype: str = "uint8", tasks: Optional[tuple] = None):
         self.event_dtype = event_dtype
-        self.env = tasks_lib.make_suite_env(suite, cfg)
+        self.env = tasks_lib.make_suite_env(suite, cfg, tasks=tasks)  # tasks: a task group's scene (None: shared)
         if event_source is not None or extra_event_sources:
             self.env = self.env.with_event_source(event_source, dict(extra_event_sources))
         self.extra = tuple(k for k, _ in extra_event_sources)
-        self.expert = expert_lib.make_expert(self.env, suite)
+        self.expert = expert_lib.make_expert(self.env, suite, tasks=tasks)
         self.steps = tasks_lib.suite_horizon(suite)
         self.with_wrist = bool(cfg.render_wrist)
         self.fn = jax.jit(self._batch)
@@ -222,15 +229,19 @@ class _Collector:
 
 @functools.lru_cache(maxsize=4)
 def _collector(suite: str, cfg: EnvConfig, event_source=None, extra_event_sources: tuple = (),
-               event_dtype: str = "uint8") -> _Collector:
-    return _Collector(suite, cfg, event_source, extra_event_sources, event_dtype)
+               event_dtype: str = "uint8", tasks: Optional[tuple] = None) -> _Collector:
+    return _Collector(suite, cfg, event_source, extra_event_sources, event_dtype, tasks)
 
 
-def _get_collector(suite: str, cfg: EnvConfig, event_source, extras: tuple, event_dtype: str) -> _Collector:
-    """The cached collector; the default-DVS uint8 one is keyed ``(suite, cfg)`` alone (one cache entry)."""
+def _get_collector(suite: str, cfg: EnvConfig, event_source, extras: tuple, event_dtype: str,
+                   tasks: Optional[tuple] = None) -> _Collector:
+    """The cached collector; the default-DVS uint8 one of the shared scene is keyed ``(suite, cfg)``
+    alone (one cache entry); tasks: the suite indices of a task group's scene (None: the shared one)."""
+    kw = {} if tasks is None else {"tasks": tuple(tasks)}
     if event_source is None and not extras:
-        return _collector(suite, cfg) if event_dtype == "uint8" else _collector(suite, cfg, event_dtype=event_dtype)
-    return _collector(suite, cfg, event_source, extras, event_dtype=event_dtype)
+        return (_collector(suite, cfg, **kw) if event_dtype == "uint8"
+                else _collector(suite, cfg, event_dtype=event_dtype, **kw))
+    return _collector(suite, cfg, event_source, extras, event_dtype=event_dtype, **kw)
 
 
 def _check_sources_arg(cfg: EnvConfig, event_source, extra_event_sources) -> tuple:
@@ -377,7 +388,8 @@ def _check_schema(d: Path) -> None:
 
 
 def _scan_task(root: Path, suite: str, task: _Task, cfg: EnvConfig, seed: int, attempts: dict, log,
-               event_sources: Optional[dict] = None, provenance: Optional[dict] = None) -> None:
+               event_sources: Optional[dict] = None, provenance: Optional[dict] = None,
+               scene: Optional[list] = None) -> None:
     """Fill ``task.on_disk / next_attempt / next_shard`` from the complete shards on disk (see the module doc)."""
     folder = root / suite / task.name
     if not folder.is_dir():
@@ -420,6 +432,10 @@ def _scan_task(root: Path, suite: str, task: _Task, cfg: EnvConfig, seed: int, a
                     if old.get(k) != provenance.get(k)}
             raise ValueError(f"{d}: existing shard has another event provenance (field: (on disk, this run)) {diff}; "
                              "use another out_dir or delete the old shards")
+        if meta.get("scene_tasks") != scene:  # shards from before the key existed: the shared scene (None)
+            raise ValueError(f"{d}: existing shard was made in the scene of suite tasks {meta.get('scene_tasks')} "
+                             f"but this run makes {scene} (None: the suite's shared scene; split=True uses the "
+                             "task groups); use another out_dir, the same split setting, or delete the old shards")
         if not math.isclose(float(meta.get("control_hz", -1)), 1.0 / cfg.control_dt, rel_tol=1e-6):
             raise ValueError(f"{d}: existing shard has control_hz={meta.get('control_hz')!r}, this run "
                              f"{1.0 / cfg.control_dt:g}; use another out_dir or delete the old shards")
@@ -508,7 +524,7 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
                    env_cfg: Optional[EnvConfig] = None, seed: int = 0, batch_envs: int = 64,
                    max_attempts: int = 4, progress: Optional[TextIO] = sys.stderr, event_source=None,
                    extra_event_sources: Optional[dict] = None, event_dtype: str = "uint8",
-                   event_provenance: Optional[dict] = None) -> dict:
+                   event_provenance: Optional[dict] = None, split: bool = False) -> dict:
     """Generate ``demos_per_task`` successful expert demos per task of ``suite`` into ``out_dir``.
 
     suite: 'spatial' | 'object' | 'goal' | 'long'; out_dir: dataset root (shards go to
@@ -521,8 +537,10 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
     extra_event_sources: None or ``{'time_surface': learned EventSource}`` (more stored event maps);
     event_dtype: 'uint8' (default, encoding ``uint8_255``) or 'float16' (the older format) for the
     stored event maps; event_provenance: None or ``{event field: checkpoint path}`` of the learned
-    sources (recorded in the shards).  See the module doc for what is recorded, the no-op rule, seeds,
-    batching, resumption and provenance.
+    sources (recorded in the shards); split: run each task in the scene of its group of
+    ``sim.tasks.task_groups`` (without the other groups' parked objects; only long has several
+    groups; the same episode seeds give the same starts), recorded as the shards' ``scene_tasks``.  See the module doc for what
+    is recorded, the no-op rule, seeds, batching, resumption and provenance.
 
     Returns ``{'demos', 'steps', 'bytes', 'bytes_per_step', 'seconds', 'demos_per_s', 'skipped_tasks',
     'per_task'}``: demos / steps / bytes (and bytes per step) written by this call, its wall time
@@ -553,6 +571,8 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
     ev_meta = _event_sources_meta(event_source, extras)
     check_event_dtype(event_dtype)
     ev_prov = _event_provenance_meta(cfg, event_source, extras, event_provenance)
+    if not isinstance(split, bool):
+        raise ValueError(f"split must be a bool, got {split!r}")
     if progress is not None and not callable(getattr(progress, "write", None)):
         raise ValueError(f"progress must be a text stream (with .write) or None, got {type(progress).__name__}")
     root = Path(out_dir)
@@ -560,13 +580,19 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
         raise ValueError(f"out_dir {root} exists and is not a folder")
 
     specs = {t.name: t for t in tasks_lib.get_suite(suite)}
+    chosen_idx = [names.index(n) for n in chosen]
+    # split: each chosen task runs in the scene of its WHOLE task group (not just the chosen tasks of
+    # it), so a task's shards always come from the same scene whatever else a call generates
+    groups = [None] if not split or len(tasks_lib.task_groups(suite)) == 1 else [
+        g for g in tasks_lib.task_groups(suite) if any(i in g for i in chosen_idx)]
+    scene_of = {i: (None if g is None else list(g)) for g in groups for i in chosen_idx if g is None or i in g}
     budget = max_attempts * demos_per_task
     states = []
     prog = _Progress(progress, 0)
     for name in chosen:
         t = _Task(name, names.index(name), specs[name].instruction, budget=budget)
         attempts = {episode_seed(seed, suite, name, a): a for a in range(budget + 4096)}  # stored runs may have had a larger budget
-        _scan_task(root, suite, t, cfg, seed, attempts, prog.log, ev_meta, ev_prov)
+        _scan_task(root, suite, t, cfg, seed, attempts, prog.log, ev_meta, ev_prov, scene_of[t.index])
         t.need = max(demos_per_task - t.on_disk, 0)
         states.append(t)
     skipped = [t.name for t in states if t.need == 0]
@@ -578,46 +604,50 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
     fields = (["agentview", "prei", "proprio", "action"] + (["wrist"] if cfg.render_wrist else [])
               + [k for k, _ in extras])
 
-    pending = [t for t in states if t.need > 0]
-    if pending:
-        prog.update(0, 0)
-        collector = _get_collector(suite, cfg, event_source, extras, event_dtype)
-    while True:
-        pending = [t for t in states if t.need > 0 and t.next_attempt < t.budget]
-        if not pending:
-            break
-        plan = _plan_batch(pending, batch_envs)
-        seeds = [episode_seed(seed, suite, t.name, a) for t, a in plan]
-        ids = [t.index for t, _ in plan]
-        pad = batch_envs - len(plan)
-        rec = collector(np.asarray(seeds + [seeds[0]] * pad, np.int64), np.asarray(ids + [ids[0]] * pad, np.int32))
-        batches += 1
-        writers = {}
-        for j, (t, a) in enumerate(plan):
-            t.tried += 1
-            t.next_attempt = max(t.next_attempt, a + 1)
-            if not rec["ok"][j] or t.need == 0:
-                continue
-            rows = np.nonzero(rec["keep"][j])[0]
-            if t.name not in writers:
-                writers[t.name] = ShardWriter(root, suite, t.name, t.instruction, cfg.image_size, index=t.next_shard,
-                                              with_wrist=cfg.render_wrist, control_hz=1.0 / cfg.control_dt,
-                                              event_sources=ev_meta, event_dtype=event_dtype,
-                                              event_provenance=ev_prov)
-            writers[t.name].add_episode({k: rec[k][j, rows] for k in fields}, seed=seeds[j])
-            t.need -= 1
-            n_steps += len(rows)
-        del rec
-        for t in states:
-            w = writers.get(t.name)
-            if w is None:
-                continue
-            path = w.close()
-            n_bytes += _dir_bytes(path)
-            t.next_shard += 1
-            t.kept += len(w)
-            n_demos += len(w)
-        prog.update(n_demos, batches)
+    for group in groups:  # one scene (and one compiled program) per task group
+        mine = [t for t in states if group is None or t.index in group]
+        local = {t.index: (t.index if group is None else group.index(t.index)) for t in mine}  # env task index
+        collector = None
+        while True:
+            pending = [t for t in mine if t.need > 0 and t.next_attempt < t.budget]
+            if not pending:
+                break
+            if collector is None:
+                if batches == 0:
+                    prog.update(0, 0)
+                collector = _get_collector(suite, cfg, event_source, extras, event_dtype, group)
+            plan = _plan_batch(pending, batch_envs)
+            seeds = [episode_seed(seed, suite, t.name, a) for t, a in plan]
+            ids = [local[t.index] for t, _ in plan]
+            pad = batch_envs - len(plan)
+            rec = collector(np.asarray(seeds + [seeds[0]] * pad, np.int64), np.asarray(ids + [ids[0]] * pad, np.int32))
+            batches += 1
+            writers = {}
+            for j, (t, a) in enumerate(plan):
+                t.tried += 1
+                t.next_attempt = max(t.next_attempt, a + 1)
+                if not rec["ok"][j] or t.need == 0:
+                    continue
+                rows = np.nonzero(rec["keep"][j])[0]
+                if t.name not in writers:
+                    writers[t.name] = ShardWriter(root, suite, t.name, t.instruction, cfg.image_size, index=t.next_shard,
+                                                  with_wrist=cfg.render_wrist, control_hz=1.0 / cfg.control_dt,
+                                                  event_sources=ev_meta, event_dtype=event_dtype,
+                                                  event_provenance=ev_prov, scene_tasks=scene_of[t.index])
+                writers[t.name].add_episode({k: rec[k][j, rows] for k in fields}, seed=seeds[j])
+                t.need -= 1
+                n_steps += len(rows)
+            del rec
+            for t in mine:
+                w = writers.get(t.name)
+                if w is None:
+                    continue
+                path = w.close()
+                n_bytes += _dir_bytes(path)
+                t.next_shard += 1
+                t.kept += len(w)
+                n_demos += len(w)
+            prog.update(n_demos, batches)
     if total:
         prog.end()
     failed = [t for t in states if t.need > 0]

@@ -333,6 +333,48 @@ def test_a_task_out_of_attempts_raises_naming_it_after_the_others(tmp_path, monk
     assert tried == 6
 
 
+def test_split_runs_each_task_in_its_whole_groups_scene(tmp_path, monkeypatch):
+    """split=True: one collector per task group of the chosen tasks (the whole group's scene, whatever
+    else is chosen), env task indices = positions in the group, the same episode seeds as the shared
+    scene, the scene recorded per shard; resuming with another scene setting raises before running."""
+    long = [t.name for t in T.get_suite("long")]
+    assert T.task_groups("long") == ((0, 1, 7), (2, 3, 5, 8), (4, 6, 9))
+    seen = []
+
+    def collector(suite, cfg, *a, tasks=None, **kw):
+        seen.append((suite, tasks, FakeCollector()))
+        return seen[-1][2]
+
+    monkeypatch.setattr(G, "_collector", collector)
+    run = dict(env_cfg=CFG, batch_envs=4, progress=None)
+    stats = G.generate_demos("long", tmp_path, tasks=[long[7], long[2], long[0]], demos_per_task=2, split=True, **run)
+    assert [(s_, g) for s_, g, _ in seen] == [("long", (0, 1, 7)), ("long", (2, 3, 5, 8))]
+    (seeds_a, ids_a), = seen[0][2].batches
+    assert ids_a.tolist() == [0, 0, 2, 2]  # tasks 0 and 7 are the group's 1st and 3rd
+    assert seeds_a.tolist() == [G.episode_seed(0, "long", long[i], a) for i in (0, 7) for a in (0, 1)]
+    (seeds_b, ids_b), = seen[1][2].batches
+    assert ids_b.tolist()[:2] == [0, 0] and seeds_b.tolist()[:2] == [G.episode_seed(0, "long", long[2], a) for a in (0, 1)]
+    assert {k: v["kept"] for k, v in stats["per_task"].items()} == {long[7]: 2, long[2]: 2, long[0]: 2}
+    assert open_shard(shard_dir(tmp_path, "long", long[7], 0)).meta["scene_tasks"] == [0, 1, 7]
+    assert open_shard(shard_dir(tmp_path, "long", long[2], 0)).meta["scene_tasks"] == [2, 3, 5, 8]
+    # the shared scene cannot resume these shards (nor the reverse): refused before any program is built
+    seen.clear()
+    with pytest.raises(ValueError, match=r"scene of suite tasks \[0, 1, 7\] but this run makes None"):
+        G.generate_demos("long", tmp_path, tasks=[long[7]], demos_per_task=3, **run)
+    assert seen == []
+    # the same setting resumes, in the same scene although the call chooses one task of the group
+    stats = G.generate_demos("long", tmp_path, tasks=[long[7]], demos_per_task=3, split=True, **run)
+    assert [g for _, g, _ in seen] == [(0, 1, 7)] and stats["per_task"][long[7]]["kept"] == 1
+    assert open_shard(shard_dir(tmp_path, "long", long[7], 1)).meta["scene_tasks"] == [0, 1, 7]
+    # a one-group suite keeps its shared scene with split (and records None)
+    seen.clear()
+    G.generate_demos(SUITE, tmp_path, tasks=[TASK], demos_per_task=1, split=True, **run)
+    assert [g for _, g, _ in seen] == [None]
+    assert open_shard(shard_dir(tmp_path, SUITE, TASK, 0)).meta["scene_tasks"] is None
+    with pytest.raises(ValueError, match="split must be a bool"):
+        G.generate_demos(SUITE, tmp_path, tasks=[TASK], demos_per_task=1, split="yes", **run)
+
+
 def test_plan_batch():
     a = G._Task("a", 0, "", need=3, budget=5, next_attempt=1)
     b = G._Task("b", 1, "", need=1, budget=100)
@@ -450,7 +492,7 @@ def test_cli(tmp_path, monkeypatch, capsys):
     kw = calls[0][1]
     assert kw["tasks"] == [TASK] and kw["demos_per_task"] == 3 and kw["batch_envs"] == 8 and kw["seed"] == 0
     assert kw["env_cfg"].image_size == 32 and not kw["env_cfg"].render_wrist and kw["env_cfg"].events
-    assert kw["event_dtype"] == "uint8"
+    assert kw["event_dtype"] == "uint8" and kw["split"] is True  # task-group scenes by default
     out = capsys.readouterr().out
     assert "demos/s" in out and "4.0 MB written (20,000 B/step)" in out
     # the size report: measured bytes per step of the shards, the layout's, and the full-suite estimate
@@ -471,6 +513,10 @@ def test_cli(tmp_path, monkeypatch, capsys):
     assert cli.main(["--suite", "object", "--tasks", TASK, "--image-size", "32", "--no-wrist", "--demos-per-task", "3",
                      "--event-dtype", "float16", "--out", str(tmp_path / "e")]) == 0
     assert calls[0][1]["event_dtype"] == "float16"
+    calls.clear()
+    assert cli.main(["--suite", "object", "--tasks", TASK, "--image-size", "32", "--no-wrist", "--demos-per-task", "3",
+                     "--no-split", "--out", str(tmp_path / "f")]) == 0
+    assert calls[0][1]["split"] is False
     assert f"(layout: {per16:,} B/step with float16 events" in capsys.readouterr().out
 
 
@@ -661,3 +707,27 @@ def test_out_of_range_event_maps_are_counted_not_clipped():
     ref = np.sum(~((x64 >= -1e-6) & (x64 <= 1.0 + 1e-6)), axis=(1, 2, 3))
     got = np.asarray(G._out_of_range(jax.numpy.asarray(x)))
     assert got.dtype == np.int32 and got.tolist() == ref.tolist() and got[0] == 0 and got[1] > 0
+
+
+@pytest.mark.slow
+def test_split_demo_is_the_shared_scenes_demo_to_rounding(tmp_path):
+    """A long task's demo made in its task group's scene (split=True) keeps the same steps as the
+    one made in the shared scene from the same seed: first row identical, images within one
+    uint8 level, proprio within 2 mm / 2 mrad (CPU: 16 px, 1 demo, ~2.5 min)."""
+    task = T.get_suite("long")[0].name
+    cfg = EnvConfig(image_size=16, render_wrist=False, events=True)
+    shards = {}
+    for split in (True, False):
+        root = tmp_path / str(split)
+        G.generate_demos("long", root, tasks=[task], demos_per_task=1, env_cfg=cfg, batch_envs=1, progress=None,
+                         split=split)
+        shards[split] = open_shard(shard_dir(root, "long", task, 0))
+    a, b = shards[True], shards[False]
+    assert a.meta["scene_tasks"] == [0, 1, 7] and b.meta["scene_tasks"] is None
+    assert a.meta["seeds"] == b.meta["seeds"] and abs(a.num_steps - b.num_steps) <= 2
+    n = min(a.num_steps, b.num_steps)
+    for k in ("agentview", "proprio", "action"):
+        np.testing.assert_array_equal(a.arrays[k][0], b.arrays[k][0])
+    img = np.abs(a.arrays["agentview"][:n].astype(int) - b.arrays["agentview"][:n].astype(int))
+    assert img.max() <= 1
+    assert np.abs(a.arrays["proprio"][:n] - b.arrays["proprio"][:n]).max() < 2e-3
