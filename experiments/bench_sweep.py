@@ -92,9 +92,8 @@ def _todo_units(suites: list, levels: list, per_call: int, done_rows: list, grou
             done = {lv for r in done_rows if r["suite"] == suite and _row_tasks(r) == g
                     for lv in _row_levels(r, levels)}
             left = [lv for lv in levels if lv not in done]
-            name = suite + (f" tasks {','.join(map(str, g))}" if g is not None else "")
             if len(left) % per_call:
-                raise SystemExit(f"{name}: {len(left)} level(s) left to run ({', '.join(left)}) cannot be split "
+                raise SystemExit(f"{_label({'suite': suite, 'tasks': g}, levels)}: {len(left)} level(s) left to run ({', '.join(left)}) cannot be split "
                                  f"into calls of --levels-per-call {per_call}")
             units[(suite, g)] = [left[i:i + per_call] for i in range(0, len(left), per_call)]
     return units

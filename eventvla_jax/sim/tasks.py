@@ -115,18 +115,14 @@ class Task:
             if k not in info.parts:
                 raise ValueError(f"task {self.name!r}: unknown part {k!r}; valid: {sorted(info.parts)}")
         base_j, jit_j = jnp.asarray(base), jnp.asarray(jit)
-        if draw is not None:
-            draw = list(draw)
-            missing = [n for n in free if n not in draw]
-            if missing:
-                raise ValueError(f"task {self.name!r}: draw list lacks the scene's free objects {missing}")
-            pick = np.array([draw.index(n) for n in free], np.int32)
+        draw = free if draw is None else list(draw)
+        missing = [n for n in free if n not in draw]
+        if missing:
+            raise ValueError(f"task {self.name!r}: draw list lacks the scene's free objects {missing}")
+        pick = np.array([draw.index(n) for n in free], np.int32)  # identity for the scene's own list
 
         def init(key, qpos0):
-            if draw is None:
-                u = jax.random.uniform(key, (len(free), 3), minval=-1.0, maxval=1.0)
-            else:
-                u = jax.random.uniform(key, (len(draw), 3), minval=-1.0, maxval=1.0)[pick]
+            u = jax.random.uniform(key, (len(draw), 3), minval=-1.0, maxval=1.0)[pick]
             xy = base_j[:, :2] + u[:, :2] * jit_j[:, :2]
             yaw = base_j[:, 3] + u[:, 2] * jit_j[:, 2]
             quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw), jnp.sin(yaw / 2)], -1)
@@ -653,8 +649,7 @@ def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None, *, coarse: bool 
         raise ValueError(f"cfg must be an EnvConfig, got {type(cfg).__name__}")
     cfg = dataclasses.replace(cfg, horizon=suite_horizon(suite))
     m, info = build_suite_scene(suite, coarse=coarse, tasks=tasks)
-    sel = [get_suite(suite)[i] for i in idx]
-    if tasks is None:
-        return Env(m, info, [t.spec(info) for t in sel], cfg)
+    # the jitter is drawn over the suite's free objects (the shared scene's own list), so a key
+    # starts a task alike in the shared scene and in any subset scene
     draw = [n for n in SUITE_OBJECTS[suite] if scene_lib.OBJECTS[n].kind == "free"]
-    return Env(m, info, [t.spec(info, draw) for t in sel], cfg)
+    return Env(m, info, [get_suite(suite)[i].spec(info, draw) for i in idx], cfg)
