@@ -69,7 +69,7 @@ for _p in (ROOT, HERE):
         sys.path.insert(0, _p)
 
 import configs  # noqa: E402
-from configs import _runs  # noqa: E402
+from configs import _overrides, _runs  # noqa: E402
 from configs._runs import METHODS, RunConfig, eval_label, split_eval  # noqa: E402
 
 FIXED_STAGES = ("demos", "pretrain_rgb", "distill_events")
@@ -134,7 +134,8 @@ class Backend:
     (``split=True``: each task in its task group's scene, as the evaluation runs it);
     pretrain_rgb / distill_events / train_eventvla: ``eventvla_jax.train.stages``;
     evaluate: ``eval_cross.evaluate`` (given ``event_source=`` only under ``--event-source``);
-    measure_latency(model, use_events, *, batch, iters, warmup) -> dict.
+    measure_latency(model, use_events, *, batch, iters, warmup) -> dict;
+    count_demos(demos_dir) -> {(suite, task): episodes on disk} (:func:`count_demos` by default).
     """
 
     generate_demos: Callable
@@ -143,6 +144,19 @@ class Backend:
     train_eventvla: Callable
     evaluate: Callable
     measure_latency: Callable
+    count_demos: Optional[Callable] = None  # demos_dir -> {(suite, task): episodes}; None: read the shards
+
+
+def count_demos(demos_dir: str) -> dict:
+    """``{(suite, task): episodes}`` of the demo shards under ``demos_dir``."""
+    from eventvla_jax.data.demos import find_shards, open_shard
+
+    have: dict = {}
+    for p in find_shards(demos_dir):
+        meta = open_shard(p).meta
+        key = (meta["suite"], meta["task"])
+        have[key] = have.get(key, 0) + int(meta["num_episodes"])
+    return have
 
 
 def default_backend() -> Backend:
@@ -377,6 +391,8 @@ class Job:
             return "stale"
         if done is None:
             return "partial"
+        if s.name == "demos" and not self._demos_complete():
+            return "missing"  # an imported run: the shards are regenerated from their seeds
         if s.final_step is not None:
             from eventvla_jax.train.loop import existing_steps
 
@@ -385,6 +401,21 @@ class Job:
                 raise ValueError(f"stage {s.name}: {s.dir} is marked done but its final checkpoint (step "
                                  f"{s.final_step}) is missing (found {steps}); use --force {s.name}")
         return "done"
+
+    def _demos_complete(self) -> bool:
+        """Every task of the run has its ``demos_per_task`` episodes in ``demos/`` (False after an import)."""
+        from eventvla_jax.sim import tasks as tasks_lib
+
+        counter = (self.backend.count_demos if self.backend is not None and self.backend.count_demos is not None
+                   else count_demos)
+        have = counter(self._demos_dir())
+
+        r = self.run_cfg
+        for suite in r.suites:
+            names = r.task_names(suite) or [t.name for t in tasks_lib.get_suite(suite)]
+            if any(have.get((suite, n), 0) < r.demos_per_task for n in names):
+                return False
+        return True
 
     def _ckpt_mismatch(self, s: Stage) -> Optional[str]:
         """A message if ``s.dir/checkpoints`` holds a policy of another config than ``s.policy``."""
@@ -444,6 +475,8 @@ class Job:
                                      f"which is not finished and not selected; add it to --stages")
                 if st == "forced":
                     action = "force"
+                elif st == "missing" and not dep_rerun:
+                    action = "restore"  # regenerate the demo shards, keep the stage's record and id
                 elif st == "done" and not dep_rerun:
                     action = "skip"
                 elif st in ("stale", "done") or (st == "partial" and dep_rerun):
@@ -452,12 +485,12 @@ class Job:
                     action = "resume"
                 else:
                     action = "run"
-                if action != "skip":
+                if action not in ("skip", "restore"):  # a restore keeps the stage's id: nothing downstream is redone
                     running.add(s.name)
                 ok.add(s.name)
             else:
                 action = "skip"
-                if st == "done" and not dep_rerun:
+                if st in ("done", "missing") and not dep_rerun:
                     ok.add(s.name)
             out.append((s, action))
         return out
@@ -480,6 +513,17 @@ class Job:
                     summaries[s.name] = done.get("summary", {})
                     self.say(f"[run_all] {s.name:<24} skipped (finished earlier in {_fmt_s(done.get('wall_s', 0.0))})"
                              f"  {done.get('summary', {}).get('line', '')}")
+                continue
+            if action == "restore":
+                rec = _read_json(os.path.join(s.dir, DONE))
+                self.say(f"[run_all] {s.name:<24} restore (regenerating the shards from their seeds) ...")
+                t0 = time.perf_counter()
+                summary = s.run(True)
+                rec["restored"] = {"wall_s": time.perf_counter() - t0, "finished": time.time(),
+                                   "summary": _normal(summary)}
+                write_json_atomic(os.path.join(s.dir, DONE), rec)
+                summaries[s.name] = rec.get("summary", {})
+                self.say(f"[run_all] {s.name:<24} restored in {_fmt_s(rec['restored']['wall_s'])}")
                 continue
             if action in ("force", "redo", "run") and os.path.exists(s.dir):
                 shutil.rmtree(s.dir)
@@ -694,6 +738,16 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", default=None, help="output folder (default: runs/<config>)")
     ap.add_argument("--stages", default=None, help="comma-separated stages to run (default: all)")
     ap.add_argument("--force", action="append", default=[], help="redo these stages (comma-separated, repeatable)")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE", dest="sets",
+                    help="override a field of the run config (run.), the policy (policy.), a training stage "
+                         "(pretrain. / distill. / train. / stages. for all three) or the experiment (exp.); VALUE "
+                         "is JSON or a string; repeatable. Default --out then is runs/<config>-<hash of the sets>")
+    ap.add_argument("--import", dest="import_from", default=None, metavar="MANIFEST",
+                    help="first unpack an --export (its *.manifest.json) into --out, which must hold no stage yet; "
+                         "the demo shards are then regenerated from their seeds")
+    ap.add_argument("--export", default=None, metavar="DIR",
+                    help="at the end, pack the run folder (all but the demo shards) into DIR as at most 7 parts "
+                         "of 15 MiB and a manifest (eventvla_jax.pipeline.transfer)")
     ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     ap.add_argument("--quiet", action="store_true", help="no progress lines (stage lines and the table only)")
     ap.add_argument("--event-source", default=None, metavar="PATH[:KIND]",
@@ -713,7 +767,17 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
     a = build_parser().parse_args(argv)
     try:
         run = _runs.get_run(a.config) if run_config is None else run_config
-        out_dir = a.out or os.path.join(ROOT, "runs", run.name)
+        if a.sets:
+            run, experiment = _overrides.apply_overrides(
+                run, configs.get(run.experiment) if experiment is None else experiment, a.sets)
+        folder = run.name + (f"-{_overrides.overrides_tag(a.sets)}" if a.sets else "")
+        out_dir = a.out or os.path.join(ROOT, "runs", folder)
+        if a.import_from and not a.dry_run:
+            from eventvla_jax.pipeline import transfer
+
+            man = transfer.import_run(a.import_from, out_dir)
+            print(f"[run_all] imported {len(man['files'])} files ({man['total_bytes'] / 2 ** 20:.1f} MiB packed) "
+                  f"from {a.import_from}: {man['stages']}", file=out, flush=True)
         job = Job(run, out_dir, backend=backend, experiment=experiment, progress=None if a.quiet else sys.stderr,
                   out=out, event_source=a.event_source)
         stages = None if a.stages is None else a.stages.split(",")
@@ -729,6 +793,12 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
     if a.dry_run:
         return result
     result["summaries"] = job.execute(plan)
+    if a.export:
+        from eventvla_jax.pipeline import transfer
+
+        man = transfer.export_run(job.out_dir, a.export, name=os.path.basename(job.out_dir))
+        job.say(f"[run_all] exported {len(man['files'])} files into {len(man['parts'])} part(s), "
+                f"{man['total_bytes'] / 2 ** 20:.1f} MiB, to {a.export}")
     rep = result["summaries"].get("report")
     if rep and rep.get("markdown"):
         job.say("")

@@ -8,6 +8,7 @@ runs the real job end to end on a micro config.
 """
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
@@ -91,6 +92,9 @@ class Fakes:
         assert split is True  # demos in the task-group scenes, as the evaluation runs them
         self.calls.append(("demos", suite, tuple(tasks), env_cfg.image_size, env_cfg.events))
         os.makedirs(os.path.join(out_dir, suite), exist_ok=True)
+        for t in tasks:  # what count_demos finds: one marker file per task
+            with open(os.path.join(out_dir, suite, f"{t}.fake"), "w") as f:
+                f.write(str(demos_per_task))
         return {"demos": demos_per_task * len(tasks), "steps": 10, "bytes": 1000, "seconds": 1.0,
                 "skipped_tasks": []}
 
@@ -126,10 +130,23 @@ class Fakes:
         return {"median_ms": ms - (0.25 if not use_events else 0.0), "p90_ms": ms + 0.1, "min_ms": ms,
                 "compile_s": 0.0, "iters": iters, "batch": batch, "use_events": use_events}
 
+    @staticmethod
+    def count_demos(demos_dir):
+        out = {}
+        if os.path.isdir(demos_dir):
+            for suite in os.listdir(demos_dir):
+                if os.path.isdir(os.path.join(demos_dir, suite)):
+                    for fn in os.listdir(os.path.join(demos_dir, suite)):
+                        if fn.endswith(".fake"):
+                            with open(os.path.join(demos_dir, suite, fn)) as f:
+                                out[(suite, fn[:-5])] = int(f.read())
+        return out
+
     def backend(self):
         return run_all.Backend(generate_demos=self.generate_demos, pretrain_rgb=self.pretrain_rgb,
                                distill_events=self.distill_events, train_eventvla=self.train_eventvla,
-                               evaluate=self.evaluate, measure_latency=self.measure_latency)
+                               evaluate=self.evaluate, measure_latency=self.measure_latency,
+                               count_demos=self.count_demos)
 
     def stages_run(self):
         return [c[0] for c in self.calls if c[0] not in ("train_args", "latency")]
@@ -279,6 +296,79 @@ def test_rerun_skips_force_redoes_downstream(finished, tmp_path):
     f = Fakes()
     res = _main(out, f, "--force", "report")
     assert f.calls == [] and dict(res["plan"])["report"] == "force"
+
+
+def test_export_import_carries_on_without_redoing_anything(finished, tmp_path):
+    """A finished run exported without its demo shards and imported into a new folder: the demos are
+    regenerated (restore, same stage id), every other stage is skipped, the report is the same."""
+    from eventvla_jax.pipeline import transfer
+
+    out = _copy(finished, tmp_path)
+    f = Fakes()
+    _main(out, f, "--export", str(tmp_path / "exp"))
+    man = transfer.read_manifest(tmp_path / "exp" / "micro.manifest.json")
+    assert not any(p.startswith("demos/") and not p.endswith(".json") for p in man["files"])
+    assert man["stages"]["train_eventvla"] == "done" and len(man["parts"]) == 1
+    demos_id = json.load(open(out / "demos" / "done.json"))["id"]
+    dst = tmp_path / "elsewhere"
+    f = Fakes()
+    res = _main(dst, f, "--import", str(tmp_path / "exp" / "micro.manifest.json"))
+    acts = dict(res["plan"])
+    assert acts["demos"] == "restore" and all(a == "skip" for k, a in acts.items() if k != "demos"), acts
+    assert f.stages_run() == ["demos"]
+    assert json.load(open(dst / "demos" / "done.json"))["id"] == demos_id
+    assert (dst / "results" / "report.json").read_text() == (out / "results" / "report.json").read_text()
+    # importing again over the imported run is refused: nothing finished is overwritten
+    with pytest.raises(run_all.PlanError, match="already holds stage folders"):
+        _main(dst, Fakes(), "--import", str(tmp_path / "exp" / "micro.manifest.json"))
+
+
+def test_import_refuses_truncated_missing_or_foreign_exports(finished, tmp_path):
+    from eventvla_jax.pipeline import transfer
+
+    out = _copy(finished, tmp_path)
+    man = transfer.export_run(out, tmp_path / "exp", name="micro", part_bytes=2 ** 21, max_parts=10)
+    assert len(man["parts"]) > 1
+    part = tmp_path / "exp" / man["parts"][-1]["file"]
+    data = part.read_bytes()
+    part.write_bytes(data[:-10])
+    with pytest.raises(run_all.PlanError, match=r"part01|part0\d.*truncated"):
+        _main(tmp_path / "a", Fakes(), "--import", str(tmp_path / "exp" / "micro.manifest.json"))
+    part.unlink()
+    with pytest.raises(run_all.PlanError, match="is missing"):
+        _main(tmp_path / "b", Fakes(), "--import", str(tmp_path / "exp" / "micro.manifest.json"))
+    (tmp_path / "junk.manifest.json").write_text('{"format": "other"}')
+    with pytest.raises(run_all.PlanError, match="not an export of this version"):
+        _main(tmp_path / "c", Fakes(), "--import", str(tmp_path / "junk.manifest.json"))
+    # an export of another run config: the plan names the differing settings
+    part.write_bytes(data)
+    other = dataclasses.replace(RUN, trials=2)
+    with pytest.raises(run_all.PlanError, match="other settings"):
+        _main(tmp_path / "d", Fakes(), "--import", str(tmp_path / "exp" / "micro.manifest.json"), run=other)
+    with pytest.raises(transfer.TransferError, match="more than 1 parts"):
+        transfer.export_run(out, tmp_path / "exp2", part_bytes=2 ** 20, max_parts=1)
+
+
+def test_set_overrides_reach_the_configs_and_pick_their_own_folder(tmp_path):
+    from configs import _overrides
+
+    run, exp = _overrides.apply_overrides(RUN, EXP, ["run.trials=3", "train.lr=3e-4", "stages.batch_size=4",
+                                                     "pretrain.batch_size=2", "policy.use_wrist=true",
+                                                     "train.low_light_prob=0.5", 'run.levels=["clean"]'])
+    assert run.trials == 3 and run.levels == ("clean",) and exp.train.lr == 3e-4
+    assert exp.pretrain.batch_size == 2 and exp.distill.batch_size == 4 and exp.train.batch_size == 4
+    assert exp.policy.use_wrist and exp.train.low_light_prob == 0.5 and EXP.train.low_light_prob == 0.0
+    run2, exp2 = _overrides.apply_overrides(RUN, EXP, ["policy.image_size=32"])
+    assert run2.image_size == 32 == exp2.policy.image_size
+    assert _overrides.overrides_tag(["run.trials=1", "train.lr=2"]) == _overrides.overrides_tag(["train.lr=2", "run.trials=1"])
+    for bad, msg in [("trials=3", "SECTION.FIELD=VALUE"), ("nope.x=1", "unknown section"),
+                     ("run.nope=1", "valid run fields"), ("train.nope=1", "unknown TrainConfig fields"),
+                     ("policy.fusion=bogus", "fusion"), ("train.low_light_prob=2", "low_light_prob")]:
+        with pytest.raises(run_all.PlanError, match=msg):
+            _main(tmp_path / "x", Fakes(), "--set", bad)
+    res = run_all.main(["--dry-run", "--quiet", "--set", "run.trials=2"], run_config=RUN, experiment=EXP,
+                       backend=Fakes().backend(), out=io.StringIO())
+    assert os.path.basename(res["out_dir"]).startswith("micro-") and res["out_dir"] != "micro"
 
 
 def test_interrupted_stage_resumes_from_its_checkpoint(tmp_path):

@@ -33,6 +33,10 @@ class TrainConfig(JsonConfig):
     data / step randomness; save_every: checkpoint interval in steps (and at the end);
     keep: checkpoints kept on disk; log_every: progress-line interval (metrics.jsonl gets
     every step); eval_every: interval of the optional evaluation hook (0 = only at the end).
+    shift_px / low_light_prob / event_dropout: training-batch augmentation of the policy stages
+    (random shifts of up to ``shift_px`` pixels, LIBERO-Cross low-light RGB with this probability
+    per sample, zeroed event history with this probability per sample; :mod:`.augment`; 0 = off,
+    the paper's recipe).
     """
 
     lr: float = 5e-5
@@ -51,6 +55,9 @@ class TrainConfig(JsonConfig):
     keep: int = 3
     log_every: int = 50
     eval_every: int = 0
+    shift_px: int = 0
+    low_light_prob: float = 0.0
+    event_dropout: float = 0.0
 
     def __post_init__(self):
         def num(name, lo, *, strict, integer):
@@ -66,7 +73,7 @@ class TrainConfig(JsonConfig):
         num("decay_factor", 0, strict=True, integer=False)
         num("clip_norm", 0, strict=False, integer=False)
         num("eps", 0, strict=True, integer=False)
-        for name in ("decay_step", "warmup_steps", "seed", "eval_every"):
+        for name in ("decay_step", "warmup_steps", "seed", "eval_every", "shift_px"):
             num(name, 0, strict=False, integer=True)
         for name in ("batch_size", "num_steps", "save_every", "keep", "log_every"):
             num(name, 0, strict=True, integer=True)
@@ -74,6 +81,10 @@ class TrainConfig(JsonConfig):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v < 1.0:
                 raise ValueError(f"TrainConfig.{name} must be in [0, 1), got {v!r}")
+        for name in ("low_light_prob", "event_dropout"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1.0:
+                raise ValueError(f"TrainConfig.{name} must be a probability in [0, 1], got {v!r}")
         if self.decay_step and self.warmup_steps > self.decay_step:
             raise ValueError(f"TrainConfig.warmup_steps={self.warmup_steps} must be <= decay_step={self.decay_step}")
 

@@ -41,6 +41,7 @@ from flax import nnx
 from ..model import EventVLAPolicy, PolicyConfig, synthetic_batch, trainable_filter
 from .checkpoint import CheckpointError, load_params
 from .distill import make_distill_eval_fn, make_distill_loss_fn, train_val_split
+from .augment import augment_batch
 from .loop import TrainResult, train
 from .losses import compute_loss
 from .optim import TrainConfig
@@ -187,11 +188,17 @@ def _batch_fn(cfg: PolicyConfig, batch_size: int, data=None, seed: int = 0):
     return lambda step, key: make(key)
 
 
-def _policy_loss(cfg: PolicyConfig, *, use_events: bool):
+def _policy_loss(cfg: PolicyConfig, *, use_events: bool, tcfg: Optional[TrainConfig] = None):
+    """The stage's loss ``(model, batch, step, key)``: the batch augmented with ``tcfg``'s settings
+    (:func:`.augment.augment_batch`, keyed by the step key), then Eq. 12 (Eq. 9 alone without events)."""
     loss_cfg = cfg if use_events else cfg.replace(aux="none")
     drop = cfg.dropout > 0
+    aug = {} if tcfg is None else dict(shift_px=tcfg.shift_px, low_light_prob=tcfg.low_light_prob,
+                                       event_dropout=tcfg.event_dropout if use_events else 0.0)
 
     def loss_fn(model, batch, step, key):
+        if aug:
+            batch = augment_batch(batch, jax.random.fold_in(key, 0xA06), **aug)
         return compute_loss(model, batch, step, loss_cfg, key=key if drop else None, use_events=use_events)
 
     return loss_fn
@@ -203,7 +210,7 @@ def pretrain_rgb(exp: ExperimentConfig, run_dir: str | os.PathLike, *, resume: b
     cfg = _with_steps(exp.pretrain, steps)
     data = None if data_dir is None else open_dataset(exp.policy, data_dir)
     model = _new_model(exp)
-    return train(model, _policy_loss(exp.policy, use_events=False),
+    return train(model, _policy_loss(exp.policy, use_events=False, tcfg=cfg),
                  _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed), cfg,
                  trainable_filter("pretrain_rgb"), run_dir, resume=resume, meta=_meta(exp, "pretrain_rgb", data),
                  with_key=True, progress=progress, name="pretrain_rgb")
@@ -271,7 +278,7 @@ def train_eventvla(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_d
         side2 = load_params(src2, model, nnx.All(nnx.Param, nnx.PathContains("event_encoder")))
         _check_policy(side2, exp, src2)
         loaded["distill_checkpoint"] = {"dir": src2, "step": side2["step"]}
-    return train(model, _policy_loss(exp.policy, use_events=True),
+    return train(model, _policy_loss(exp.policy, use_events=True, tcfg=cfg),
                  _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed), cfg,
                  trainable_filter("train_eventvla"), run_dir, resume=resume,
                  meta=_meta(exp, "train_eventvla", data, **loaded),

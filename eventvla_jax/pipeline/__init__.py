@@ -1,0 +1,1 @@
+"""The job layer: moving a run folder between machines (:mod:`.transfer`)."""

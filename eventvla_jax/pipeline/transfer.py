@@ -1,0 +1,141 @@
+"""Export a run folder's finished work into a few bounded files, and import it elsewhere.
+
+A GPU machine here lives for minutes and returns at most 8 files of 16 MiB, so a long job is a
+chain of short calls.  :func:`export_run` packs a ``run_all`` output folder -- stage records
+(``stage.json`` / ``done.json``), checkpoints, metrics, evaluation counts and reports -- into
+``<name>.part00.tgz``, ``<name>.part01.tgz``, ... (one gzip'd tar stream cut into parts of at most
+``part_bytes``), plus ``<name>.manifest.json`` (the parts' sizes and SHA-256, the files inside and
+the run's stage records).  The demo shards are left out: they are regenerated from their seeds by
+the next call (the demos stage keeps its record, so nothing downstream is redone).
+
+:func:`import_run` checks the manifest (every part present, sizes and hashes equal: a missing or
+truncated part is a ``TransferError`` naming the file), refuses a destination that already holds
+stage folders (nothing finished is overwritten), and unpacks.  Whether the imported folder fits
+the run config (settings, policy variant, checkpoint layout) is then checked by ``run_all``'s
+plan, which names the differing fields.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tarfile
+from pathlib import Path
+from typing import Optional
+
+FORMAT = "eventvla-run-export/1"
+PART_BYTES = 15 * 2 ** 20  # under the 16 MiB a device call returns per file
+MAX_PARTS = 7  # + the manifest: 8 files
+STAGE_RECORDS = ("stage.json", "done.json")
+
+
+class TransferError(ValueError):
+    """An export that cannot be written (too large) or read (missing, truncated, foreign)."""
+
+
+def _excluded(rel: Path) -> bool:
+    """Demo shards (regenerated from seeds), temporary and lock files stay behind."""
+    parts = rel.parts
+    if parts and parts[0] == "demos" and rel.name not in STAGE_RECORDS:
+        return True
+    return any(p.endswith((".lock",)) or ".tmp" in p for p in parts)
+
+
+def run_files(run_dir) -> list[Path]:
+    """Relative paths of the files :func:`export_run` packs (sorted)."""
+    root = Path(run_dir)
+    out = []
+    for p in sorted(root.rglob("*")):
+        if p.is_file() and not p.is_symlink():
+            rel = p.relative_to(root)
+            if not _excluded(rel):
+                out.append(rel)
+    return out
+
+
+def export_run(run_dir, out_dir, name: Optional[str] = None, *, part_bytes: int = PART_BYTES,
+               max_parts: int = MAX_PARTS) -> dict:
+    """Pack ``run_dir`` (module doc) into ``out_dir``; returns the manifest (also written as JSON).
+
+    Raises :class:`TransferError` if the packed run needs more than ``max_parts`` parts."""
+    root = Path(run_dir)
+    if not root.is_dir():
+        raise TransferError(f"{root}: no run folder to export")
+    name = name or root.name
+    files = run_files(root)
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz", compresslevel=6) as tar:
+        for rel in files:
+            tar.add(root / rel, arcname=str(rel), recursive=False)
+    data = buf.getvalue()
+    n = max(1, -(-len(data) // part_bytes))
+    if n > max_parts:
+        raise TransferError(f"{root}: the export is {len(data) / 2 ** 20:.1f} MiB, more than {max_parts} parts of "
+                            f"{part_bytes / 2 ** 20:.1f} MiB; keep fewer checkpoints (TrainConfig.keep) or a smaller model")
+    os.makedirs(out_dir, exist_ok=True)
+    parts = []
+    for i in range(n):
+        chunk = data[i * part_bytes:(i + 1) * part_bytes]
+        fn = f"{name}.part{i:02d}.tgz"
+        with open(os.path.join(out_dir, fn), "wb") as f:
+            f.write(chunk)
+        parts.append({"file": fn, "bytes": len(chunk), "sha256": hashlib.sha256(chunk).hexdigest()})
+    stages = {}
+    for rel in files:
+        if rel.name == "done.json" and len(rel.parts) == 2:
+            stages[rel.parts[0]] = "done"
+        elif rel.name == "stage.json" and len(rel.parts) == 2:
+            stages.setdefault(rel.parts[0], "started")
+    manifest = {"format": FORMAT, "name": name, "parts": parts, "files": [str(r) for r in files],
+                "stages": stages, "total_bytes": len(data)}
+    tmp = os.path.join(out_dir, f"{name}.manifest.json.tmp")
+    with open(tmp, "w") as f:
+        json.dump(manifest, f, indent=1, sort_keys=True)
+    os.replace(tmp, os.path.join(out_dir, f"{name}.manifest.json"))
+    return manifest
+
+
+def read_manifest(path) -> dict:
+    """The manifest at ``path`` (a ``*.manifest.json``), checked for its format."""
+    try:
+        with open(path) as f:
+            man = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise TransferError(f"{path}: not a readable export manifest ({e})") from e
+    if not isinstance(man, dict) or man.get("format") != FORMAT:
+        raise TransferError(f"{path}: not an export of this version (format {man.get('format') if isinstance(man, dict) else None!r}, "
+                            f"expected {FORMAT!r})")
+    return man
+
+
+def import_run(manifest_path, run_dir) -> dict:
+    """Unpack the export described by ``manifest_path`` into ``run_dir`` (module doc); returns the manifest."""
+    man = read_manifest(manifest_path)
+    base = os.path.dirname(os.path.abspath(manifest_path))
+    chunks = []
+    for p in man["parts"]:
+        fp = os.path.join(base, p["file"])
+        if not os.path.isfile(fp):
+            raise TransferError(f"{fp}: part of the export {manifest_path} is missing")
+        with open(fp, "rb") as f:
+            chunk = f.read()
+        if len(chunk) != p["bytes"] or hashlib.sha256(chunk).hexdigest() != p["sha256"]:
+            raise TransferError(f"{fp}: truncated or altered ({len(chunk)} bytes, expected {p['bytes']} with "
+                                f"sha256 {p['sha256'][:12]}...)")
+        chunks.append(chunk)
+    root = Path(run_dir)
+    if root.exists() and any((c / "stage.json").exists() for c in root.iterdir() if c.is_dir()):
+        raise TransferError(f"{root} already holds stage folders; import into a new folder (nothing was overwritten)")
+    root.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(fileobj=io.BytesIO(b"".join(chunks)), mode="r:gz") as tar:
+        members = tar.getmembers()
+        for m in members:
+            dest = (root / m.name).resolve()
+            if not m.isfile() or root.resolve() not in dest.parents:
+                raise TransferError(f"{manifest_path}: unexpected entry {m.name!r} in the export")
+        tar.extractall(root, members=members, filter="data")
+    return man
+
+
+__all__ = ["export_run", "import_run", "read_manifest", "run_files", "TransferError", "PART_BYTES", "MAX_PARTS"]

@@ -1,0 +1,110 @@
+"""Training-batch augmentation (train/augment.py) against float64 NumPy references."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from eventvla_jax import degrade
+from eventvla_jax.model import get_config, synthetic_batch
+from eventvla_jax.train.augment import DARK_LEVELS, augment_batch, shift_images
+from eventvla_jax.train.optim import TrainConfig
+
+
+def _np_shift(x, offsets, pad):
+    """Reference: edge-replicated shift, output (y, x) = input (clip(y + dy), clip(x + dx))."""
+    x = np.asarray(x, np.float64)
+    out = np.empty_like(x)
+    h, w = x.shape[-3], x.shape[-2]
+    for b, (dy, dx) in enumerate(np.asarray(offsets)):
+        ys = np.clip(np.arange(h) + dy, 0, h - 1)
+        xs = np.clip(np.arange(w) + dx, 0, w - 1)
+        out[b] = x[b][..., ys, :, :][..., :, xs, :]
+    return out
+
+
+@pytest.mark.parametrize("lead", [(), (3,)])
+def test_shift_images_matches_reference(lead):
+    rng = np.random.default_rng(0)
+    pad = 2
+    x = rng.random((4,) + lead + (6, 5, 3)).astype(np.float32)
+    off = rng.integers(-pad, pad + 1, (4, 2)).astype(np.int32)
+    got = np.asarray(shift_images(jnp.asarray(x), jnp.asarray(off), pad))
+    np.testing.assert_allclose(got, _np_shift(x, off, pad), atol=0)
+
+
+def test_shift_zero_offset_is_identity():
+    x = jnp.asarray(np.random.default_rng(1).random((2, 5, 5, 3)), jnp.float32)
+    np.testing.assert_array_equal(np.asarray(shift_images(x, jnp.zeros((2, 2), jnp.int32), 3)), np.asarray(x))
+
+
+CFG = get_config("tiny")
+
+
+def _batch(b=16):
+    return synthetic_batch(CFG, jax.random.key(0), b)
+
+
+def test_all_off_is_identity():
+    batch = _batch()
+    assert augment_batch(batch, jax.random.key(1)) is batch
+
+
+def test_shift_keeps_rgb_events_and_target_aligned():
+    batch = _batch(8)
+    # make every map the same image so alignment shows as equality after the shift
+    img = batch.rgb
+    batch = batch.replace(events=jnp.broadcast_to(img[:, None], batch.events.shape),
+                          future_prei=jnp.broadcast_to(img[:, None], batch.future_prei.shape))
+    out = augment_batch(batch, jax.random.key(2), shift_px=3)
+    assert not np.array_equal(np.asarray(out.rgb), np.asarray(batch.rgb))
+    for t in range(out.events.shape[1]):
+        np.testing.assert_array_equal(np.asarray(out.events[:, t]), np.asarray(out.rgb))
+    np.testing.assert_array_equal(np.asarray(out.future_prei[:, 0]), np.asarray(out.rgb))
+    np.testing.assert_array_equal(np.asarray(out.proprio), np.asarray(batch.proprio))
+
+
+def test_low_light_prob_one_darkens_every_sample_with_a_dark_level():
+    batch = _batch(12).replace(rgb=jnp.full((12, 32, 32, 3), 0.5, jnp.float32))
+    out = augment_batch(batch, jax.random.key(3), low_light_prob=1.0)
+    means = np.asarray(out.rgb).mean(axis=(1, 2, 3))
+    # every dark level attenuates mid-grey well below 0.5 (Table 5 exposures)
+    assert np.all(means < 0.45), means
+    assert np.all(np.asarray(out.rgb) >= 0) and np.all(np.asarray(out.rgb) <= 1)
+    np.testing.assert_array_equal(np.asarray(out.events), np.asarray(batch.events))  # events untouched
+
+
+def test_low_light_uses_each_dark_level_and_prob_zero_keeps_clean():
+    assert DARK_LEVELS == tuple(degrade.LEVEL_NAMES[1:])
+    batch = _batch(64).replace(rgb=jnp.full((64, 32, 32, 3), 0.5, jnp.float32))
+    out = augment_batch(batch, jax.random.key(4), low_light_prob=0.5)
+    means = np.asarray(out.rgb).mean(axis=(1, 2, 3))
+    clean = np.isclose(means, 0.5)
+    assert 16 <= clean.sum() <= 48  # ~half the samples stay clean
+    lv_means = sorted(set(np.round(means[~clean], 1)))
+    assert len(lv_means) >= 2  # several dark levels are drawn
+
+
+def test_event_dropout_zeroes_whole_histories():
+    batch = _batch(64)
+    out = augment_batch(batch, jax.random.key(5), event_dropout=0.5)
+    ev = np.asarray(out.events).reshape(64, -1)
+    zero = ~ev.any(axis=1)
+    assert 16 <= zero.sum() <= 48
+    np.testing.assert_array_equal(ev[~zero], np.asarray(batch.events).reshape(64, -1)[~zero])
+    np.testing.assert_array_equal(np.asarray(out.future_prei), np.asarray(batch.future_prei))
+
+
+def test_augment_is_deterministic_in_the_key():
+    batch = _batch(8)
+    kw = dict(shift_px=2, low_light_prob=0.5, event_dropout=0.3)
+    a = augment_batch(batch, jax.random.key(6), **kw)
+    b = jax.jit(lambda bb, k: augment_batch(bb, k, **kw))(batch, jax.random.key(6))
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-6)
+
+
+@pytest.mark.parametrize("field,value", [("shift_px", -1), ("low_light_prob", 1.5), ("event_dropout", -0.1),
+                                         ("low_light_prob", True)])
+def test_train_config_rejects_bad_augmentation(field, value):
+    with pytest.raises(ValueError, match=field):
+        TrainConfig(**{field: value})
