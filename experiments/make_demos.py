@@ -43,9 +43,10 @@ def _fmt_bytes(n: float) -> str:
 
 def layout_bytes_per_step(image_size: int, wrist: bool, event_channels: int, event_dtype: str) -> int:
     """Array bytes of one control step: RGB views (uint8), event maps (``event_channels`` in all, 1 or 2 B),
-    proprio (8 float32) and action (7 float32); .npy headers, episode table and meta.json excluded."""
+    proprio (8 float32), action (7 float32) and the anchor flag (1 B); .npy headers, episode table and meta.json
+    excluded."""
     px = image_size * image_size
-    return (2 if wrist else 1) * 3 * px + event_channels * px * EVENT_ITEMSIZE[event_dtype] + 4 * (8 + 7)
+    return (2 if wrist else 1) * 3 * px + event_channels * px * EVENT_ITEMSIZE[event_dtype] + 4 * (8 + 7) + 1
 
 
 def size_report(out: Path, suites, demos_per_task: int) -> list:
@@ -144,7 +145,7 @@ def parse(argv=None):
 def main(argv=None) -> int:
     args, jobs, cfg = parse(argv)
     out = Path(args.out)
-    demos = steps = written = 0
+    demos = steps = rows = written = 0
     seconds = 0.0
     for suite, tasks in jobs:
         print(f"suite {suite}: {args.demos_per_task} demos per task"
@@ -153,15 +154,16 @@ def main(argv=None) -> int:
                             seed=args.seed, batch_envs=args.batch, max_attempts=args.max_attempts,
                             event_dtype=args.event_dtype, split=args.split)
         demos, steps, written, seconds = demos + st["demos"], steps + st["steps"], written + st["bytes"], seconds + st["seconds"]
+        rows += st["rows"]
         if st["skipped_tasks"]:
             print(f"  skipped (complete): {', '.join(st['skipped_tasks'])}")
         for name, pt in st["per_task"].items():
             if pt["tried"]:
                 print(f"  {name}: kept {pt['kept']} of {pt['tried']} attempts")
-        print(f"  {st['demos']} demos, {st['steps']} steps in {st['seconds']:.1f} s ({st['demos_per_s']:.2f} demos/s)")
+        print(f"  {st['demos']} demos, {st['steps']} training steps ({st['rows']} stored) in {st['seconds']:.1f} s ({st['demos_per_s']:.2f} demos/s)")
     rate = demos / seconds if seconds > 0 else 0.0
     print(f"done: {demos} demos, {steps} steps, {rate:.2f} demos/s (compile included); "
-          f"{written / 1e6:.1f} MB written" + (f" ({written / steps:,.0f} B/step)" if steps else "")
+          f"{written / 1e6:.1f} MB written" + (f" ({written / rows:,.0f} B per stored step)" if rows else "")
           + f", dataset {_folder_bytes(out) / 1e6:.1f} MB under {out}")
     for line in size_report(out, [s for s, _ in jobs], args.demos_per_task):
         print(line)

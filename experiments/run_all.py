@@ -746,7 +746,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="first unpack an --export (its *.manifest.json) into --out, which must hold no stage yet; "
                          "the demo shards are then regenerated from their seeds")
     ap.add_argument("--export", default=None, metavar="DIR",
-                    help="at the end, pack the run folder (all but the demo shards) into DIR as at most 7 parts "
+                    help="at the end, pack the run folder (all but the demo shards) into DIR as at most 6 parts "
                          "of 15 MiB and a manifest (eventvla_jax.pipeline.transfer)")
     ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     ap.add_argument("--quiet", action="store_true", help="no progress lines (stage lines and the table only)")

@@ -15,6 +15,10 @@ Layout::
         time_surface.npy     (N, H, W, 2) uint8 (or float16) (optional) a second event map of that step
         proprio.npy          (N, 8) float32       EE position 3, EE orientation 3, fingers 2
         action.npy           (N, 7) float32       action executed at that step, in [-1, 1]
+        anchor.npy           (N,) bool            (optional) the row is a training sample; the other rows
+                             (wait steps, no-op steps) are stored so that every sample's event history and
+                             action chunk are the consecutive control steps the env produced.  Shards
+                             without the field: every row is a sample.
 
 Event fields (:data:`EVENT_FIELDS`): ``meta['event_sources']`` names the event source kind of
 each stored event field (``dvs_prei`` -- the env's DVS emulator + PREI --, ``learned_prei`` or
@@ -56,7 +60,9 @@ half shard behind and a resumed generator simply skips finished shards.
 
 Only the newest PREI map of each step is stored; the loader rebuilds the
 ``history``-long PREI window from the neighbouring rows (zeros before the
-episode start, as the env's history starts at reset).
+episode's first row, as the env's history starts at reset).  The generator stores every control
+step from the reset on and marks the training samples in ``anchor``, so these windows (and the
+action chunks) are exactly what the env shows the policy in a rollout.
 """
 from __future__ import annotations
 
@@ -83,6 +89,7 @@ FIELDS = {  # name: (dtype, trailing-shape kind); event fields: dtype of the sha
     "time_surface": (None, "events"),
     "proprio": (np.float32, (8,)),
     "action": (np.float32, (7,)),
+    "anchor": (np.bool_, ()),
 }
 REQUIRED = ("agentview", "prei", "proprio", "action")
 EVENT_FIELDS = tuple(k for k, (_, kind) in FIELDS.items() if kind == "events")
@@ -219,6 +226,8 @@ def _check_episode(ep: dict, image_size: int, with_wrist: bool, event_sources: O
             raise ValueError(f"episode field {k!r} must be float maps in [0, 1] or uint8 (q / 255), got {a.dtype}")
         if k != "agentview" and k != "wrist" and a.dtype != np.uint8 and not np.all(np.isfinite(a)):
             raise ValueError(f"episode field {k!r} holds non-finite values")
+    if "anchor" in ep and (np.asarray(ep["anchor"]).dtype != np.bool_ or not np.asarray(ep["anchor"]).any()):
+        raise ValueError("episode field 'anchor' must be bool with at least one True row (a training sample)")
     if np.abs(np.asarray(ep["action"])).max() > 1.0 + 1e-6:
         raise ValueError("actions must be normalised to [-1, 1]")
     for k in sources:
@@ -303,7 +312,9 @@ class ShardWriter:
                 "event_channels": {k: SOURCE_CHANNELS[v] for k, v in self.event_sources.items()},
                 "event_encoding": self.event_encoding, "event_provenance": self.event_provenance,
                 "scene_tasks": None if self.scene_tasks is None else [int(i) for i in self.scene_tasks],
-                "num_episodes": len(lengths), "num_steps": int(sum(lengths)), "seeds": self._seeds}
+                "num_episodes": len(lengths), "num_steps": int(sum(lengths)),
+                "num_anchors": int(sum(int(np.sum(e["anchor"])) if "anchor" in e else len(e["action"])
+                                       for e in self._episodes)), "seeds": self._seeds}
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
         os.replace(tmp, final)
         return final

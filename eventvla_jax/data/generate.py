@@ -25,9 +25,11 @@ policy sees *before* acting and the action taken:
 plus the success flag after the step.  The whole episode is one device program; the batch's
 records go to the host in one transfer.
 
-Kept rows (:func:`keep_mask`, computed on device): an episode is kept only if the task's
-success predicate held at some step; with ``T`` the first step after which it held, rows
-``WAIT_STEPS <= t <= T`` are kept except no-op steps.  **No-op rule** (after OpenVLA's
+Training samples (:func:`keep_mask`, computed on device): an episode is kept only if the task's
+success predicate held at some step; with ``T`` the first step after which it held, the steps
+``WAIT_STEPS <= t <= T`` are samples (``anchor``) except no-op steps.  The shard stores every step
+``0 .. t_last`` (``t_last`` the last sample), the wait and no-op steps with ``anchor = False``, so
+that the loader's event history and action chunk of a sample are the env's consecutive steps.  **No-op rule** (after OpenVLA's
 LIBERO regeneration, which drops actions with ``||a[:6]|| < 1e-4`` and an unchanged gripper
 command): step ``t`` is a no-op when
 
@@ -600,7 +602,7 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
         prog.log(f"{suite}: {len(skipped)} task(s) already complete in {root}: {', '.join(skipped)}")
     total = sum(t.need for t in states)
     prog.total = total
-    n_demos = n_steps = n_bytes = batches = 0
+    n_demos = n_steps = n_rows = n_bytes = batches = 0
     fields = (["agentview", "prei", "proprio", "action"] + (["wrist"] if cfg.render_wrist else [])
               + [k for k, _ in extras])
 
@@ -628,15 +630,19 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
                 t.next_attempt = max(t.next_attempt, a + 1)
                 if not rec["ok"][j] or t.need == 0:
                     continue
-                rows = np.nonzero(rec["keep"][j])[0]
+                kept = np.nonzero(rec["keep"][j])[0]
+                rows = np.arange(kept[-1] + 1)  # every step from the reset: histories and chunks as in the env
                 if t.name not in writers:
                     writers[t.name] = ShardWriter(root, suite, t.name, t.instruction, cfg.image_size, index=t.next_shard,
                                                   with_wrist=cfg.render_wrist, control_hz=1.0 / cfg.control_dt,
                                                   event_sources=ev_meta, event_dtype=event_dtype,
                                                   event_provenance=ev_prov, scene_tasks=scene_of[t.index])
-                writers[t.name].add_episode({k: rec[k][j, rows] for k in fields}, seed=seeds[j])
+                ep = {k: rec[k][j, rows] for k in fields}
+                ep["anchor"] = np.asarray(rec["keep"][j, rows], bool)
+                writers[t.name].add_episode(ep, seed=seeds[j])
                 t.need -= 1
-                n_steps += len(rows)
+                n_steps += len(kept)
+                n_rows += len(rows)
             del rec
             for t in mine:
                 w = writers.get(t.name)
@@ -659,7 +665,7 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
             f"demos_per_task={demos_per_task} attempts for task(s) " + "; ".join(lines)
             + f". The kept demos are on disk in {root}; raise max_attempts (a rerun resumes) or fix the expert.")
     seconds = time.time() - t_start
-    return {"demos": n_demos, "steps": n_steps, "bytes": n_bytes,
-            "bytes_per_step": n_bytes / n_steps if n_steps else 0.0, "seconds": seconds,
+    return {"demos": n_demos, "steps": n_steps, "rows": n_rows, "bytes": n_bytes,
+            "bytes_per_step": n_bytes / n_rows if n_rows else 0.0, "seconds": seconds,
             "demos_per_s": n_demos / seconds if seconds > 0 else 0.0, "skipped_tasks": skipped,
             "per_task": {t.name: {"kept": t.kept, "tried": t.tried} for t in states}}

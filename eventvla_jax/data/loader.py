@@ -13,7 +13,9 @@ For an anchor step ``t`` of an episode the loader returns
   repeated); None when that field holds no PREI (its source is ``learned_ts``): the auxiliary
   future-event loss then has no target.
 
-Every step of every episode is an anchor.  Arrays stay memory-mapped; a batch
+Every step of an episode that the shard marks as a sample (``anchor``; every step of a shard without
+the field) is an anchor; the history and the chunks run over the episode's consecutive stored steps,
+anchors or not, so they equal what the env gives the policy at that step.  Arrays stay memory-mapped; a batch
 reads only its rows.  Event maps are decoded to float32 in [0, 1] per shard by the shard's
 ``event_encoding`` (``uint8_255`` or ``float16``, see :mod:`.demos`; one vectorised decode of the
 rows a batch reads), so a dataset may mix shards of both encodings
@@ -88,15 +90,20 @@ class DemoDataset:
 
             tokenizer = WordTokenizer.from_instructions(sorted(set(self.instructions)))
         self.tokenizer = tokenizer
-        # per anchor: shard id, row, first and last row of its episode
+        # per anchor: shard id, row, first and last row of its episode (rows without the anchor flag --
+        # wait and no-op steps -- are history and chunk context only)
         sid, row, first, last = [], [], [], []
         for i, s in enumerate(self.shards):
+            flag = np.asarray(s.arrays["anchor"]) if "anchor" in s.arrays else None
             for start, length, _seed in s.episodes:
                 r = np.arange(start, start + length)
-                sid.append(np.full(length, i))
+                if flag is not None:
+                    r = r[flag[start:start + length]]
+                n = len(r)
+                sid.append(np.full(n, i))
                 row.append(r)
-                first.append(np.full(length, start))
-                last.append(np.full(length, start + length - 1))
+                first.append(np.full(n, start))
+                last.append(np.full(n, start + length - 1))
         self._sid = np.concatenate(sid)
         self._row = np.concatenate(row)
         self._first = np.concatenate(first)

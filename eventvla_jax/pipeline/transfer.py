@@ -26,7 +26,7 @@ from typing import Optional
 
 FORMAT = "eventvla-run-export/1"
 PART_BYTES = 15 * 2 ** 20  # under the 16 MiB a device call returns per file
-MAX_PARTS = 7  # + the manifest: 8 files
+MAX_PARTS = 6  # + the manifest and a log: the 8 files a device call returns
 STAGE_RECORDS = ("stage.json", "done.json")
 
 
@@ -35,11 +35,12 @@ class TransferError(ValueError):
 
 
 def _excluded(rel: Path) -> bool:
-    """Demo shards (regenerated from seeds), temporary and lock files stay behind."""
+    """Demo shards (regenerated from seeds; a ``demos`` folder anywhere, so a folder of several runs
+    exports too), temporary and lock files stay behind."""
     parts = rel.parts
-    if parts and parts[0] == "demos" and rel.name not in STAGE_RECORDS:
+    if "demos" in parts[:-1] and rel.name not in STAGE_RECORDS:
         return True
-    return any(p.endswith((".lock",)) or ".tmp" in p for p in parts)
+    return any(p.endswith(".lock") or ".tmp" in p for p in parts)
 
 
 def run_files(run_dir) -> list[Path]:
@@ -125,8 +126,10 @@ def import_run(manifest_path, run_dir) -> dict:
                                 f"sha256 {p['sha256'][:12]}...)")
         chunks.append(chunk)
     root = Path(run_dir)
-    if root.exists() and any((c / "stage.json").exists() for c in root.iterdir() if c.is_dir()):
-        raise TransferError(f"{root} already holds stage folders; import into a new folder (nothing was overwritten)")
+    clash = [f for f in man["files"] if Path(f).name in STAGE_RECORDS and (root / f).exists()]
+    if clash:
+        raise TransferError(f"{root} already holds stage folders ({clash[0]}, ...); import into a new folder "
+                            "(nothing was overwritten)")
     root.mkdir(parents=True, exist_ok=True)
     with tarfile.open(fileobj=io.BytesIO(b"".join(chunks)), mode="r:gz") as tar:
         members = tar.getmembers()
@@ -139,3 +142,37 @@ def import_run(manifest_path, run_dir) -> dict:
 
 
 __all__ = ["export_run", "import_run", "read_manifest", "run_files", "TransferError", "PART_BYTES", "MAX_PARTS"]
+
+
+def main(argv=None) -> int:
+    """``python -m eventvla_jax.pipeline.transfer export RUN_DIR OUT_DIR [NAME]`` |
+    ``... import MANIFEST RUN_DIR``."""
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m eventvla_jax.pipeline.transfer", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    e = sub.add_parser("export", help="pack RUN_DIR into OUT_DIR")
+    e.add_argument("run_dir")
+    e.add_argument("out_dir")
+    e.add_argument("name", nargs="?", default=None)
+    i = sub.add_parser("import", help="unpack MANIFEST into RUN_DIR")
+    i.add_argument("manifest")
+    i.add_argument("run_dir")
+    a = ap.parse_args(argv)
+    try:
+        if a.cmd == "export":
+            man = export_run(a.run_dir, a.out_dir, a.name)
+            print(f"exported {len(man['files'])} files of {a.run_dir} into {len(man['parts'])} part(s) "
+                  f"({man['total_bytes'] / 2 ** 20:.1f} MiB) in {a.out_dir}")
+        else:
+            man = import_run(a.manifest, a.run_dir)
+            print(f"imported {len(man['files'])} files into {a.run_dir}")
+    except TransferError as err:
+        print(f"transfer: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -90,7 +90,7 @@ def test_generated_episodes_are_the_successful_rollouts_minus_noops(generated):
     assert paths == [shard_dir(root, SUITE, TASK, 0)]
     sh = open_shard(paths[0])
     assert sh.meta["instruction"] == T.get_task(SUITE, TASK).instruction and sh.meta["image_size"] == 16
-    assert set(sh.meta["fields"]) == {"agentview", "wrist", "prei", "proprio", "action"}
+    assert set(sh.meta["fields"]) == {"agentview", "wrist", "prei", "proprio", "action", "anchor"}
     assert sh.meta["control_hz"] == pytest.approx(20.0)
     total_noops = 0
     for e, (start, length, seed) in enumerate(sh.episodes):
@@ -100,11 +100,15 @@ def test_generated_episodes_are_the_successful_rollouts_minus_noops(generated):
         total_noops += noops
         np.testing.assert_array_equal(rec["keep"][j], keep)
         rows = np.nonzero(keep)[0]
-        assert length == len(rows) and rows[0] >= T.WAIT_STEPS and rows[-1] <= np.argmax(rec["success"][j])
+        assert rows[0] >= T.WAIT_STEPS and rows[-1] <= np.argmax(rec["success"][j])
+        # every step from the reset to the last sample is stored; the samples are flagged
+        assert length == rows[-1] + 1
+        np.testing.assert_array_equal(np.asarray(sh.arrays["anchor"][start:start + length]), keep[:length])
         for k in ("agentview", "wrist", "prei", "proprio", "action"):
-            np.testing.assert_array_equal(np.asarray(sh.arrays[k][start:start + length]), rec[k][j][rows])
+            np.testing.assert_array_equal(np.asarray(sh.arrays[k][start:start + length]), rec[k][j][:length])
     assert total_noops > 0  # the rule did drop steps (zero action, same gripper, robot at rest)
-    assert stats["steps"] == sh.num_steps and stats["bytes"] == sum(f.stat().st_size for f in paths[0].iterdir())
+    assert stats["steps"] == sh.meta["num_anchors"] == int(np.asarray(sh.arrays["anchor"]).sum())
+    assert stats["rows"] == sh.num_steps and stats["bytes"] == sum(f.stat().st_size for f in paths[0].iterdir())
     # the recorded images are real renders in uint8, the PREI saw events, the actions are in range
     assert sh.arrays["agentview"].dtype == np.uint8 and np.asarray(sh.arrays["agentview"]).std() > 10
     assert np.asarray(sh.arrays["prei"]).max() > 0 and np.abs(np.asarray(sh.arrays["action"])).max() <= 1
@@ -114,7 +118,7 @@ def test_generated_episodes_are_the_successful_rollouts_minus_noops(generated):
     assert (sh.meta["schema"], sh.meta["event_encoding"], sh.event_encoding) == ("eventvla-demos/2", "uint8_255",
                                                                                 "uint8_255")
     assert sh.meta["event_provenance"] == {"prei": DVS_PROV} and sh.provenance == {"prei": DVS_PROV}
-    assert stats["bytes_per_step"] == pytest.approx(stats["bytes"] / stats["steps"])
+    assert stats["bytes_per_step"] == pytest.approx(stats["bytes"] / stats["rows"])
 
 
 def test_dataset_loads(generated):
@@ -125,10 +129,56 @@ def test_dataset_loads(generated):
     assert b.rgb.shape == (len(ds), 16, 16, 3) and b.wrist.shape == b.rgb.shape
     assert b.events.shape == (len(ds), 2, 16, 16, 3) and b.actions.shape == (len(ds), 4, 7)
     assert ds.tokenizer.decode(b.tokens[0][b.token_mask[0]]).count("ketchup") == 1
-    raw = np.asarray(open_shard(find_shards(root)[0]).arrays["prei"], np.float64)
+    sh = open_shard(find_shards(root)[0])
+    raw = np.asarray(sh.arrays["prei"], np.float64)[np.asarray(sh.arrays["anchor"])]
     np.testing.assert_array_equal(b.events[:, -1], (raw / 255).astype(np.float32))  # decoded q / 255
     assert b.events.dtype == np.float32 and b.events.min() == 0 and b.events.max() <= 1
     assert ds.event_encodings == ("uint8_255",) and ds.provenance == {"prei": [DVS_PROV]}
+
+
+def test_training_windows_are_what_the_env_shows_the_policy(generated):
+    """For every training sample the loader's event history, action chunk, future PREI, RGB and proprio
+    equal the env's consecutive control steps of that episode (the rollout feeds ``obs['prei']``, the
+    last ``history`` maps, and executes the chunk over the next K steps): no zeros where the env had
+    wait-step events, no gaps where no-op steps were left out of the samples."""
+    root, _, _, spy = generated
+    h, k = 2, 4
+    ds = DemoDataset(root, history=h, chunk=k, use_wrist=True)
+    b = ds.get(np.arange(len(ds)))
+    _, _, rec = spy.calls[0]
+    seeds = list(spy.calls[0][0])
+    i = 0
+    sh = open_shard(find_shards(root)[0])
+    for start, length, seed in sh.episodes:
+        j = seeds.index(seed)
+        anchors = np.nonzero(rec["keep"][j])[0]
+        prei = rec["prei"][j].astype(np.float64) / 255  # (T, H, W, 3): the env's newest map at each step
+        for t in anchors:
+            hist = np.stack([prei[u] if u >= 0 else np.zeros_like(prei[0]) for u in range(t - h + 1, t + 1)])
+            np.testing.assert_allclose(b.events[i], hist, atol=1e-6)
+            last = length - 1
+            chunk = rec["action"][j][np.minimum(np.arange(t, t + k), last)]
+            np.testing.assert_array_equal(b.actions[i], chunk)
+            fut = prei[np.minimum(np.arange(t + 1, t + 1 + k), last)]
+            np.testing.assert_allclose(b.future_prei[i], fut, atol=1e-6)
+            np.testing.assert_array_equal(b.rgb[i], (rec["agentview"][j][t] / np.float32(255)))
+            np.testing.assert_array_equal(b.proprio[i], rec["proprio"][j][t])
+            i += 1
+    assert i == len(ds)
+
+
+def test_shards_without_anchor_flags_train_on_every_row(generated, tmp_path):
+    """Shards written before the flag existed: every stored row is a sample (the old behaviour)."""
+    src = find_shards(generated[0])[0]
+    dst = tmp_path / SUITE / TASK / "shard_00000"
+    shutil.copytree(src, dst)
+    meta = json.loads((dst / "meta.json").read_text())
+    meta["fields"] = [f for f in meta["fields"] if f != "anchor"]
+    meta.pop("num_anchors")
+    (dst / "meta.json").write_text(json.dumps(meta))
+    (dst / "anchor.npy").unlink()
+    ds = DemoDataset(tmp_path, history=2, chunk=4)
+    assert len(ds) == open_shard(dst).num_steps
 
 
 class Replay:
@@ -170,9 +220,9 @@ def test_float16_option_on_the_same_rollouts_and_bytes_per_step(generated, tmp_p
     np.testing.assert_allclose(sh16.events("prei"), sh8.events("prei"), rtol=2 ** -11, atol=0)
     # bytes: the .npy files differ by exactly the event bytes saved (1 B per value); per step the ratio is the
     # layout's (uint8 maps 3 S^2 vs float16 6 S^2, next to 2 x 3 S^2 of RGB and 60 B of proprio + action)
-    n, px = stats8["steps"], 16 * 16
+    n, px = stats8["rows"], 16 * 16
     assert _npy_bytes(p16) - _npy_bytes(p8) == n * 3 * px
-    expect = (6 * px + 3 * px + 60) / (6 * px + 6 * px + 60)
+    expect = (6 * px + 3 * px + 61) / (6 * px + 6 * px + 61)
     assert stats8["bytes_per_step"] / stats16["bytes_per_step"] == pytest.approx(expect, rel=0.02)
     assert stats8["bytes_per_step"] < 0.78 * stats16["bytes_per_step"]
     # one dataset folder may hold both encodings: each shard is decoded by its own attribute
@@ -182,7 +232,8 @@ def test_float16_option_on_the_same_rollouts_and_bytes_per_step(generated, tmp_p
     ds = DemoDataset(mixed, history=2, chunk=2)
     assert ds.event_encodings == ("float16", "uint8_255") and ds.provenance == {"prei": [DVS_PROV]}
     b = ds.get(np.arange(len(ds)))  # sorted: other_task (float16) then TASK (uint8)
-    np.testing.assert_allclose(b.events[:n], b.events[n:], rtol=2 ** -11, atol=0)
+    m = stats8["steps"]
+    np.testing.assert_allclose(b.events[:m], b.events[m:], rtol=2 ** -11, atol=0)
 
 
 def _snapshot(root):
@@ -481,7 +532,7 @@ def test_cli(tmp_path, monkeypatch, capsys):
                            "proprio": np.zeros((n, 8), np.float32), "action": np.zeros((n, 7), np.float32)}, n)
         w.close()
         (Path(out_dir) / suite / "padding.bin").write_bytes(b"0" * 2_000_000)  # not a shard file: total only
-        return {"demos": 4, "steps": 100, "bytes": 2_000_000, "seconds": 2.0, "demos_per_s": 2.0,
+        return {"demos": 4, "steps": 100, "rows": 110, "bytes": 2_000_000, "seconds": 2.0, "demos_per_s": 2.0,
                 "bytes_per_step": 20_000.0, "skipped_tasks": [], "per_task": {}}
 
     monkeypatch.setattr(cli, "generate_demos", fake)
@@ -494,10 +545,10 @@ def test_cli(tmp_path, monkeypatch, capsys):
     assert kw["env_cfg"].image_size == 32 and not kw["env_cfg"].render_wrist and kw["env_cfg"].events
     assert kw["event_dtype"] == "uint8" and kw["split"] is True  # task-group scenes by default
     out = capsys.readouterr().out
-    assert "demos/s" in out and "4.0 MB written (20,000 B/step)" in out
+    assert "demos/s" in out and "4.0 MB written (18,182 B per stored step)" in out
     # the size report: measured bytes per step of the shards, the layout's, and the full-suite estimate
     px = 32 * 32
-    per8, per16 = 3 * px + 3 * px + 60, 3 * px + 6 * px + 60
+    per8, per16 = 3 * px + 3 * px + 61, 3 * px + 6 * px + 61
     assert (cli.layout_bytes_per_step(32, False, 3, "uint8"), cli.layout_bytes_per_step(32, False, 3, "float16")) == (
         per8, per16)
     shard_b = sum(f.stat().st_size for p in find_shards(tmp_path / "d") for f in p.iterdir())

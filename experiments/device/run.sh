@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# The project's one device script: runs a *campaign* -- a list of run_all runs -- as a chain of short,
+# resumable GPU calls.  A campaign is a file experiments/device/campaigns/NAME.txt, one run a line:
+#     VARIANT  run_all arguments (--config, --set ...)
+# Runs go to runs/NAME/VARIANT.  Each call:
+#   1. installs the carried wheels (source .whl/on_device.sh; see ../shared/device/README.md),
+#   2. imports the progress of earlier calls if this machine has none (.carry/NAME.manifest.json),
+#   3. runs the campaign's runs in order under one time budget (LIMIT s, default 540); run_all skips
+#      finished stages and resumes a stage from its latest checkpoint, so a cut call loses at most the
+#      steps since the last checkpoint; variants with the same demo settings share the first one's demos
+#      (hard links, same stage id),
+#   4. exports everything but the demo shards to $OUT (NAME.partNN.tgz, at most 6, + NAME.manifest.json) and
+#      appends each run's report to the call's log $OUT/NAME.log: at most the 8 files a call returns.
+# On the development machine, after a call: copy the returned files into .carry/ (git-ignored) and call
+# again with carry [".whl", ".carry"] until every run prints its report:
+#     device run: bash experiments/device/run.sh NAME        carry: [".whl", ".carry"]
+#     here:       mkdir -p .carry && cp /work/.device/<files>/NAME.* .carry/
+#     here:       python -m eventvla_jax.pipeline.transfer import .carry/NAME.manifest.json runs/NAME
+# JAX's persistent compilation cache (.cache/jax) lets the variants of one call share compiled rollouts.
+set -u
+NAME=${1:?usage: bash experiments/device/run.sh CAMPAIGN}
+LIMIT=${LIMIT:-540}
+PLAN=experiments/device/campaigns/$NAME.txt
+[ -f "$PLAN" ] || { echo "no campaign file $PLAN"; exit 2; }
+t0=$(date +%s)
+source "${SETUP:-.whl/on_device.sh}"  # SETUP=/dev/null runs it on a machine that has the packages (a CPU smoke test)
+{ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null || echo "no GPU"; } | tee -a "$OUT/$NAME.log"
+export JAX_COMPILATION_CACHE_DIR=$PWD/.cache/jax JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
+ROOT=runs/$NAME
+if [ ! -d "$ROOT" ] && [ -f ".carry/$NAME.manifest.json" ]; then
+  python3 -m eventvla_jax.pipeline.transfer import ".carry/$NAME.manifest.json" "$ROOT" || exit 1
+fi
+mkdir -p "$ROOT"
+first=""
+while read -r variant args; do
+  case "$variant" in ''|'#'*) continue ;; esac
+  left=$(( LIMIT - ($(date +%s) - t0) - 45 ))  # 45 s kept for the export
+  if [ "$left" -lt 30 ]; then echo "[run.sh] out of time before $variant"; break; fi
+  if [ -n "$first" ] && [ -f "$ROOT/$first/demos/done.json" ]; then
+    a=$(python3 -c "import json,sys;print(json.load(open(sys.argv[1])).get('id'))" "$ROOT/$first/demos/done.json")
+    b=$(python3 -c "import json,sys,os;p=sys.argv[1];print(json.load(open(p)).get('id') if os.path.exists(p) else 'none')" "$ROOT/$variant/demos/done.json")
+    if [ "$b" = none ] || [ "$a" = "$b" ]; then  # same demos (or none yet): share the first variant's shards
+      mkdir -p "$ROOT/$variant"; rm -rf "$ROOT/$variant/demos"; cp -rl "$ROOT/$first/demos" "$ROOT/$variant/demos"
+    fi
+  fi
+  echo "[run.sh] $variant ($left s left): run_all $args"
+  # shellcheck disable=SC2086
+  timeout "$left" python3 experiments/run_all.py --out "$ROOT/$variant" $args 2>&1 | grep -v -i warp | tee -a "$OUT/$NAME.log"
+  [ -z "$first" ] && first=$variant
+done < "$PLAN"
+python3 -m eventvla_jax.pipeline.transfer export "$ROOT" "$OUT" "$NAME"
+for r in "$ROOT"/*/results/report.md; do [ -f "$r" ] && { echo "## $r"; cat "$r"; echo; }; done >> "$OUT/$NAME.log"
+echo "[run.sh] call done in $(( $(date +%s) - t0 )) s"
