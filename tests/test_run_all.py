@@ -577,3 +577,16 @@ def test_real_micro_run_end_to_end(tmp_path):
     assert all(r["n"] == 1 and r["latency_ms"] > 0 for r in doc["table3"])
     res = run_all.main(["--out", str(tmp_path / "m"), "--quiet"], run_config=run, experiment=EXP, out=io.StringIO())
     assert all(a == "skip" for _, a in res["plan"])
+
+
+def test_export_keeps_only_the_newest_checkpoint_of_each_stage(finished, tmp_path):
+    from eventvla_jax.pipeline import transfer
+
+    out = _copy(finished, tmp_path)
+    ck = out / "train_eventvla" / "checkpoints"
+    last = max(int(p.name) for p in ck.iterdir() if p.name.isdigit())
+    shutil.copytree(ck / str(last), ck / "0")  # an older step beside the newest
+    files = [str(f) for f in transfer.run_files(out)]
+    assert any(f.startswith(f"train_eventvla/checkpoints/{last}/") for f in files)
+    assert not any(f.startswith("train_eventvla/checkpoints/0/") for f in files)
+    assert not any(f.startswith("demos/") and not f.endswith(".json") for f in files)

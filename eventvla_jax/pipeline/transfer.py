@@ -2,7 +2,8 @@
 
 A GPU machine here lives for minutes and returns at most 8 files of 16 MiB, so a long job is a
 chain of short calls.  :func:`export_run` packs a ``run_all`` output folder -- stage records
-(``stage.json`` / ``done.json``), checkpoints, metrics, evaluation counts and reports -- into
+(``stage.json`` / ``done.json``), the newest checkpoint of each stage, metrics, evaluation counts and
+reports -- into
 ``<name>.part00.tgz``, ``<name>.part01.tgz``, ... (one gzip'd tar stream cut into parts of at most
 ``part_bytes``), plus ``<name>.manifest.json`` (the parts' sizes and SHA-256, the files inside and
 the run's stage records).  The demo shards are left out: they are regenerated from their seeds by
@@ -43,14 +44,31 @@ def _excluded(rel: Path) -> bool:
     return any(p.endswith(".lock") or ".tmp" in p for p in parts)
 
 
+def _older_checkpoint(rel: Path, latest: dict) -> bool:
+    """A file of a ``checkpoints/<step>/`` folder other than that folder's newest step (only the newest is
+    needed to continue a stage or to evaluate it)."""
+    parts = rel.parts
+    for i, p in enumerate(parts[:-1]):
+        if p == "checkpoints" and i + 1 < len(parts) - 1 and parts[i + 1].isdigit():
+            return int(parts[i + 1]) != latest[Path(*parts[:i + 1])]
+    return False
+
+
 def run_files(run_dir) -> list[Path]:
-    """Relative paths of the files :func:`export_run` packs (sorted)."""
+    """Relative paths of the files :func:`export_run` packs (sorted): all but the demo shards, temporary
+    files and every checkpoint step but the newest of each ``checkpoints`` folder."""
     root = Path(run_dir)
+    latest: dict = {}
+    for d in root.rglob("checkpoints"):
+        if d.is_dir():
+            steps = [int(c.name) for c in d.iterdir() if c.is_dir() and c.name.isdigit()]
+            if steps:
+                latest[d.relative_to(root)] = max(steps)
     out = []
     for p in sorted(root.rglob("*")):
         if p.is_file() and not p.is_symlink():
             rel = p.relative_to(root)
-            if not _excluded(rel):
+            if not _excluded(rel) and not _older_checkpoint(rel, latest):
                 out.append(rel)
     return out
 
