@@ -201,6 +201,76 @@ def measure(model: EventVLAPolicy, use_events: bool, *, batch: int = 1, iters: i
     return res
 
 
+def measure_interleaved(entries: Sequence[tuple], *, batch: int = 1, iters: int = 50, warmup: int = 5,
+                        seed: int = 0) -> list[dict]:
+    """Time the rollout's policy call of several models side by side, interleaved.
+
+    entries: ``[(model, use_events), ...]``.  Every call is compiled and warmed up first; then ``iters``
+    rounds each time one host-synchronised call of every entry, the order rotating from round to round,
+    so load on shared cores hits every entry alike.  Returns one dict per entry: ``median_ms``,
+    ``p25_ms``, ``p75_ms``, ``p90_ms``, ``min_ms`` (over the rounds), ``compile_s``, ``iters``,
+    ``batch``, ``use_events``, ``kernels`` (ENTRY kernels of the compiled call: the work it dispatches),
+    ``rounds_order`` ("rotating")."""
+    for name, v, lo in (("iters", iters, 1), ("warmup", warmup, 0), ("batch", batch, 1)):
+        if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+            raise ValueError(f"{name} must be an int >= {lo}, got {v!r}")
+    if not entries:
+        raise ValueError("entries must name at least one (model, use_events)")
+    calls = []
+    for model, use_events in entries:
+        if not isinstance(model, EventVLAPolicy):
+            raise ValueError(f"model must be an EventVLAPolicy, got {type(model).__name__}")
+        use_events = bool(use_events)
+        b = rollout_batch(model.cfg, batch, use_events, seed)
+        graphdef, params = nnx.split(model)
+        act = policy_call(graphdef, use_events)
+        t0 = time.perf_counter()
+        out = _block(act(params, b))
+        compile_s = time.perf_counter() - t0
+        _check_call(out, model.cfg, batch, "policy call")
+        for _ in range(warmup):
+            _block(act(params, b))
+        kernels = inference.kernel_counts(act.lower(params, b).compile().as_text())["total"]
+        calls.append((act, params, b, compile_s, kernels, use_events))
+    n = len(calls)
+    times = np.zeros((n, iters))
+    for r in range(iters):
+        for j in range(n):
+            i = (r + j) % n
+            act, params, b = calls[i][:3]
+            t0 = time.perf_counter()
+            _block(act(params, b))
+            times[i, r] = (time.perf_counter() - t0) * 1e3
+    out = []
+    for i, (_, _, _, compile_s, kernels, use_events) in enumerate(calls):
+        t = times[i]
+        out.append({"median_ms": float(np.median(t)), "p25_ms": float(np.percentile(t, 25)),
+                    "p75_ms": float(np.percentile(t, 75)), "p90_ms": float(np.percentile(t, 90)),
+                    "min_ms": float(t.min()), "compile_s": compile_s, "iters": iters, "batch": batch,
+                    "use_events": use_events, "kernels": int(kernels), "rounds_order": "rotating"})
+    return out
+
+
+def work_order_notes(rows: Sequence[dict]) -> list[str]:
+    """Sentences for every pair of rows where one dispatches more kernels yet times faster by more than the
+    two rows' interquartile spread: such a figure is noise or a platform effect, not less work."""
+    notes = []
+    for a in rows:
+        for b in rows:
+            if a is b or "kernels" not in a or "kernels" not in b:
+                continue
+            if a["kernels"] > b["kernels"] and a["median_ms"] < b["median_ms"]:
+                spread = max(a.get("p75_ms", a["median_ms"]) - a.get("p25_ms", a["median_ms"]),
+                             b.get("p75_ms", b["median_ms"]) - b.get("p25_ms", b["median_ms"]))
+                beyond = b["median_ms"] - a["median_ms"] > spread
+                notes.append(f"{a['label']} dispatches more kernels than {b['label']} ({a['kernels']} vs "
+                             f"{b['kernels']}) but timed {'faster' if beyond else 'no slower'} "
+                             f"({a['median_ms']:.3f} vs {b['median_ms']:.3f} ms"
+                             + (", beyond the interquartile spread" if beyond else ", within the spread")
+                             + "): the difference is timing noise or the backend, not less work.")
+    return notes
+
+
 def add_deltas(rows: list[dict], baseline: Optional[str]) -> list[dict]:
     """Set ``dlat_ms`` / ``dlat_pct`` (host), ``fast_dlat_*`` and ``scan_dlat_*`` of every row against
     the row named ``baseline``, for every column both rows have (None if the baseline is absent)."""
@@ -238,10 +308,14 @@ def markdown(rows: Sequence[dict], baseline_label: str = "RGB only") -> str:
         for c, r in zip(cells, rows):
             c += [f"{r[key]:.3f}"] + ([f"{r['p90_ms']:.3f}"] if mode == "host" and has("p90_ms") else [])
             c.append(delta(r, d_ms, d_pct))
-    if has("kernels"):
+    if has("kernels_fusion"):
         head.append("kernels (fusion / custom-call / other)")
         for c, r in zip(cells, rows):
             c.append(f"{r['kernels']} ({r['kernels_fusion']} / {r['kernels_custom_call']} / {r['kernels_other']})")
+    elif has("kernels"):
+        head.append("kernels")
+        for c, r in zip(cells, rows):
+            c.append(str(r["kernels"]))
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     out += ["| " + " | ".join(c) + " |" for c in cells]
     return "\n".join(out) + "\n"

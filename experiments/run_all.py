@@ -134,7 +134,7 @@ class Backend:
     (``split=True``: each task in its task group's scene, as the evaluation runs it);
     pretrain_rgb / distill_events / train_eventvla: ``eventvla_jax.train.stages``;
     evaluate: ``eval_cross.evaluate`` (given ``event_source=`` only under ``--event-source``);
-    measure_latency(model, use_events, *, batch, iters, warmup) -> dict;
+    measure_latency([(model, use_events), ...], *, batch, iters, warmup) -> [dict] (``bench_latency.measure_interleaved``);
     count_demos(demos_dir) -> {(suite, task): episodes on disk} (:func:`count_demos` by default).
     """
 
@@ -172,7 +172,7 @@ def default_backend() -> Backend:
 
     return Backend(generate_demos=generate_demos, pretrain_rgb=stages.pretrain_rgb,
                    distill_events=stages.distill_events, train_eventvla=stages.train_eventvla,
-                   evaluate=eval_cross.evaluate, measure_latency=bench_latency.measure)
+                   evaluate=eval_cross.evaluate, measure_latency=bench_latency.measure_interleaved)
 
 
 # ------------------------------------------------------------------------------------------ stages
@@ -261,10 +261,12 @@ class Job:
     """
 
     def __init__(self, run: RunConfig, out_dir: str, *, backend: Optional[Backend] = None, experiment=None,
-                 progress: Optional[TextIO] = sys.stderr, out: TextIO = sys.stdout, event_source=None):
+                 progress: Optional[TextIO] = sys.stderr, out: TextIO = sys.stdout, event_source=None,
+                 sets: Sequence[str] = ()):
         if not isinstance(run, RunConfig):
             raise ValueError(f"run must be a RunConfig, got {type(run).__name__}")
         self.run_cfg = run
+        self.sets = tuple(sets)  # the --set overrides the configs were built with (named in the report)
         self.exp = configs.get(run.experiment) if experiment is None else experiment
         self.out_dir = os.path.abspath(os.fspath(out_dir))
         self.backend = backend
@@ -641,13 +643,13 @@ class Job:
         from eventvla_jax.eval.rollout import load_policy
 
         r = self.run_cfg
-        rows = []
-        for e, spec in zip(r.evals, self._eval_methods()):
-            model, side = load_policy(os.path.join(spec.path, "checkpoints"), expect=spec.expect)
-            res = self.backend.measure_latency(model, spec.use_events, batch=1, iters=r.latency_iters,
-                                               warmup=r.latency_warmup)
-            rows.append({"name": e, "label": spec.name, "fusion": model.cfg.fusion, "queries": model.cfg.queries,
-                         **res})
+        specs = self._eval_methods()
+        models = [load_policy(os.path.join(spec.path, "checkpoints"), expect=spec.expect)[0] for spec in specs]
+        # every entry timed in the same rounds (interleaved), so shared-core load hits all alike
+        results = self.backend.measure_latency([(m, spec.use_events) for m, spec in zip(models, specs)], batch=1,
+                                               iters=r.latency_iters, warmup=r.latency_warmup)
+        rows = [{"name": e, "label": spec.name, "fusion": m.cfg.fusion, "queries": m.cfg.queries, **res}
+                for e, spec, m, res in zip(r.evals, specs, models, results)]
         base = "rgb_only" if "rgb_only" in r.evals else None
         bench_latency.add_deltas(rows, base)
         d = self.by_name["latency"].dir
@@ -662,9 +664,10 @@ class Job:
         main = next((x for x in rows if x["name"] == "eventvla"), rows[0])
         dl = "" if main["dlat_ms"] is None else f" (ΔLat {main['dlat_ms']:+.3f} ms, {main['dlat_pct']:+.1f} %)"
         return {"line": f"{main['label']}: {main['median_ms']:.3f} ms{dl} on {dev.device_kind}", "rows": rows,
-                "device": dev.device_kind}
+                "device": dev.device_kind, "platform": dev.platform}
 
     def _run_report(self, resume: bool) -> dict:
+        import bench_latency
         from eventvla_jax.eval import report as report_lib
         from eventvla_jax.eval.stats import Z95, pool, wilson
 
@@ -683,9 +686,12 @@ class Job:
             group = METHODS[name].row + (" (events off)" if no_ev else "")
             rows3.append({"entry": e, "label": row["label"], "row": group,
                           "successes": int(k), "n": int(n), "rate": k / n, "ci_lo": float(lo), "ci_hi": float(hi),
-                          "latency_ms": row["median_ms"], "p90_ms": row["p90_ms"], "dlat_ms": row["dlat_ms"],
+                          "latency_ms": row["median_ms"], "p90_ms": row["p90_ms"], "p25_ms": row.get("p25_ms"),
+                          "p75_ms": row.get("p75_ms"), "kernels": row.get("kernels"), "dlat_ms": row["dlat_ms"],
                           "dlat_pct": row["dlat_pct"]})
-        lines = [f"# Run `{r.name}` (experiment `{self.exp.name}`) — `experiments/run_all.py --config {r.name}`", "",
+        plat = " (CPU)" if lat.get("platform") == "cpu" else ""
+        cmd = f"experiments/run_all.py --config {r.name}" + "".join(f" --set {x}" for x in self.sets)
+        lines = [f"# Run `{r.name}` (experiment `{self.exp.name}`) — `{cmd}`", "",
                  f"Suites {', '.join(r.suites)}; "
                  + ("every task" if r.tasks is None else
                     "tasks " + "; ".join(f"{s}: {', '.join(v)}" for s, v in r.tasks.items()))
@@ -695,25 +701,52 @@ class Job:
                  "## Success rate by level and suite (Table 1 / 2 layout)", "", table12,
                  f"## Interface ablation (Table 3 layout): SR at {report_lib.LEVEL_DISPLAY.get(hard, hard)}, "
                  f"policy-call latency at batch 1 on {lat.get('device', '?')}", "",
-                 "| Row | Method | SR (%) [Wilson 95 %] | latency (ms) | ΔLat (ms) | ΔLat (%) |",
-                 "|---|---|---|---|---|---|"]
+                 f"| Row | Method | SR (%) [Wilson 95 %] | latency{plat} (ms) [p25, p75] | ΔLat (ms) | ΔLat (%) "
+                 "| kernels |",
+                 "|---|---|---|---|---|---|---|"]
         for x in rows3:
             dms = "—" if x["dlat_ms"] is None else f"{x['dlat_ms']:+.3f}"
             dpc = "—" if x["dlat_pct"] is None else f"{x['dlat_pct']:+.1f} %"
+            spread = (f" [{x['p25_ms']:.3f}, {x['p75_ms']:.3f}]" if x.get("p25_ms") is not None else "")
             lines.append(f"| {x['row']} | {x['label']} | {100 * x['rate']:.1f} [{100 * x['ci_lo']:.1f}, "
-                         f"{100 * x['ci_hi']:.1f}] | {x['latency_ms']:.3f} | {dms} | {dpc} |")
-        lines += ["", "ΔLat is against the RGB-only row (fusion none) when it was evaluated.", ""]
+                         f"{100 * x['ci_hi']:.1f}] | {x['latency_ms']:.3f}{spread} | {dms} | {dpc} | "
+                         f"{x.get('kernels', '—')} |")
+        lines += ["", "ΔLat is against the RGB-only row (fusion none) when it was evaluated. Latency: median of "
+                  f"{r.latency_iters} interleaved rounds (every variant timed once per round, rotating order); "
+                  "kernels: the compiled call's dispatched kernels (its work).", ""]
+        lines += [f"Note: {n}" for n in bench_latency.work_order_notes(lat["rows"])]
+        if lines[-1] != "":
+            lines.append("")
         d = self.by_name["report"].dir
         md = "\n".join(lines)
         with open(os.path.join(d, "report.md"), "w") as f:
             f.write(md)
-        write_json_atomic(os.path.join(d, "report.json"), {"run_config": r.to_dict(), "table3": rows3,
-                                                           "counts": ev["counts"], "latency": lat["rows"]})
+        write_json_atomic(os.path.join(d, "report.json"), {
+            "run_config": r.to_dict(), "overrides": list(self.sets), "command": cmd,
+            "experiment": {"name": self.exp.name, "policy": self.exp.policy.to_dict(),
+                           **{k: getattr(self.exp, k).to_dict() for k in ("pretrain", "distill", "train")},
+                           "distill_pairs": self.exp.distill_pairs, "model_seed": self.exp.model_seed},
+            "git": _git_commit(), "device": lat.get("device"), "platform": lat.get("platform"),
+            "table3": rows3, "counts": ev["counts"], "latency": lat["rows"]})
         plot = (ev.get("files") or {}).get("plot")
         if plot and os.path.exists(plot):
             shutil.copy(plot, os.path.join(d, "success_vs_level.png"))
         return {"line": f"wrote {os.path.join(d, 'report.md')}", "report": os.path.join(d, "report.md"),
                 "markdown": md}
+
+
+def _git_commit() -> Optional[dict]:
+    """``{"commit", "dirty"}`` of the checkout this script runs from (None outside a git checkout)."""
+    import subprocess
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                                timeout=10).stdout.strip()
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                                    capture_output=True, text=True, timeout=10).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {"commit": commit, "dirty": dirty} if commit else None
 
 
 def _camera_lines(src: Optional[dict]) -> list[str]:
@@ -779,7 +812,7 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
             print(f"[run_all] imported {len(man['files'])} files ({man['total_bytes'] / 2 ** 20:.1f} MiB packed) "
                   f"from {a.import_from}: {man['stages']}", file=out, flush=True)
         job = Job(run, out_dir, backend=backend, experiment=experiment, progress=None if a.quiet else sys.stderr,
-                  out=out, event_source=a.event_source)
+                  out=out, event_source=a.event_source, sets=a.sets)
         stages = None if a.stages is None else a.stages.split(",")
         force = [x for f in a.force for x in f.split(",")]
         plan = job.plan(stages, force)

@@ -124,11 +124,15 @@ class Fakes:
         os.makedirs(out_dir, exist_ok=True)
         return {"counts": counts, "markdown": None, "json": None, "plot": None, "videos": []}
 
-    def measure_latency(self, model, use_events, *, batch, iters, warmup):
-        self.calls.append(("latency", model.cfg.fusion, use_events))
-        ms = {"none": 1.0, "routed": 1.5, "unified": 3.0, "adapter": 1.2}[model.cfg.fusion]
-        return {"median_ms": ms - (0.25 if not use_events else 0.0), "p90_ms": ms + 0.1, "min_ms": ms,
-                "compile_s": 0.0, "iters": iters, "batch": batch, "use_events": use_events}
+    def measure_latency(self, entries, *, batch, iters, warmup):
+        out = []
+        for model, use_events in entries:
+            self.calls.append(("latency", model.cfg.fusion, use_events))
+            ms = {"none": 1.0, "routed": 1.5, "unified": 3.0, "adapter": 1.2}[model.cfg.fusion]
+            out.append({"median_ms": ms - (0.25 if not use_events else 0.0), "p90_ms": ms + 0.1, "min_ms": ms,
+                        "p25_ms": ms - 0.3, "p75_ms": ms + 0.05, "kernels": int(100 * ms),
+                        "compile_s": 0.0, "iters": iters, "batch": batch, "use_events": use_events})
+        return out
 
     @staticmethod
     def count_demos(demos_dir):

@@ -284,3 +284,27 @@ def test_measure_and_run_bad_inputs(models):
     for bad in (["fused"], [], ["merged", "merged"]):
         with pytest.raises(ValueError, match="lora must be distinct names"):
             bench_latency.run("tiny", ["none"], lora=bad)
+
+
+def test_measure_interleaved_times_every_entry_in_the_same_rounds(models):
+    rows = bench_latency.measure_interleaved([(models["routed"], True), (models["routed"], False),
+                                              (models["none"], True)], batch=1, iters=6, warmup=1)
+    assert len(rows) == 3 and [r["use_events"] for r in rows] == [True, False, True]
+    for r in rows:
+        assert r["iters"] == 6 and r["rounds_order"] == "rotating" and r["compile_s"] > 0
+        assert r["min_ms"] <= r["p25_ms"] <= r["median_ms"] <= r["p75_ms"] <= r["p90_ms"]
+    # the kernel counts order the work: the event pathway dispatches more than the RGB pathway alone
+    assert rows[0]["kernels"] > rows[1]["kernels"] and rows[0]["kernels"] > rows[2]["kernels"]
+    with pytest.raises(ValueError, match="at least one"):
+        bench_latency.measure_interleaved([], iters=1)
+    with pytest.raises(ValueError, match="iters must be an int >= 1"):
+        bench_latency.measure_interleaved([(models["none"], True)], iters=0)
+
+
+def test_work_order_notes_flag_a_variant_that_does_more_work_yet_times_faster():
+    base = {"label": "RGB only", "median_ms": 7.8, "p25_ms": 7.0, "p75_ms": 8.5, "kernels": 100}
+    ours = {"label": "Ours", "median_ms": 1.9, "p25_ms": 1.8, "p75_ms": 2.0, "kernels": 160}
+    notes = bench_latency.work_order_notes([ours, base])
+    assert len(notes) == 1 and "Ours dispatches more kernels than RGB only" in notes[0]
+    assert "beyond the interquartile spread" in notes[0]
+    assert bench_latency.work_order_notes([{**ours, "median_ms": 9.0}, base]) == []
