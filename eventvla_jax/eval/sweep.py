@@ -73,8 +73,12 @@ def _progress(out: Optional[TextIO], name: str, done: int, total: int, t0: float
     if out is None:
         return
     el = time.time() - t0
-    eta = el / done * (total - done) if done else float("nan")
-    out.write(f"\r{name}: {done}/{total} episodes, {el:6.1f} s elapsed, ETA {eta:6.1f} s")
+    if done:
+        rate = done / el if el > 0 else float("inf")
+        tail = f"{rate:.2f} episodes/s, ETA {el / done * (total - done):6.1f} s"
+    else:
+        tail = "rate and ETA after the first batch"
+    out.write(f"\r{name}: {done}/{total} episodes, {el:6.1f} s elapsed, {tail}")
     if done == total:
         out.write("\n")
     out.flush()
@@ -88,8 +92,9 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
     key_ids: the suite-level index of each of ``ro.env``'s tasks, for an env of a subset of a
     suite's tasks (``make_suite_env(suite, tasks=...)``): episodes are keyed by it, so they start
     as in the shared scene's sweep (default: the env's own indices).
-    Validates names and sizes before anything runs; prints a progress line with an ETA to
-    ``progress`` (None: silent)."""
+    Validates names and sizes before anything runs; compiles the rollout first (:func:`precompile`, so
+    ``ro`` then holds an executable for ``len(levels)`` x ``batch_envs``, as after :func:`precompile`) and
+    says so on ``progress``, then prints a progress line with rate and ETA (None: silent)."""
     levels = list(levels)
     lv = as_levels(levels)  # unknown names -> ValueError
     ro.check_params(params)
@@ -108,6 +113,14 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
     bad = np.zeros_like(succ)
     steps = np.zeros((n_lv, len(tasks)), np.float64)
     frames = None
+    if not isinstance(ro.fn, jax.stages.Compiled):  # compile first, and say so: it can take minutes on a CPU
+        if progress is not None:
+            progress.write(f"{name}: compiling the rollout ({n_lv} levels x {batch_envs} envs x {ro.steps} steps) ...")
+            progress.flush()
+        secs = precompile(ro, params, levels, batch_envs)
+        if progress is not None:
+            progress.write(f" {secs:.1f} s\n")
+            progress.flush()
     t0 = time.time()
     _progress(progress, name, 0, n, t0)
     for start in range(0, n, batch_envs):
