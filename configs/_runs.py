@@ -90,7 +90,10 @@ class RunConfig:
     eval_batch: envs per compiled rollout batch (per level); max_steps: control steps per
     episode including the wait steps (None = the suite horizon); wait_steps: no-op steps first;
     videos: write a GIF per method x suite x level; latency_iters / latency_warmup: timed /
-    warm-up calls of the policy for the ΔLat column (batch 1).
+    warm-up calls of the policy for the ΔLat column (batch 1); event_fps: frames per second the
+    event camera's DVS emulator sees (demos and evaluation; a whole number of frames per 20 Hz control
+    step: 100 renders 5 sub-frames per step, 20 only the observation frame, like a simulator run on
+    LIBERO's 20 fps videos).
     """
 
     name: str
@@ -112,6 +115,7 @@ class RunConfig:
     videos: bool = False
     latency_iters: int = 200
     latency_warmup: int = 10
+    event_fps: float = 100.0
 
     def __post_init__(self):
         own = "RunConfig"
@@ -167,6 +171,8 @@ class RunConfig:
         _positive(own, "image_size", self.image_size, lo=16)
         if self.max_steps is not None and self.max_steps <= self.wait_steps:
             raise ValueError(f"{own}.max_steps={self.max_steps} must exceed wait_steps={self.wait_steps}")
+        if isinstance(self.event_fps, bool) or not isinstance(self.event_fps, (int, float)) or self.event_fps <= 0:
+            raise ValueError(f"{own}.event_fps must be a positive number, got {self.event_fps!r}")
         if not isinstance(self.videos, bool):
             raise ValueError(f"{own}.videos must be a bool, got {self.videos!r}")
 

@@ -198,7 +198,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
              wait_steps: int = 10, max_steps: Optional[int] = None, videos: bool = False, video_every: int = 2,
              env_factory: Optional[Callable] = None, progress: Optional[TextIO] = sys.stderr,
              extra_meta: Optional[dict] = None, event_source: Union[None, str, EventSourceSpec] = None,
-             split: Optional[bool] = None) -> dict:
+             split: Optional[bool] = None, event_fps: float = EnvConfig.event_fps) -> dict:
     """Evaluate ``methods`` on every (suite, task, level), ``trials`` episodes each; write the report.
 
     tasks: None (every task of each suite), task names applied to every suite, or a mapping
@@ -254,7 +254,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     def env_cfg(model, use_events, kind=None):
         pc = model.cfg  # a learned event camera runs in the rollout: the env needs no DVS then
         return EnvConfig(image_size=pc.image_size, history=pc.history_len, render_wrist=pc.use_wrist,
-                         events=bool(use_events and pc.has_events and kind is None))
+                         events=bool(use_events and pc.has_events and kind is None), event_fps=event_fps)
 
     groups = {}  # suite -> [(task group (suite indices) or None: the shared scene), ...]
     for suite in suites:
@@ -323,7 +323,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     meta = {
         "seed": seed, "trials_per_task": trials, "batch": batch, "suites": suites, "levels": levels,
         "tasks": tasks if not isinstance(tasks, Mapping) else {s: list(v) for s, v in tasks.items()},
-        "replan": replan, "wait_steps": wait_steps, "max_steps": max_steps, "split": bool(split),
+        "replan": replan, "wait_steps": wait_steps, "max_steps": max_steps, "split": bool(split), "event_fps": event_fps,
         "methods": {n: {"checkpoint": d, "step": int(side["step"]), "use_events": ue,
                         "policy_config": m.cfg.to_dict(), "tokenizer_from_checkpoint": bool(
                             (side.get("meta") or {}).get("tokenizer"))}

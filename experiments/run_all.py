@@ -315,7 +315,7 @@ class Job:
         from eventvla_jax.sim.env import EnvConfig
 
         env_cfg = EnvConfig(image_size=r.image_size, history=exp.policy.history_len,
-                            render_wrist=exp.policy.use_wrist, events=True)
+                            render_wrist=exp.policy.use_wrist, events=True, event_fps=r.event_fps)
         self.env_cfg = env_cfg
         stages = [
             Stage("demos", d("demos"), (), {"suites": r.suites, "tasks": r.to_dict()["tasks"],
@@ -340,6 +340,8 @@ class Job:
         eval_settings = {"evals": r.evals, "suites": r.suites, "tasks": r.to_dict()["tasks"], "levels": r.levels,
                          "trials": r.trials, "seed": r.seed, "max_steps": r.max_steps, "wait_steps": r.wait_steps,
                          "videos": r.videos}
+        if r.event_fps != 100.0:  # absent at the default: earlier runs' settings still match
+            eval_settings["event_fps"] = r.event_fps
         if self.event_source is not None:  # absent without --event-source: earlier runs' settings still match
             eval_settings["event_source"] = {k: self.event_source[k] for k in ("path", "kind", "step")}
         stages.append(Stage("eval", d("eval"), trained, eval_settings, self._run_eval))
@@ -616,7 +618,7 @@ class Job:
 
     def _run_eval(self, resume: bool) -> dict:
         r = self.run_cfg
-        extra = {}
+        extra = {} if r.event_fps == 100.0 else {"event_fps": r.event_fps}
         if self.event_source is not None:
             import eval_cross
 
@@ -665,6 +667,22 @@ class Job:
         dl = "" if main["dlat_ms"] is None else f" (ΔLat {main['dlat_ms']:+.3f} ms, {main['dlat_pct']:+.1f} %)"
         return {"line": f"{main['label']}: {main['median_ms']:.3f} ms{dl} on {dev.device_kind}", "rows": rows,
                 "device": dev.device_kind, "platform": dev.platform}
+
+    def _training_summary(self) -> dict:
+        """Per training stage: steps and the mean loss terms of its last 5 % of steps (``metrics.jsonl``)."""
+        from eventvla_jax.train.loop import read_metrics
+
+        out = {}
+        for s in self.stages:
+            if s.final_step is None or not os.path.exists(os.path.join(s.dir, "metrics.jsonl")):
+                continue
+            rows = read_metrics(s.dir)
+            if not rows:
+                continue
+            tail = rows[-max(1, len(rows) // 20):]
+            out[s.name] = {"steps": len(rows), **{k: float(sum(r[k] for r in tail) / len(tail))
+                                                  for k in ("loss", "l_act", "l_evt", "l_deriv") if k in tail[0]}}
+        return out
 
     def _run_report(self, resume: bool) -> dict:
         import bench_latency
@@ -727,6 +745,7 @@ class Job:
                            **{k: getattr(self.exp, k).to_dict() for k in ("pretrain", "distill", "train")},
                            "distill_pairs": self.exp.distill_pairs, "model_seed": self.exp.model_seed},
             "git": _git_commit(), "device": lat.get("device"), "platform": lat.get("platform"),
+            "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "training": self._training_summary(),
             "table3": rows3, "counts": ev["counts"], "latency": lat["rows"]})
         plot = (ev.get("files") or {}).get("plot")
         if plot and os.path.exists(plot):

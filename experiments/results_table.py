@@ -1,0 +1,122 @@
+"""RESULTS.md from the committed run reports: ``python experiments/results_table.py [--out RESULTS.md]``.
+
+Reads every ``results/learning/*.json`` (a run's ``results/report.json`` as ``run_all`` writes it,
+copied under a name of its own) and writes, per run, its command, card, date and commit, the
+training losses, the Table 1/2 layout (success rate with its Wilson 95 % interval per level and
+suite) and the Table 3 rows; then one summary table of every run (the recipe search): the settings
+that differ from the run config's defaults, the final stage-3 action losses and each method's Clean
+and hardest-level rates.  Every number comes from those files; the page says which commit made each.
+"""
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+from eventvla_jax.eval import report as report_lib  # noqa: E402
+from eventvla_jax.eval.stats import Z95, pool, wilson  # noqa: E402
+
+HEAD = """# Results
+
+Success rates of policies trained and evaluated by this repository's main job
+(`experiments/run_all.py`), one section per committed run (`results/learning/*.json`, each the run's
+`report.json` with its run config, overrides, experiment config and git commit inside). Rates are in %
+with Wilson 95 % score intervals over the pooled rollouts (tasks x trials). This page is generated:
+`python experiments/results_table.py`.
+"""
+
+
+def load(paths) -> list[tuple[str, dict]]:
+    out = []
+    for p in sorted(paths):
+        with open(p) as f:
+            doc = json.load(f)
+        for k in ("run_config", "counts", "table3"):
+            if k not in doc:
+                raise ValueError(f"{p}: not a run_all report.json (no {k!r})")
+        out.append((os.path.splitext(os.path.basename(p))[0], doc))
+    return out
+
+
+def _rate(counts: dict, method: str, level: str, suites) -> str:
+    per = counts.get(method, {}).get(level)
+    if not per:
+        return "—"
+    k, n = pool(tuple(per[s]) for s in suites if s in per)
+    lo, hi = wilson(k, n, Z95)
+    return f"{100 * k / n:.0f} [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
+def section(name: str, doc: dict) -> list[str]:
+    r = doc["run_config"]
+    git = doc.get("git") or {}
+    commit = (git.get("commit") or "?")[:10] + (" (uncommitted changes)" if git.get("dirty") else "")
+    lines = [f"## {name}", "", f"`{doc.get('command', 'experiments/run_all.py --config ' + r['name'])}`", "",
+             f"Card: {doc.get('device', '?')} ({doc.get('platform', '?')}); finished {doc.get('finished', '?')}; "
+             f"commit {commit}. Suites {', '.join(r['suites'])}"
+             + ("" if r.get("tasks") is None else " (tasks: " + "; ".join(f"{s}: {', '.join(v)}"
+                                                                       for s, v in r["tasks"].items()) + ")")
+             + f"; {r['demos_per_task']} demos per task; {r['trials']} trials per task and level"
+             + (f"; episodes capped at {r['max_steps']} control steps" if r.get("max_steps") else
+                "; episodes run to the suite horizon") + ".", ""]
+    tr = doc.get("training") or {}
+    if tr:
+        lines += ["| stage | steps | final loss | final L_act |", "|---|---|---|---|"]
+        for st, v in tr.items():
+            lines.append(f"| {st} | {v['steps']} | {v.get('loss', float('nan')):.4f} | {v.get('l_act', float('nan')):.4f} |")
+        lines.append("")
+    counts = {m: {lv: {s: tuple(c) for s, c in per.items()} for lv, per in v.items()} for m, v in doc["counts"].items()}
+    lines.append(report_lib.markdown_table(counts, list(r["levels"]), list(r["suites"])))
+    return lines
+
+
+def summary(runs) -> list[str]:
+    lines = ["## Summary of the runs", "",
+             "| run | overrides | stage-3 L_act (Ours / RGB only) | " + " | ".join(
+                 f"{m} {lv}" for m in ("Ours", "Ours w/o event", "RGB only") for lv in ("Clean", "hardest")) + " |",
+             "|---|---|---|" + "---|" * 6]
+    for name, doc in runs:
+        r = doc["run_config"]
+        tr = doc.get("training") or {}
+        la = " / ".join(f"{tr[k]['l_act']:.3f}" if k in tr and "l_act" in tr[k] else "—"
+                        for k in ("train_eventvla", "train_rgb_only"))
+        over = "<br>".join(f"`{x}`" for x in doc.get("overrides") or []) or "—"
+        cells = [_rate(doc["counts"], m, lv, r["suites"]) for m in ("Ours", "Ours w/o event", "RGB only")
+                 for lv in (r["levels"][0], r["levels"][-1])]
+        lines.append(f"| {name} | {over} | {la} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def build(paths) -> str:
+    runs = load(paths)
+    out = [HEAD]
+    if not runs:
+        out.append("No run has been committed yet.\n")
+        return "\n".join(out)
+    out += summary(runs)
+    for name, doc in runs:
+        out += section(name, doc)
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reports", default=os.path.join(ROOT, "results", "learning"), help="folder of report JSONs")
+    ap.add_argument("--out", default=os.path.join(ROOT, "RESULTS.md"))
+    a = ap.parse_args(argv)
+    text = build(glob.glob(os.path.join(a.reports, "*.json")))
+    with open(a.out, "w") as f:
+        f.write(text)
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,38 @@
+"""experiments/results_table.py: RESULTS.md from committed run reports."""
+import json
+import os
+import sys
+
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments"))
+import results_table  # noqa: E402
+
+DOC = {
+    "run_config": {"name": "tiny", "suites": ["object"], "tasks": {"object": ["a", "b"]}, "demos_per_task": 10,
+                   "trials": 10, "levels": ["clean", "ll_severe"], "max_steps": None},
+    "overrides": ["run.trials=10", "train.low_light_prob=0.5"], "command": "experiments/run_all.py --config tiny",
+    "git": {"commit": "0123456789abcdef", "dirty": False}, "device": "cpu", "platform": "cpu",
+    "finished": "2026-12-17 11:00:00 UTC",
+    "training": {"train_eventvla": {"steps": 100, "loss": 0.3, "l_act": 0.15},
+                 "train_rgb_only": {"steps": 100, "loss": 0.2, "l_act": 0.19}},
+    "counts": {"Ours": {"clean": {"object": [12, 20]}, "ll_severe": {"object": [10, 20]}},
+               "Ours w/o event": {"clean": {"object": [9, 20]}, "ll_severe": {"object": [0, 20]}},
+               "RGB only": {"clean": {"object": [11, 20]}, "ll_severe": {"object": [3, 20]}}},
+    "table3": [],
+}
+
+
+def test_results_page_holds_every_run_with_intervals(tmp_path):
+    (tmp_path / "run_a.json").write_text(json.dumps(DOC))
+    text = results_table.build([str(tmp_path / "run_a.json")])
+    assert "## run_a" in text and "commit 0123456789" in text and "episodes run to the suite horizon" in text
+    assert "60.0 [38.7, 78.1]" in text  # 12/20 with its Wilson interval, in the Table 1/2 layout
+    assert "| run_a | `run.trials=10`<br>`train.low_light_prob=0.5` | 0.150 / 0.190 | 60 [39, 78] | 50 [30, 70]" in text
+    assert "No run" in results_table.build([])
+
+
+def test_results_page_refuses_a_file_that_is_no_report(tmp_path):
+    (tmp_path / "x.json").write_text("{}")
+    with pytest.raises(ValueError, match="not a run_all report.json"):
+        results_table.build([str(tmp_path / "x.json")])
