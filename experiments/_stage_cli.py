@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 
@@ -11,6 +12,7 @@ if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
 import configs  # noqa: E402
+from eventvla_jax.pipeline.lock import LockError, acquire, release  # noqa: E402
 
 
 def default_dir(config: str, stage: str) -> str:
@@ -36,3 +38,17 @@ def summary(stage: str, res) -> str:
         ev = " | val " + ", ".join(f"{k}={v:.4g}" for k, v in res.evals[-1].items()
                                    if k not in ("kind", "step", "time"))
     return f"{stage}: steps {res.start_step}->{res.end_step}, last loss {loss}{ev}"
+
+
+@contextlib.contextmanager
+def locked(run_dir: str):
+    """Hold the lock of ``run_dir`` (:mod:`eventvla_jax.pipeline.lock`) while the stage runs; a folder
+    another live process holds ends the script with the holder named (exit status 1)."""
+    try:
+        path = acquire(run_dir)
+    except LockError as e:
+        raise SystemExit(f"error: {e}") from e
+    try:
+        yield path
+    finally:
+        release(path)

@@ -9,7 +9,7 @@ validation metrics (MSE_patch, R@1 both ways, Patch Acc@5, CKA) go to metrics.js
 
 from __future__ import annotations
 
-from _stage_cli import configs, default_dir, parser, summary
+from _stage_cli import configs, default_dir, locked, parser, summary
 
 from eventvla_jax.train.stages import distill_events
 
@@ -21,7 +21,8 @@ def main(argv=None):
     exp = configs.get(a.config)
     run_dir = a.run_dir or default_dir(a.config, "distill_events")
     pre = a.pretrain_dir or default_dir(a.config, "pretrain_rgb")
-    res = distill_events(exp, run_dir, pre, resume=a.resume, steps=a.steps, progress=not a.quiet, data_dir=a.data)
+    with locked(run_dir):
+        res = distill_events(exp, run_dir, pre, resume=a.resume, steps=a.steps, progress=not a.quiet, data_dir=a.data)
     print(summary("distill_events", res))
     print(f"checkpoints: {run_dir}/checkpoints  metrics: {run_dir}/metrics.jsonl")
 

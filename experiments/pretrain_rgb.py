@@ -8,7 +8,7 @@ exists; see ``eventvla_jax.train.stages``.
 
 from __future__ import annotations
 
-from _stage_cli import configs, default_dir, parser, summary
+from _stage_cli import configs, default_dir, locked, parser, summary
 
 from eventvla_jax.train.stages import pretrain_rgb
 
@@ -17,7 +17,8 @@ def main(argv=None):
     a = parser(__doc__.splitlines()[0]).parse_args(argv)
     exp = configs.get(a.config)
     run_dir = a.run_dir or default_dir(a.config, "pretrain_rgb")
-    res = pretrain_rgb(exp, run_dir, resume=a.resume, steps=a.steps, progress=not a.quiet, data_dir=a.data)
+    with locked(run_dir):
+        res = pretrain_rgb(exp, run_dir, resume=a.resume, steps=a.steps, progress=not a.quiet, data_dir=a.data)
     print(summary("pretrain_rgb", res))
     print(f"checkpoints: {run_dir}/checkpoints  metrics: {run_dir}/metrics.jsonl")
 

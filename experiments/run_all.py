@@ -71,6 +71,7 @@ for _p in (ROOT, HERE):
 import configs  # noqa: E402
 from configs import _overrides, _runs  # noqa: E402
 from configs._runs import METHODS, RunConfig, eval_label, split_eval  # noqa: E402
+from eventvla_jax.pipeline import lock as run_lock  # noqa: E402
 
 FIXED_STAGES = ("demos", "pretrain_rgb", "distill_events")
 FINAL_STAGES = ("eval", "latency", "report")
@@ -117,6 +118,17 @@ def _diff_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
         elif x != y:
             out.append(f"{prefix}{k}")
     return out
+
+
+def check_out_dir(path: str) -> None:
+    """ValueError unless ``path`` is a folder or can be made one (it, or its nearest existing
+    parent, is a file)."""
+    p = os.path.abspath(path)
+    while not os.path.exists(p) and os.path.dirname(p) != p:
+        p = os.path.dirname(p)
+    if not os.path.isdir(p):
+        what = "--out" if p == os.path.abspath(path) else f"--out {os.path.abspath(path)}: its parent"
+        raise ValueError(f"{what} {p} is a file, not a folder; choose another --out")
 
 
 def _fmt_s(s: float) -> str:
@@ -373,11 +385,13 @@ class Job:
     def _state(self, s: Stage) -> str:
         """'new', 'partial', 'done' or 'stale' (inputs redone since); ValueError for foreign folders."""
         want = _normal(s.settings)
+        if os.path.exists(s.dir) and not os.path.isdir(s.dir):
+            raise ValueError(f"stage {s.name}: {s.dir} is a file, not a folder; remove it or choose another --out")
         done = _read_json(os.path.join(s.dir, DONE))
         start = _read_json(os.path.join(s.dir, START))
         rec = done or start
         if rec is None:
-            if os.path.isdir(s.dir) and os.listdir(s.dir):
+            if os.path.isdir(s.dir) and [n for n in os.listdir(s.dir) if n != run_lock.LOCK_NAME]:
                 extra = self._ckpt_mismatch(s) or ""
                 raise ValueError(f"stage {s.name}: {s.dir} exists but was not made by run_all (no {START})"
                                  f"{extra}; use --force {s.name} to replace it or choose another --out")
@@ -449,6 +463,7 @@ class Job:
         """``[(stage, action)]`` with action 'run', 'resume', 'redo' (stale: from scratch), 'force' or
         'skip'; raises ValueError (naming the stage) before anything runs if a selected stage's
         input is not finished and not part of this run, or a folder does not match the config."""
+        check_out_dir(self.out_dir)
         selected = set(self._expand(stages, "--stages") if stages is not None else self.stage_names())
         forced = set(self._expand(force, "--force"))
         selected |= forced
@@ -502,10 +517,20 @@ class Job:
         print(msg, file=self.out, flush=True)
 
     def execute(self, plan: list[tuple[Stage, str]]) -> dict:
-        """Run the planned stages in order; returns ``{stage: summary}`` of every finished stage."""
+        """Run the planned stages in order; returns ``{stage: summary}`` of every finished stage.
+
+        ``out_dir`` is locked for the whole run and each stage folder while its stage runs
+        (:mod:`eventvla_jax.pipeline.lock`): :class:`~eventvla_jax.pipeline.lock.LockError`, before
+        anything runs, if another live process holds ``out_dir`` or a folder of a planned stage."""
+        with run_lock.hold(self.out_dir, out=self.out):
+            for s, action in plan:
+                if action != "skip":
+                    run_lock.check_free(s.dir)
+            return self._execute(plan)
+
+    def _execute(self, plan: list[tuple[Stage, str]]) -> dict:
         if self.backend is None:
             self.backend = default_backend()
-        os.makedirs(self.out_dir, exist_ok=True)
         t_all = time.perf_counter()
         summaries = {}
         for s, action in plan:
@@ -516,34 +541,43 @@ class Job:
                     self.say(f"[run_all] {s.name:<24} skipped (finished earlier in {_fmt_s(done.get('wall_s', 0.0))})"
                              f"  {done.get('summary', {}).get('line', '')}")
                 continue
-            if action == "restore":
-                rec = _read_json(os.path.join(s.dir, DONE))
-                self.say(f"[run_all] {s.name:<24} restore (regenerating the shards from their seeds) ...")
-                t0 = time.perf_counter()
-                summary = s.run(True)
-                rec["restored"] = {"wall_s": time.perf_counter() - t0, "finished": time.time(),
-                                   "summary": _normal(summary)}
-                write_json_atomic(os.path.join(s.dir, DONE), rec)
-                summaries[s.name] = rec.get("summary", {})
-                self.say(f"[run_all] {s.name:<24} restored in {_fmt_s(rec['restored']['wall_s'])}")
-                continue
-            if action in ("force", "redo", "run") and os.path.exists(s.dir):
-                shutil.rmtree(s.dir)
-            os.makedirs(s.dir, exist_ok=True)
-            inputs = self._inputs(s)
-            write_json_atomic(os.path.join(s.dir, START), {"stage": s.name, "settings": _normal(s.settings),
-                                                            "inputs": inputs, "started": time.time()})
-            self.say(f"[run_all] {s.name:<24} {action} ...")
-            t0 = time.perf_counter()
-            summary = s.run(action == "resume")
-            wall = time.perf_counter() - t0
-            write_json_atomic(os.path.join(s.dir, DONE), {
-                "stage": s.name, "settings": _normal(s.settings), "inputs": inputs, "id": uuid.uuid4().hex,
-                "wall_s": wall, "finished": time.time(), "summary": _normal(summary)})
-            summaries[s.name] = _normal(summary)
-            self.say(f"[run_all] {s.name:<24} done in {_fmt_s(wall)}  {summary.get('line', '')}")
+            with run_lock.hold(s.dir, out=self.out):
+                summaries[s.name] = self._run_stage(s, action)
         self.say(f"[run_all] total {_fmt_s(time.perf_counter() - t_all)}")
         return summaries
+
+    def _run_stage(self, s: Stage, action: str) -> dict:
+        """Run one stage (its folder locked by the caller: the lock file stays); returns its summary."""
+        if action == "restore":
+            rec = _read_json(os.path.join(s.dir, DONE))
+            self.say(f"[run_all] {s.name:<24} restore (regenerating the shards from their seeds) ...")
+            t0 = time.perf_counter()
+            summary = s.run(True)
+            rec["restored"] = {"wall_s": time.perf_counter() - t0, "finished": time.time(),
+                               "summary": _normal(summary)}
+            write_json_atomic(os.path.join(s.dir, DONE), rec)
+            self.say(f"[run_all] {s.name:<24} restored in {_fmt_s(rec['restored']['wall_s'])}")
+            return rec.get("summary", {})
+        if action in ("force", "redo", "run"):
+            for name in os.listdir(s.dir):
+                if name != run_lock.LOCK_NAME:
+                    p = os.path.join(s.dir, name)
+                    if os.path.isdir(p) and not os.path.islink(p):
+                        shutil.rmtree(p)
+                    else:
+                        os.remove(p)
+        inputs = self._inputs(s)
+        write_json_atomic(os.path.join(s.dir, START), {"stage": s.name, "settings": _normal(s.settings),
+                                                        "inputs": inputs, "started": time.time()})
+        self.say(f"[run_all] {s.name:<24} {action} ...")
+        t0 = time.perf_counter()
+        summary = s.run(action == "resume")
+        wall = time.perf_counter() - t0
+        write_json_atomic(os.path.join(s.dir, DONE), {
+            "stage": s.name, "settings": _normal(s.settings), "inputs": inputs, "id": uuid.uuid4().hex,
+            "wall_s": wall, "finished": time.time(), "summary": _normal(summary)})
+        self.say(f"[run_all] {s.name:<24} done in {_fmt_s(wall)}  {summary.get('line', '')}")
+        return _normal(summary)
 
     # -- the stage bodies -------------------------------------------------------------------
     def _demos_dir(self) -> str:
@@ -805,6 +839,7 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
                 run, configs.get(run.experiment) if experiment is None else experiment, a.sets)
         folder = run.name + (f"-{_overrides.overrides_tag(a.sets)}" if a.sets else "")
         out_dir = a.out or os.path.join(ROOT, "runs", folder)
+        check_out_dir(out_dir)
         if a.import_from and not a.dry_run:
             from eventvla_jax.pipeline import transfer
 
@@ -825,7 +860,10 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
     result = {"plan": [(s.name, act) for s, act in plan], "summaries": {}, "out_dir": job.out_dir}
     if a.dry_run:
         return result
-    result["summaries"] = job.execute(plan)
+    try:
+        result["summaries"] = job.execute(plan)
+    except run_lock.LockError as e:  # raised before anything runs
+        raise PlanError(str(e)) from e
     if a.export:
         from eventvla_jax.pipeline import transfer
 

@@ -10,7 +10,7 @@ trains on synthetic batches until the demo dataset exists.
 
 from __future__ import annotations
 
-from _stage_cli import configs, default_dir, parser, summary
+from _stage_cli import configs, default_dir, locked, parser, summary
 
 from eventvla_jax.train.stages import train_eventvla
 
@@ -25,7 +25,9 @@ def main(argv=None):
     run_dir = a.run_dir or default_dir(a.config, "train_eventvla")
     pre = a.pretrain_dir or default_dir(a.config, "pretrain_rgb")
     dist = None if a.no_distill else (a.distill_dir or default_dir(a.config, "distill_events"))
-    res = train_eventvla(exp, run_dir, pre, dist, resume=a.resume, steps=a.steps, progress=not a.quiet, data_dir=a.data)
+    with locked(run_dir):
+        res = train_eventvla(exp, run_dir, pre, dist, resume=a.resume, steps=a.steps, progress=not a.quiet,
+                             data_dir=a.data)
     print(summary("train_eventvla", res))
     print(f"checkpoints: {run_dir}/checkpoints  metrics: {run_dir}/metrics.jsonl")
 

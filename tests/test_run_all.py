@@ -594,3 +594,58 @@ def test_export_keeps_only_the_newest_checkpoint_of_each_stage(finished, tmp_pat
     assert any(f.startswith(f"train_eventvla/checkpoints/{last}/") for f in files)
     assert not any(f.startswith("train_eventvla/checkpoints/0/") for f in files)
     assert not any(f.startswith("demos/") and not f.endswith(".json") for f in files)
+
+
+# ------------------------------------------------------------------------------------------ locks, --out
+
+
+def _write_lock(folder, pid):
+    import socket
+
+    os.makedirs(folder, exist_ok=True)
+    with open(os.path.join(folder, ".run.lock"), "w") as f:
+        json.dump({"pid": pid, "host": socket.gethostname(), "started": 0.0, "argv": ["other"]}, f)
+
+
+def _dead_pid() -> int:
+    import subprocess
+
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_a_folder_held_by_a_live_process_is_refused_a_stale_lock_taken_over(finished, tmp_path):
+    out = _copy(finished, tmp_path)
+    f = Fakes()
+    _write_lock(out, os.getppid())  # a live process other than this one
+    from eventvla_jax.pipeline import transfer
+
+    assert not any(p.name == ".run.lock" for p in transfer.run_files(out))  # never exported
+    with pytest.raises(run_all.PlanError, match=r"in use by process \d+ on host .*lock file .*\.run\.lock"):
+        _main(out, f, "--force", "eval")
+    os.remove(out / ".run.lock")
+    _write_lock(out / "eval", os.getppid())  # a stage script running on one stage folder
+    with pytest.raises(run_all.PlanError, match=r"eval is in use by process"):
+        _main(out, f, "--force", "eval")
+    assert f.calls == [] and (out / "eval" / "done.json").exists()  # nothing was deleted
+    _write_lock(out / "eval", _dead_pid())
+    _write_lock(out, _dead_pid())
+    res = _main(out, f, "--force", "eval")
+    assert res["text"].count("taking over the stale lock") == 2 and f.stages_run() == ["eval"]
+    assert not (out / ".run.lock").exists() and not (out / "eval" / ".run.lock").exists()
+    import pretrain_rgb, distill_events, train_eventvla  # noqa: E401
+
+    for script in (pretrain_rgb, distill_events, train_eventvla):
+        d = tmp_path / script.__name__
+        _write_lock(d, os.getppid())
+        with pytest.raises(SystemExit, match="in use by process"):
+            script.main(["--run-dir", str(d), "--quiet"])
+
+
+def test_out_naming_a_file_is_refused_by_the_plan(tmp_path):
+    p = tmp_path / "afile"
+    p.write_text("x")
+    for extra in ((), ("--dry-run",)):
+        with pytest.raises(run_all.PlanError, match=r"--out .*afile is a file, not a folder"):
+            _main(p, Fakes(), *extra)
