@@ -19,6 +19,7 @@ uses a read-only manager and never writes to the directory.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 from typing import Any, Optional
@@ -35,6 +36,38 @@ FORMAT = "eventvla_jax.train.checkpoint/1"
 
 class CheckpointError(ValueError):
     """A checkpoint is missing, unreadable, corrupt or does not match the running configuration."""
+
+
+class DiskFullError(OSError):
+    """The disk filled up while a checkpoint was written (``errno`` ENOSPC).
+
+    Attributes: ``directory``, ``step`` (the step being saved, None if unknown) and
+    ``last_good`` (the newest finalised step on disk, None if none)."""
+
+    def __init__(self, directory: str, step: Optional[int], last_good: Optional[int]):
+        self.directory, self.step, self.last_good = directory, step, last_good
+        what = "a checkpoint" if step is None else f"step {step}"
+        good = (f"the last good checkpoint is step {last_good} in {directory}" if last_good is not None
+                else "no checkpoint was finished yet")
+        super().__init__(errno.ENOSPC, f"checkpoint {directory}: the disk is full (no space left on device) while "
+                                       f"saving {what}; {good}. Free some space, then continue the run with "
+                                       "resume=True (stage scripts: --resume; run_all resumes the stage when run "
+                                       "again)")
+
+
+def _disk_full(e: Optional[BaseException]) -> bool:
+    """Whether ``e`` or an exception it was raised from means "no space left on device" (OSError ENOSPC,
+    or the RESOURCE_EXHAUSTED that orbax / TensorStore report for it; not an out-of-memory one)."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno == errno.ENOSPC:
+            return True
+        msg = str(e)
+        if "no space left on device" in msg.lower() or ("RESOURCE_EXHAUSTED" in msg and "memory" not in msg.lower()):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
 
 
 # ------------------------------------------------------------------------------------------
@@ -207,15 +240,34 @@ class Checkpointer:
         }
         args = ocp.args.Composite(state=ocp.args.StandardSave(flat), meta=ocp.args.JsonSave(side))
         # The interval is decided here (orbax would also save the first step it sees).
-        return bool(self._mngr.save(int(step), args=args, force=True))
+        return bool(self._guard(lambda: self._mngr.save(int(step), args=args, force=True), int(step)))
 
     def wait(self) -> None:
         """Block until every pending asynchronous save is on disk."""
-        self._mngr.wait_until_finished()
+        self._guard(self._mngr.wait_until_finished)
 
     def close(self) -> None:
-        self._mngr.wait_until_finished()
+        self._guard(self._mngr.wait_until_finished)
         self._mngr.close()
+
+    def _guard(self, fn, step: Optional[int] = None):
+        """``fn()``, with a full disk raised as :class:`DiskFullError` (the last good step read from disk)."""
+        try:
+            return fn()
+        except Exception as e:  # noqa: BLE001 -- orbax wraps the OS error in its own types
+            if not _disk_full(e):
+                raise
+            try:  # earlier saves still in flight may finish: they are good checkpoints
+                self._mngr.wait_until_finished()
+            except Exception:  # noqa: BLE001 -- the full disk again; what is on disk is what counts
+                pass
+            try:
+                reader = Checkpointer(self.directory, read_only=True)
+                last = reader.latest_step()
+                reader.close()
+            except CheckpointError:
+                last = None
+            raise DiskFullError(self.directory, step, last) from e
 
     # -- restoring ---------------------------------------------------------------------------
     def read_meta(self, step: Optional[int] = None) -> dict:

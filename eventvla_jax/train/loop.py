@@ -8,7 +8,9 @@
 * ``run_dir/metrics.jsonl`` gets one JSON line per step (``{"kind": "train", "step": s,
   "time": unix_s, <metric>: value, ...}``) and one per evaluation (``"kind": "eval"``).
   On resume, lines of steps ``>= start`` (written by the interrupted run after its last
-  checkpoint) are dropped, so the log holds each step once.
+  checkpoint) are dropped, so the log holds each step once; so is a last line cut by a kill,
+  while any other unparsable line is an error naming it.  A fresh run into a folder whose
+  log has no checkpoint (an earlier attempt) keeps that log as ``metrics.jsonl.1`` (``.2``, ...).
 * NaN guard: every step's metrics are fetched to the host (one small ``device_get`` of a
   dict of scalars).  Cost: the host waits for each step to finish before it prepares and
   dispatches the next one, so host-side batch preparation no longer overlaps device compute
@@ -149,25 +151,49 @@ def _batch_source(batches: Union[BatchFn, Iterable], seed: int, start: int) -> C
 
 
 def _rewrite_metrics(path: str, start: int) -> None:
-    """Keep only the records of steps < ``start`` (atomic replace)."""
+    """Keep only the records of steps < ``start`` (atomic replace).
+
+    A last line without its newline that does not parse (cut by a kill) is dropped; any other
+    line that is not a JSON record raises ValueError naming the file and the line number."""
     if not os.path.exists(path):
         return
-    kept = []
     with open(path) as f:
-        for line in f:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                continue  # a line cut by the kill
-            if int(rec.get("step", -1)) < start:
-                kept.append(line)
+        lines = f.readlines()
+    kept = []
+    for i, raw in enumerate(lines):
+        line = raw.strip()
+        if not line:
+            continue
+        try:
+            rec = json.loads(line)
+            step = int(rec.get("step", -1))
+        except (json.JSONDecodeError, AttributeError, TypeError, ValueError) as e:
+            if i == len(lines) - 1 and not raw.endswith("\n"):
+                continue  # the last line, cut by the kill
+            raise ValueError(f"{path} line {i + 1} is not a JSON record ({type(e).__name__}: {e}): "
+                             f"{line[:80]!r}; fix or remove that line, then resume again") from e
+        if step < start:
+            kept.append(line)
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
         f.writelines(x + "\n" for x in kept)
     os.replace(tmp, path)
+
+
+def _keep_old_log(path: str, name: str) -> None:
+    """Move the log of an earlier attempt that never checkpointed to ``path.N`` (the first free
+    ``N = 1, 2, ...``: numbered oldest first), saying so on stderr; an empty log is removed."""
+    if not os.path.exists(path):
+        return
+    if os.path.getsize(path) == 0:
+        os.remove(path)
+        return
+    n = 1
+    while os.path.exists(f"{path}.{n}"):
+        n += 1
+    os.replace(path, f"{path}.{n}")
+    print(f"[{name}] {path} of an earlier attempt without a checkpoint was kept as {path}.{n}; the new run "
+          "starts a fresh log", file=sys.stderr, flush=True)
 
 
 def existing_steps(ckpt_dir: str | os.PathLike) -> list[int]:
@@ -213,8 +239,9 @@ def train(model: nnx.Module, loss_fn: LossFn, batches: Union[BatchFn, Iterable],
     after each step (host floats).
 
     Raises :class:`CheckpointError` (resume without a usable checkpoint, config mismatch, or
-    a fresh run into a ``run_dir`` that already holds checkpoints -- nothing is overwritten)
-    and :class:`NonFiniteError`.
+    a fresh run into a ``run_dir`` that already holds checkpoints -- nothing is overwritten),
+    :class:`NonFiniteError`, :class:`~.checkpoint.DiskFullError` (naming the last good step) and
+    ValueError for a corrupt line of the log on resume.
     """
     if not isinstance(cfg, TrainConfig):
         raise ValueError(f"cfg must be a TrainConfig, got {type(cfg).__name__}")
@@ -251,8 +278,8 @@ def train(model: nnx.Module, loss_fn: LossFn, batches: Union[BatchFn, Iterable],
     os.makedirs(run_dir, exist_ok=True)
     if resume:
         _rewrite_metrics(metrics_path, start)
-    elif os.path.exists(metrics_path):
-        os.remove(metrics_path)  # a previous attempt that never checkpointed
+    else:
+        _keep_old_log(metrics_path, name)  # a previous attempt that never checkpointed
     with open(os.path.join(run_dir, "train_config.json"), "w") as f:
         json.dump({"train_config": cfg.to_dict(), "meta": meta}, f, indent=1, sort_keys=True, default=str)
 

@@ -160,3 +160,52 @@ def test_eval_hook_and_iterable_batches(tmp_path):
     ck = Checkpointer(tmp_path / "checkpoints", read_only=True)
     assert ck.all_steps() == [2, 4]
     ck.close()
+
+
+def test_fresh_run_keeps_an_old_log_and_resume_drops_only_a_torn_last_line(reference, tmp_path, capsys):
+    # a fresh run into a folder with a log but no checkpoint: the old log is rotated, not deleted
+    old = "".join(json.dumps({"kind": "train", "step": s, "loss": 1.0}) + "\n" for s in range(30))
+    (tmp_path / "metrics.jsonl").write_text(old)
+    (tmp_path / "metrics.jsonl.1").write_text("older\n")
+    train(StandIn(nnx.Rngs(0)), loss_fn, run_standin.batches, _cfg(num_steps=2), TRAINABLE, tmp_path, progress=False)
+    assert (tmp_path / "metrics.jsonl.2").read_text() == old and (tmp_path / "metrics.jsonl.1").read_text() == "older\n"
+    assert "metrics.jsonl.2" in capsys.readouterr().err
+    assert [r["step"] for r in read_metrics(tmp_path)] == [0, 1]
+    # resume: a last line cut by a kill is dropped, any other unparsable line is an error naming it
+    import shutil
+
+    d, _ = reference
+    run = tmp_path / "resumed"
+    shutil.copytree(d, run)
+    lines = (run / "metrics.jsonl").read_text().splitlines(keepends=True)
+    cfg = run_standin.config(STEPS, SAVE_EVERY)
+    args = (StandIn(nnx.Rngs(0)), loss_fn, run_standin.batches, cfg, TRAINABLE, run)
+    (run / "metrics.jsonl").write_text("".join(lines[:2] + ["{not json\n"] + lines[2:]))
+    with pytest.raises(ValueError, match=r"metrics.jsonl line 3 is not a JSON record"):
+        train(*args, resume=True, meta={"model": "standin"}, progress=False)
+    (run / "metrics.jsonl").write_text("".join(lines) + '{"kind": "train", "st')  # torn by a kill
+    train(*args, resume=True, meta={"model": "standin"}, progress=False)
+    assert (run / "metrics.jsonl").read_text() == "".join(lines)
+
+
+@pytest.mark.parametrize("error", [OSError(28, "No space left on device"),
+                                   ValueError("RESOURCE_EXHAUSTED: Error writing local file: [OS error: No space "
+                                              "left on device]")])
+def test_disk_full_while_checkpointing_names_the_last_good_step(tmp_path, monkeypatch, error):
+    import orbax.checkpoint as ocp
+
+    from eventvla_jax.train.checkpoint import DiskFullError
+
+    real = ocp.CheckpointManager.save
+
+    def save(self, step, *a, **kw):
+        if step == 6:
+            raise error
+        return real(self, step, *a, **kw)
+
+    monkeypatch.setattr(ocp.CheckpointManager, "save", save)
+    with pytest.raises(DiskFullError, match=r"disk is full .*saving step 6.*last good checkpoint is step 4 .*"
+                                            r"resume=True") as e:
+        train(StandIn(nnx.Rngs(0)), loss_fn, run_standin.batches, _cfg(), TRAINABLE, tmp_path, progress=False)
+    assert e.value.errno == 28 and e.value.last_good == 4
+    assert existing_steps(tmp_path / "checkpoints") == [2, 4]
