@@ -195,11 +195,34 @@ class DemoFormatError(ValueError):
     """A shard on disk does not follow the format (names the file and field)."""
 
 
+ACTION_BOUND = 1.0 + 1e-6  # actions are normalised to [-1, 1] (the env's range), float32 slack
+
+
+def first_bad_row(name: str, a) -> Optional[tuple[int, str]]:
+    """``(row, reason)`` of the first row of ``a`` ((N, D) ``action`` or ``proprio``) that is not finite
+    or (``action``) outside [-1, 1]; None if every row is valid.  One vectorised pass (N x 7 / N x 8)."""
+    a = np.asarray(a)
+    bad = ~np.isfinite(a).all(axis=1)
+    if name == "action":
+        with np.errstate(invalid="ignore"):
+            out = (np.abs(a) > ACTION_BOUND).any(axis=1)
+        bad |= out
+    if not bad.any():
+        return None
+    r = int(np.argmax(bad))
+    vals = np.array2string(np.asarray(a[r], np.float64), precision=4, max_line_width=200)
+    if not np.isfinite(a[r]).all():
+        return r, f"holds non-finite values {vals} (must be finite)"
+    return r, f"holds {vals}, outside [-1, 1] (actions must be normalised to the env's range)"
+
+
 def shard_dir(root, suite: str, task: str, index: int = 0) -> Path:
     return Path(root) / suite / task / f"shard_{index:05d}"
 
 
-def _check_episode(ep: dict, image_size: int, with_wrist: bool, event_sources: Optional[dict] = None) -> int:
+def _check_episode(ep: dict, image_size: int, with_wrist: bool, event_sources: Optional[dict] = None,
+                   where: str = "episode") -> int:
+    """The episode's step count; ValueError naming ``where`` (and the row for actions / proprio)."""
     sources = DEFAULT_EVENT_SOURCES if event_sources is None else event_sources
     need = REQUIRED + (("wrist",) if with_wrist else ()) + tuple(k for k in sources if k not in REQUIRED)
     missing = [k for k in need if k not in ep]
@@ -224,12 +247,14 @@ def _check_episode(ep: dict, image_size: int, with_wrist: bool, event_sources: O
             raise ValueError(f"episode field {k!r} must be uint8 RGB, got {a.dtype}")
         if kind == "events" and a.dtype != np.uint8 and not np.issubdtype(a.dtype, np.floating):
             raise ValueError(f"episode field {k!r} must be float maps in [0, 1] or uint8 (q / 255), got {a.dtype}")
-        if k != "agentview" and k != "wrist" and a.dtype != np.uint8 and not np.all(np.isfinite(a)):
-            raise ValueError(f"episode field {k!r} holds non-finite values")
+        if k in ("action", "proprio"):
+            bad = first_bad_row(k, a)
+            if bad is not None:
+                raise ValueError(f"{where}: field {k!r} row {bad[0]} {bad[1]}")
+        elif k != "agentview" and k != "wrist" and a.dtype != np.uint8 and not np.all(np.isfinite(a)):
+            raise ValueError(f"{where}: field {k!r} holds non-finite values")
     if "anchor" in ep and (np.asarray(ep["anchor"]).dtype != np.bool_ or not np.asarray(ep["anchor"]).any()):
-        raise ValueError("episode field 'anchor' must be bool with at least one True row (a training sample)")
-    if np.abs(np.asarray(ep["action"])).max() > 1.0 + 1e-6:
-        raise ValueError("actions must be normalised to [-1, 1]")
+        raise ValueError(f"{where}: field 'anchor' must be bool with at least one True row (a training sample)")
     for k in sources:
         p = np.asarray(ep[k])
         if p.dtype != np.uint8 and (p.min() < 0 or p.max() > 1):
@@ -281,7 +306,8 @@ class ShardWriter:
     def add_episode(self, episode: dict, seed: int) -> None:
         """Append one episode: a dict of per-step arrays (see the module docstring; event maps as floats in
         [0, 1] or uint8 ``q`` = already ``uint8_255``-encoded), stored in the shard's event encoding."""
-        _check_episode(episode, self.image_size, self.with_wrist, self.event_sources)
+        _check_episode(episode, self.image_size, self.with_wrist, self.event_sources,
+                       where=f"{self.path} episode {len(self._episodes)}")
         self._episodes.append({k: (encode_events(v, self.event_encoding) if FIELDS[k][1] == "events"
                                    else np.asarray(v, FIELDS[k][0])) for k, v in episode.items()})
         self._seeds.append(int(seed))
@@ -346,7 +372,8 @@ class Shard:
 
 
 def open_shard(path) -> Shard:
-    """Memory-map one shard, checking its format; raises :class:`DemoFormatError`."""
+    """Memory-map one shard, checking its format and its actions (finite, in [-1, 1]) and proprio
+    (finite) -- two small arrays read in full; raises :class:`DemoFormatError` naming file and row."""
     path = Path(path)
     if not path.is_dir():
         raise FileNotFoundError(f"{path}: no such shard folder")
@@ -401,6 +428,12 @@ def open_shard(path) -> Shard:
     missing = [k for k in REQUIRED if k not in arrays]
     if missing:
         raise DemoFormatError(f"{path}: missing required fields {missing}")
+    for k in ("action", "proprio"):
+        bad = first_bad_row(k, arrays[k])
+        if bad is not None:
+            e = int(np.searchsorted(eps[:, 0], bad[0], side="right")) - 1
+            raise DemoFormatError(f"{path / (k + '.npy')}: row {bad[0]} (episode {e}, step {bad[0] - int(eps[e, 0])}) "
+                                  f"{bad[1]}")
     return Shard(path, meta, eps, arrays, encoding, provenance)
 
 

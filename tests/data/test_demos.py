@@ -151,6 +151,35 @@ def test_corrupt_shards_raise_naming_the_file(tmp_path):
         DemoDataset(tmp_path / "nope")
 
 
+def test_actions_and_proprio_are_range_checked_naming_shard_and_row(tmp_path):
+    rng = np.random.default_rng(4)
+    w = ShardWriter(tmp_path, "goal", "t", "x", image_size=S)
+    w.add_episode(episode(rng, 3), 0)
+    bad = episode(rng, 4)
+    bad["action"][2, 5] = np.nan
+    with pytest.raises(ValueError, match=r"shard_00000 episode 1: field 'action' row 2 .*finite"):
+        w.add_episode(bad, 1)
+    bad = episode(rng, 4)
+    bad["proprio"][1, 0] = np.inf
+    with pytest.raises(ValueError, match=r"episode 1: field 'proprio' row 1 .*finite"):
+        w.add_episode(bad, 1)
+    w.add_episode(episode(rng, 4), 1)
+    p = w.close()
+    good = np.load(p / "action.npy")
+    act = good.copy()
+    act[4, 0] = 1e6  # episode 1, step 1
+    np.save(p / "action.npy", act)
+    for fn in (open_shard, DemoDataset):
+        with pytest.raises(DemoFormatError, match=r"action.npy: row 4 \(episode 1, step 1\) .*\[-1, 1\]"):
+            fn(p if fn is open_shard else tmp_path)
+    np.save(p / "action.npy", good)
+    prop = np.load(p / "proprio.npy")
+    prop[2, 3] = np.nan
+    np.save(p / "proprio.npy", prop)
+    with pytest.raises(DemoFormatError, match=r"proprio.npy: row 2 \(episode 0, step 2\) .*finite"):
+        DemoDataset(tmp_path)
+
+
 # ----------------------------------------------------------------------------- event encodings
 
 
