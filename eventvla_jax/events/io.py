@@ -27,7 +27,9 @@ Formats (``load_events`` dispatches on the suffix):
     ``events.txt``); blank lines and ``#`` comments are skipped; polarity
     {0, 1} or {-1, +1}.  ``time_unit="s"``: ``t`` in seconds, parsed as
     float64 and converted with :func:`seconds_to_us` (round half to even,
-    exact for any µs-resolution timestamp below ~142 years);
+    exact for any µs-resolution timestamp below ~142 years); a file whose
+    first timestamps are all written as whole numbers (not all 0) is refused
+    as ambiguous (most likely integer µs: pass ``time_unit="us"``);
     ``time_unit="us"``: integer µs.  :func:`save_txt` writes seconds with
     exactly six decimals from integer arithmetic (no float rounding) and
     polarity in {0, 1}.
@@ -49,8 +51,11 @@ Memory behaviour:
   at ``start_us`` still parses every line before it.
 
 Timestamps must be sorted.  Text files are checked line by line (a line
-number is given on failure); for HDF5 / ``.npz`` the search assumes sorted
-data and every loaded slice or window is checked by ``EventStream.from_numpy``.
+number is given on failure); for HDF5 / ``.npz`` (not read whole) the
+search checks the order of every timestamp it reads -- its probes and the
+block of at most 4096 around each window boundary -- and every loaded slice
+or window is checked by ``EventStream.from_numpy``, so an unsorted file read
+by time window is an error, not an empty window.
 """
 from __future__ import annotations
 
@@ -257,15 +262,41 @@ def _scalar_int(path: str, what: str, value) -> int:
     return int(a.reshape(()))
 
 
+class _Unsorted(ValueError):
+    """``arr[i] > arr[j]`` for ``i < j`` found while searching (the column is not sorted)."""
+
+    def __init__(self, i: int, ti: int, j: int, tj: int):
+        self.i, self.ti, self.j, self.tj = i, ti, j, tj
+        super().__init__(f"[{i}]={ti} > [{j}]={tj}")
+
+
 def _bisect(arr, value: int, lo: int, hi: int) -> int:
-    """First index i in [lo, hi] with arr[i] >= value (arr sorted; element reads)."""
+    """First index i in [lo, hi] with arr[i] >= value (arr sorted; element reads).
+
+    Checks what it reads -- the probed elements and the final block of at most ``_SEARCH_BLOCK``
+    around the boundary -- for order, raising :class:`_Unsorted` (a search on unsorted data would
+    otherwise return a meaningless index, e.g. an empty window)."""
+    probes = []
     while hi - lo > _SEARCH_BLOCK:
         mid = (lo + hi) // 2
-        if int(arr[mid]) < value:
+        v = int(arr[mid])
+        probes.append((mid, v))
+        if v < value:
             lo = mid + 1
         else:
             hi = mid
     block = np.asarray(arr[lo:hi]).astype(np.int64)
+    if len(block) > 1:
+        dec = np.diff(block) < 0
+        if dec.any():
+            k = int(np.argmax(dec))
+            raise _Unsorted(lo + k, int(block[k]), lo + k + 1, int(block[k + 1]))
+    if len(block):
+        probes += [(lo, int(block[0])), (hi - 1, int(block[-1]))]
+    probes.sort()
+    for (i, ti), (j, tj) in zip(probes, probes[1:]):
+        if ti > tj:
+            raise _Unsorted(i, ti, j, tj)
     return lo + int(np.searchsorted(block, np.int64(value), side="left"))
 
 
@@ -276,6 +307,7 @@ class _RandomAccess:
     path: str
     cols: dict
     n: int
+    t_label: str = "events/t"
     t_offset: int = 0
     ms_to_idx = None
     file_height: Optional[int] = None
@@ -297,7 +329,14 @@ class _RandomAccess:
         if self.ms_to_idx is not None and self.n:
             lo, hi = self._ms_bounds(rel)
         lo = max(lo, min(int(hint), hi))
-        return self._guard(lambda: _bisect(self.cols["t"], rel, lo, hi), "events/t")
+        try:
+            return self._guard(lambda: _bisect(self.cols["t"], rel, lo, hi), "events/t")
+        except _Unsorted as e:
+            raise ValueError(
+                f"{self.path}: {self.t_label} is not sorted by time ({self.t_label}[{e.i}]={e.ti} > "
+                f"{self.t_label}[{e.j}]={e.tj}): a time window cannot be located; sort the events by t and "
+                "save the file again"
+            ) from None
 
     def _ms(self, k: int) -> int:
         v = self._guard(lambda: int(self.ms_to_idx[k]), f"ms_to_idx[{k}]")
@@ -339,6 +378,8 @@ class _RandomAccess:
 
 
 class _NpzSource(_RandomAccess):
+    t_label = "array 't'"
+
     def __init__(self, path: str):
         self.path = path
         _require_file(path)
@@ -633,6 +674,34 @@ def _bad_line(path, lines, first_line, time_unit):
     )
 
 
+_UNIT_LINES = 1000  # data lines of the first block whose time tokens decide whether seconds are plausible
+
+
+def _check_seconds(path, lines, first_line: int, t_s: np.ndarray) -> None:
+    """Refuse (ValueError naming ``time_unit``) a file read as seconds whose first timestamps are all
+    written as whole numbers, not all 0: most likely integer microseconds.  Seconds of a recording
+    have a fractional part (``save_txt`` writes ``s.uuuuuu``)."""
+    nums, toks = [], []
+    for i, line in enumerate(lines):
+        body = line.split("#", 1)[0].split()
+        if body:
+            nums.append(first_line + i)
+            toks.append(body[0])
+            if len(toks) == _UNIT_LINES:
+                break
+    whole = all(tok.lstrip("+-").isdigit() for tok in toks)
+    head = t_s[: len(toks)]
+    if not whole or not np.any(head != 0):
+        return
+    span = float(head.max() - head.min())
+    raise ValueError(
+        f"{path}: lines {nums[0]}..{nums[-1]}: the timestamps are all whole numbers ({toks[0]} .. {toks[-1]}): "
+        f"read as seconds (time_unit='s', the default) they span {span:g} s, as microseconds {span / 1e6:g} s. "
+        f"Pass time_unit='us' for integer microseconds; seconds need a decimal point (e.g. {toks[0]}.0) to be "
+        "read with time_unit='s'"
+    )
+
+
 def _parse_block(path, block: bytes, first_line: int, time_unit: str, height: int, width: int, state: dict):
     """Parse complete lines into validated event arrays (None when no data line)."""
     try:
@@ -664,6 +733,9 @@ def _parse_block(path, block: bytes, first_line: int, time_unit: str, height: in
         finite = np.isfinite(arr).all(axis=1)
         if not finite.all():
             fail(~finite, lambda r: f"value is not finite: {arr[r].tolist()}")
+        if not state["unit_checked"]:
+            state["unit_checked"] = True
+            _check_seconds(path, lines, first_line, arr[:, 0])
         t_us = arr[:, 0] * 1e6
         bad = ~(np.abs(t_us) < 2.0**62)
         if bad.any():
@@ -712,7 +784,7 @@ def _parse_block(path, block: bytes, first_line: int, time_unit: str, height: in
 def _txt_chunks(path: str, time_unit: str, height: int, width: int, chunk_bytes: int) -> Iterator[dict]:
     """Stream a text file as validated event blocks (absolute int64 µs)."""
     _require_file(path)
-    state = {"last_t": None, "neg": False, "zero": False}
+    state = {"last_t": None, "neg": False, "zero": False, "unit_checked": False}
     line = 1  # number of the first line of the next block
     carry = b""
     with open(path, "rb") as f:
@@ -822,15 +894,27 @@ def save_txt(path, events, height: Optional[int] = None, width: Optional[int] = 
 
 
 # ------------------------------------------------------------------ windows
-def _random_windows(src: _RandomAccess, start, end, window, stride):
-    """(k, a, b, lo, hi): window k = [a, b) absolute µs holds events lo..hi."""
+def _next_window(k: int, t_next: int, start: int, window: int, stride: int) -> int:
+    """The first window index after ``k`` whose window can hold an event at ``t_next``."""
+    return max(k + 1, (t_next - window - start) // stride + 1)
+
+
+def _random_windows(src: _RandomAccess, start, end, window, stride, skip_empty: bool = False):
+    """(k, a, b, lo, hi): window k = [a, b) absolute µs holds events lo..hi.
+
+    skip_empty: leave out empty windows, jumping straight to the next one with an event (sizing the
+    capacity of a sparse recording costs one step per event, not one per window)."""
     if start is None or end is None:
         if src.n == 0:
             return
-        if start is None:
-            start = src.t_abs(0)
-        if end is None:
-            end = src.t_abs(src.n - 1) + 1
+        first, last = src.t_abs(0), src.t_abs(src.n - 1)
+        if last < first:
+            raise ValueError(
+                f"{src.path}: {src.t_label} is not sorted by time (the first event is at {first} µs, the last at "
+                f"{last} µs): sort the events by t and save the file again"
+            )
+        start = first if start is None else start
+        end = last + 1 if end is None else end
     memo: dict = {}
     hint = 0
     k = 0
@@ -843,12 +927,18 @@ def _random_windows(src: _RandomAccess, start, end, window, stride):
         hi = memo[b] if b in memo else src.index(b, lo)
         memo = {a: lo, b: hi}
         hint = lo
+        if skip_empty and hi == lo:
+            if lo >= src.n:
+                return
+            k = _next_window(k, src.t_abs(lo), start, window, stride)
+            continue
         yield k, a, b, lo, hi
         k += 1
 
 
-def _sequential_windows(chunks: Iterator[dict], start, end, window, stride):
-    """(k, a, b, events) over a sorted stream of event blocks, one window in memory."""
+def _sequential_windows(chunks: Iterator[dict], start, end, window, stride, skip_empty: bool = False):
+    """(k, a, b, events) over a sorted stream of event blocks, one window in memory (``skip_empty``:
+    as :func:`_random_windows`)."""
     it = iter(chunks)
     eof = False
     buf = _concat([])
@@ -889,6 +979,11 @@ def _sequential_windows(chunks: Iterator[dict], start, end, window, stride):
         if end is None and eof and len(buf["t"]) == 0:
             return  # past the last event
         hi = int(np.searchsorted(buf["t"], b, side="left"))
+        if skip_empty and hi == 0:
+            if len(buf["t"]) == 0:
+                return  # no event left
+            k = _next_window(k, int(buf["t"][0]), start, window, stride)
+            continue
         yield k, a, b, _slice(buf, 0, hi)
         k += 1
 
@@ -956,7 +1051,8 @@ def iter_windows(
         not store it.
       capacity: events per window; None sizes it to the fullest window with a
         first pass (HDF5 / .npz: boundary searches only; text: one extra parse
-        of the whole file -- pass it for big text files).
+        of the whole file -- pass it for big text files) that jumps over empty
+        windows, so a sparse recording costs one step per event at most.
       start_us, end_us: absolute µs; default the first timestamp and one past
         the last.
       stride_us: window step (default ``window_us``; smaller overlaps,
@@ -986,17 +1082,18 @@ def iter_windows(
         h, w = _txt_size(path, height, width)
         _require_file(path)
 
-        def windows():
-            return _sequential_windows(_txt_chunks(path, time_unit, h, w, chunk_bytes), start, end, window, stride)
+        def windows(skip_empty=False):
+            return _sequential_windows(_txt_chunks(path, time_unit, h, w, chunk_bytes), start, end, window, stride,
+                                       skip_empty)
 
         if capacity is None:
-            capacity = max([len(ev["t"]) for *_, ev in windows()] + [1])
+            capacity = max([len(ev["t"]) for *_, ev in windows(skip_empty=True)] + [1])
         return _emit_sequential(path, windows(), h, w, capacity, on_overflow)
     src = _NpzSource(path) if kind == "npz" else _H5Source(path)
     try:
         h, w = src.size(height, width)
         if capacity is None:
-            capacity = max([hi - lo for *_, lo, hi in _random_windows(src, start, end, window, stride)] + [1])
+            capacity = max([hi - lo for *_, lo, hi in _random_windows(src, start, end, window, stride, True)] + [1])
     except BaseException:
         src.close()
         raise

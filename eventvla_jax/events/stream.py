@@ -26,11 +26,15 @@ from flax import struct
 
 MAX_SPAN_US = 2**31 - 1
 _WORD = 2**31
+MAX_TIME_US = 2**62 - 1  # the largest origin two int32 words hold (~146,000 years)
 
 
 def _split_origin(t0_us: int) -> np.ndarray:
     if t0_us < 0:
         raise ValueError(f"time origin must be >= 0 µs, got {t0_us}")
+    if t0_us > MAX_TIME_US:
+        raise ValueError(f"time origin {t0_us} µs is beyond the largest supported time 2**62 - 1 µs "
+                         "(~146,000 years): are the timestamps in µs?")
     return np.array([t0_us // _WORD, t0_us % _WORD], dtype=np.int32)
 
 
@@ -264,6 +268,8 @@ def _as_polarity(p: np.ndarray) -> np.ndarray:
 
 
 def _as_time(t: np.ndarray) -> np.ndarray:
+    """(n,) timestamps -> int64 µs, checked: finite, integral, >= 0, < 2**62, non-decreasing; float
+    times must be exact (float32 holds every integer µs only up to 2**24 µs, ~16.8 s)."""
     if t.size == 0:
         return t.astype(np.int64)
     if np.issubdtype(t.dtype, np.floating):
@@ -271,6 +277,14 @@ def _as_time(t: np.ndarray) -> np.ndarray:
         if not finite.all():
             i = int(np.argmin(finite))
             raise ValueError(f"t_us[{i}]={t[i]} is not finite")
+        exact = 2 ** (np.finfo(t.dtype).nmant + 1)  # every integer up to this is representable
+        if np.abs(t).max() > exact:
+            i = int(np.argmax(np.abs(t) > exact))
+            raise ValueError(
+                f"t_us is {t.dtype} with values above 2**{np.finfo(t.dtype).nmant + 1} µs (t_us[{i}]={t[i]}), "
+                f"which {t.dtype} cannot hold exactly (rounded to multiples of "
+                f"{int(np.spacing(t.dtype.type(np.abs(t).max())))} µs): pass int64 µs"
+            )
         integral = t == np.round(t)
         if not integral.all():
             i = int(np.argmin(integral))
@@ -285,6 +299,10 @@ def _as_time(t: np.ndarray) -> np.ndarray:
         raise ValueError(f"t_us must be numeric, got dtype {t.dtype}")
     if t[0] < 0:
         raise ValueError(f"t_us[0]={int(t[0])} is negative")
+    if t.max() > MAX_TIME_US:
+        i = int(np.argmax(t > MAX_TIME_US))
+        raise ValueError(f"t_us[{i}]={int(t[i])} is beyond the largest supported time 2**62 - 1 µs "
+                         "(~146,000 years): are the timestamps in µs?")
     dec = np.diff(t) < 0
     if dec.any():
         i = int(np.argmax(dec)) + 1

@@ -691,3 +691,64 @@ def test_h5py_missing_gives_install_hint(tmp_path, monkeypatch):
         eio.load_h5(tmp_path / "x.h5", height=H, width=W)
     with pytest.raises(ImportError, match=re.escape("pip install eventvla-jax[io]")):
         eio.save_h5(tmp_path / "x.h5", _good(), H, W)
+
+
+# ------------------------------------------------------------- units, sparse files, unsorted files
+def test_integer_microseconds_read_as_seconds_are_refused_naming_time_unit(tmp_path):
+    path = tmp_path / "us.txt"
+    path.write_text("# t x y p\n1000000 1 2 1\n1000500 3 4 0\n1002000 5 6 1\n")
+    msg = r"whole numbers .*as seconds .*span 2000 s.*as microseconds .*0.002 s.*time_unit='us'"
+    with pytest.raises(ValueError, match=re.escape(str(path)) + ": lines 2..4: .*" + msg):
+        eio.load_txt(path, H, W)
+    with pytest.raises(ValueError, match=msg):
+        list(eio.iter_windows(path, 1000, height=H, width=W))  # capacity=None: the sizing pass refuses too
+    assert eio.load_txt(path, H, W, time_unit="us").to_numpy()["t"].tolist() == [1000000, 1000500, 1002000]
+    path.write_text("0 1 2 1\n0 3 4 0\n")  # all at 0: the same in either unit
+    assert int(eio.load_txt(path, H, W).num_valid()) == 2
+
+
+@pytest.mark.parametrize("suffix", ["npz", "txt"])
+def test_sizing_windows_of_a_sparse_recording_never_walks_its_empty_windows(tmp_path, suffix):
+    import itertools
+    import signal
+
+    far = 10**12  # 11.6 days after the first events: 1e9 windows of 1 ms between them
+    ev = {"x": np.array([1, 2, 3]), "y": np.array([1, 2, 3]), "t": np.array([0, 5, far]), "p": np.array([1, -1, 1])}
+    path = tmp_path / f"sparse.{suffix}"
+    (eio.save_npz if suffix == "npz" else eio.save_txt)(path, ev, height=H, width=W, **(
+        {"time_unit": "us"} if suffix == "txt" else {}))
+    kw = dict(height=H, width=W) if suffix == "npz" else dict(height=H, width=W, time_unit="us")
+
+    def too_slow(*_):
+        raise TimeoutError("iter_windows walks every empty window to size its capacity")
+
+    old = signal.signal(signal.SIGALRM, too_slow)
+    signal.alarm(20)
+    try:
+        wins = list(itertools.islice(eio.iter_windows(path, 1000, **kw), 2))
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    assert wins[0].capacity == 2 and int(wins[0].num_valid()) == 2 and int(wins[1].num_valid()) == 0
+
+
+@pytest.mark.parametrize("suffix", ["npz", "h5"])
+def test_unsorted_files_are_refused_when_read_by_time_window(tmp_path, suffix):
+    rng = np.random.default_rng(21)
+    n = 5000
+    t = np.arange(n, dtype=np.int64)[::-1] * 10 + 1_000_000  # newest first: a window finds no events
+    cols = {"x": rng.integers(0, W, n), "y": rng.integers(0, H, n), "t": t, "p": rng.choice([0, 1], n)}
+    path = tmp_path / f"shuffled.{suffix}"
+    if suffix == "npz":
+        np.savez(path, **cols, height=np.int64(H), width=np.int64(W))
+        load = eio.load_npz
+    else:
+        with h5py.File(path, "w") as f:
+            for k, v in cols.items():
+                f.create_dataset(f"events/{k}", data=v)
+            f.attrs["height"], f.attrs["width"] = H, W
+        load = eio.load_h5
+    with pytest.raises(ValueError, match=re.escape(str(path)) + r": .*not sorted by time"):
+        load(path, t_start_us=1_010_000, t_end_us=1_020_000)
+    with pytest.raises(ValueError, match="not sorted by time"):
+        list(eio.iter_windows(path, 5_000, capacity=4096))

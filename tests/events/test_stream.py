@@ -79,3 +79,21 @@ def test_capacity_too_small_and_bad_sensor():
     ev["height"] = 0
     with pytest.raises(ValueError, match="sensor size"):
         EventStream.from_numpy(**ev)
+
+
+def test_float_times_that_cannot_be_exact_are_refused():
+    ev = _ev()
+    ev["t_us"] = (ev["t_us"] + 2**24).astype(np.float32)  # above 2**24 µs float32 steps are 2 µs or more
+    with pytest.raises(ValueError, match=r"t_us is float32 .*2\*\*24 µs .*int64"):
+        EventStream.from_numpy(**ev)
+    ev["t_us"] = np.arange(10, dtype=np.float32) * 1000 + (2**24 - 10_000)  # below: every µs is exact
+    assert EventStream.from_numpy(**ev).to_numpy()["t"][-1] == 2**24 - 1000
+
+
+def test_times_beyond_2_62_microseconds_are_a_value_error():
+    ev = _ev()
+    ev["t_us"] = ev["t_us"].astype(np.int64) + 2**62
+    with pytest.raises(ValueError, match=r"2\*\*62"):
+        EventStream.from_numpy(**ev)
+    with pytest.raises(ValueError, match=r"2\*\*62"):
+        EventStream.empty(8, 10, capacity=4, t0_us=2**62)
