@@ -20,6 +20,7 @@ Prints two Markdown tables:
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import platform
 import statistics
@@ -119,8 +120,8 @@ def bench_representations(event_counts, resolutions, repeats, with_numpy=True):
     on_gpu = jax.devices()[0].platform == "gpu"
     t_end = 40_000
     tcfg = TimeSurfaceConfig()
-    prei_j = jax.jit(prei)
-    ts_j = jax.jit(time_surface)
+    prei_j = jax.jit(functools.partial(prei, local=True))  # t_end in the stream's base (t0_us = 0)
+    ts_j = jax.jit(functools.partial(time_surface, local=True))
 
     @jax.jit
     def scatter_only(s):

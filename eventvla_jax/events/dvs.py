@@ -684,7 +684,7 @@ def dvs_prei_history(frames, ts_us, t_ends, cfg: Optional[DVSConfig] = None,
     per-pixel PREI sums are accumulated from the crossing times interval by
     interval, so nothing is dropped for capacity (the per-pixel cap still
     applies; see ``DVSState.n_capped``).  Equals
-    ``vmap(prei)(dvs(...)[0], t_ends)`` when ``dvs`` drops nothing.
+    ``vmap(partial(prei, local=True), (None, 0))(dvs(...)[0], t_ends)`` when ``dvs`` drops nothing.
 
     Only the events of *this call* count: when continuing from a ``state``,
     pass frames covering at least ``prei_cfg.window_us`` before each end time

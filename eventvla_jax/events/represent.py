@@ -1,12 +1,17 @@
 """Dense event representations: PREI (App. A.1) and the usual baselines.
 
-Every function takes an :class:`EventStream`, an end time ``t_end_us`` (int32
-µs in the stream's local time base, see ``stream.py``) and an optional
-config, and returns a ``(H, W, C)`` float32 map.  All are pure ``jnp``,
+Every function takes an :class:`EventStream`, an end time ``t_end_us`` and an
+optional config, and returns a ``(H, W, C)`` float32 map.  The time base is
+explicit: ``t_end_us`` is **absolute** µs (the file's / sensor's clock, as
+``stream.t0_us + stream.t``) by default, converted exactly on the host; with
+``local=True`` it is int32 µs in the stream's local base (µs since
+``t0_us``), the form ``jit`` / ``vmap`` need (an absolute time inside them is
+an error, never taken as local).  With ``local=True`` all are pure ``jnp``,
 jit-able, and ``jax.vmap``-able over a batch of streams and/or of end times::
 
-    jax.vmap(prei, in_axes=(0, None))(streams, t_end)      # batch of streams
-    jax.vmap(prei, in_axes=(None, 0))(stream, t_ends)      # PREI history
+    f = functools.partial(prei, local=True)
+    jax.vmap(f, in_axes=(0, None))(streams, t_end)      # batch of streams
+    jax.vmap(f, in_axes=(None, 0))(stream, t_ends)      # PREI history
 
 Windows are half-open, ``(t_end - window_us, t_end]``: an event exactly at
 ``t_end`` counts, one exactly ``window_us`` before it does not, so
@@ -135,13 +140,25 @@ class VoxelGridConfig:
 
 
 # ------------------------------------------------------------------- helpers
-def _check_inputs(stream, t_end_us, cfg, cfg_type):
+def _check_inputs(stream, t_end_us, cfg, cfg_type, local: bool):
+    """``(t_end, cfg)``: the end time as int32 µs in the stream's local base, and the config.
+
+    ``local=False``: ``t_end_us`` is absolute µs, converted exactly on the host (``stream.local_time``;
+    needs a concrete unbatched stream and time, so not inside ``jit`` / ``vmap``).  ``local=True``:
+    ``t_end_us`` is already local (int32; may be traced)."""
     if not isinstance(stream, EventStream):
         raise ValueError(f"expected an EventStream, got {type(stream).__name__}")
     if cfg is None:
         cfg = cfg_type()
     elif not isinstance(cfg, cfg_type):
         raise ValueError(f"expected a {cfg_type.__name__}, got {type(cfg).__name__}")
+    traced = isinstance(t_end_us, jax.core.Tracer) or isinstance(stream.t0_words, jax.core.Tracer)
+    if not local and (traced or np.ndim(stream.t0_words) != 1):
+        raise ValueError(
+            "t_end_us is absolute µs by default and is converted on the host with the stream's origin; inside "
+            "jit / vmap (or for a batched stream) pass the stream's local time with local=True "
+            "(stream.local_time(t_abs) converts on the host)"
+        )
     if not isinstance(t_end_us, jax.core.Tracer):
         t = np.asarray(t_end_us)
         if not np.issubdtype(t.dtype, np.number) or np.issubdtype(t.dtype, np.complexfloating):
@@ -152,8 +169,19 @@ def _check_inputs(stream, t_end_us, cfg, cfg_type):
             )
         if not np.isfinite(t) or t != np.round(t):
             raise ValueError(f"t_end_us must be a finite integral number of µs, got {t}")
+        if not local:
+            t0 = stream.t0_us
+            rel = int(t) - t0
+            if not -(2**31) <= rel <= 2**31 - 1:
+                raise ValueError(
+                    f"t_end_us={int(t)} µs (absolute) is outside int32 µs of this stream's time base "
+                    f"(t0_us={t0}): pass an absolute time within ~35.8 min of t0_us, or a local time with "
+                    "local=True"
+                )
+            return jnp.int32(rel), cfg
         if not -(2**31) <= t <= 2**31 - 1:
-            raise ValueError(f"t_end_us={t} is outside int32 µs: pass time relative to stream.t0_us")
+            raise ValueError(f"t_end_us={t} is outside int32 µs: with local=True pass time relative to "
+                             "stream.t0_us")
     return jnp.asarray(t_end_us).astype(jnp.int32), cfg
 
 
@@ -265,7 +293,8 @@ def _prei(stream, t_end, cfg):
     return prei_from_activity(sums[..., 0], sums[..., 1], sums[..., 2], cfg)
 
 
-def prei(stream: EventStream, t_end_us, cfg: Optional[PREIConfig] = None) -> jax.Array:
+def prei(stream: EventStream, t_end_us, cfg: Optional[PREIConfig] = None, *,
+        local: bool = False) -> jax.Array:
     """PREI map of the events in ``(t_end_us - cfg.window_us, t_end_us]``.
 
     ``E = [tanh(A_ins / kappa_ins), tanh(A_sal / (eta * G*A_sal + eps)),
@@ -274,24 +303,27 @@ def prei(stream: EventStream, t_end_us, cfg: Optional[PREIConfig] = None) -> jax
 
     Args:
       stream: an :class:`EventStream` (unbatched; ``vmap`` for batches).
-      t_end_us: scalar int µs in the stream's local time base.
+      t_end_us: scalar int µs, absolute (default) or, with ``local=True``,
+        in the stream's local time base (module doc).
       cfg: :class:`PREIConfig` (default: the paper's constants).
+      local: ``t_end_us`` is local time (required inside ``jit`` / ``vmap``).
     Returns:
       (H, W, 3) float32 in [0, 1].
     """
-    t_end, cfg = _check_inputs(stream, t_end_us, cfg, PREIConfig)
+    t_end, cfg = _check_inputs(stream, t_end_us, cfg, PREIConfig, local)
     return _prei(stream, t_end, cfg)
 
 
 # ----------------------------------------------------------------- baselines
-def time_surface(stream: EventStream, t_end_us, cfg: Optional[TimeSurfaceConfig] = None) -> jax.Array:
+def time_surface(stream: EventStream, t_end_us, cfg: Optional[TimeSurfaceConfig] = None, *,
+        local: bool = False) -> jax.Array:
     """Per-polarity exponential time surface ``exp(-(t_end - t_last(u, p)) / tau)``.
 
     ``t_last`` is the latest event at pixel u with polarity p up to ``t_end``
     (within ``cfg.window_us`` if set); pixels without such an event are 0.
     Returns (H, W, 2) float32 in [0, 1], channel 0 = OFF, 1 = ON.
     """
-    t_end, cfg = _check_inputs(stream, t_end_us, cfg, TimeSurfaceConfig)
+    t_end, cfg = _check_inputs(stream, t_end_us, cfg, TimeSurfaceConfig, local)
     keep = _in_window(stream, t_end, cfg.window_us)
     h, w = stream.height, stream.width
     chan = (stream.p > 0).astype(jnp.int32)
@@ -303,19 +335,21 @@ def time_surface(stream: EventStream, t_end_us, cfg: Optional[TimeSurfaceConfig]
     return surf.reshape(h, w, 2)
 
 
-def event_count(stream: EventStream, t_end_us, cfg: Optional[CountConfig] = None) -> jax.Array:
+def event_count(stream: EventStream, t_end_us, cfg: Optional[CountConfig] = None, *,
+        local: bool = False) -> jax.Array:
     """Per-polarity event histogram of the window: (H, W, 2) float32 counts
     (channel 0 = OFF, 1 = ON)."""
-    t_end, cfg = _check_inputs(stream, t_end_us, cfg, CountConfig)
+    t_end, cfg = _check_inputs(stream, t_end_us, cfg, CountConfig, local)
     keep = _in_window(stream, t_end, cfg.window_us)
     chan = (stream.p > 0).astype(jnp.int32)
     return _scatter_add(stream, keep.astype(jnp.float32), chan, 2)
 
 
-def voxel_grid(stream: EventStream, t_end_us, cfg: Optional[VoxelGridConfig] = None) -> jax.Array:
+def voxel_grid(stream: EventStream, t_end_us, cfg: Optional[VoxelGridConfig] = None, *,
+        local: bool = False) -> jax.Array:
     """Voxel grid with bilinear interpolation in time: (H, W, bins) float32,
     signed (polarity-weighted).  See :class:`VoxelGridConfig` for the binning."""
-    t_end, cfg = _check_inputs(stream, t_end_us, cfg, VoxelGridConfig)
+    t_end, cfg = _check_inputs(stream, t_end_us, cfg, VoxelGridConfig, local)
     keep = _in_window(stream, t_end, cfg.window_us)
     bins = int(cfg.bins)
     # t* = (bins-1) * (t - t_start) / window, t_start = t_end - window

@@ -8,9 +8,10 @@ time of event ``i`` is ``t0_us + t[i]``.  One stream may span at most
 read as consecutive windows (``eventvla_jax.events.io.iter_windows``), each
 with its own origin, so no precision is lost at any point of the file.
 
-All jitted functions (``prei``, ``time_surface``, ...) work in the stream's
-local time base: ``t_end_us`` is µs since ``t0_us``.  ``stream.local_time``
-converts an absolute time on the host.
+The representations (``prei``, ``time_surface``, ...) take an absolute
+``t_end_us`` by default, converted exactly on the host with
+``stream.local_time``; inside ``jit`` / ``vmap`` they need the local time
+(µs since ``t0_us``) and say so with ``local=True``.
 
 ``t0_us`` is stored as a pytree leaf (two int32 words, ``hi * 2**31 + lo``)
 so that streams with different origins share one compiled function.

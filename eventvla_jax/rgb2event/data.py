@@ -497,8 +497,8 @@ def _targets_core(frames_hi, ts_us, key, s, dvs_cfg, prei_cfg, ts_cfg):
         fr, tt = x
         events, n_drop, st = dvs(fr, tt, dvs_cfg, state=st)
         t_end = tt[-1]
-        p = prei(events, t_end, prei_cfg)
-        sf = time_surface(events, t_end, ts_cfg)
+        p = prei(events, t_end, prei_cfg, local=True)  # traced: the stream's base (t0_us = 0)
+        sf = time_surface(events, t_end, ts_cfg, local=True)
         if carry_ts:
             decay = jnp.exp(-(t_end - t_prev).astype(jnp.float32) / jnp.float32(ts_cfg.tau_us))
             sf = jnp.maximum(sf, surf * decay)

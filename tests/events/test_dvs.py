@@ -1,5 +1,6 @@
 """DVS emulator against float64 NumPy references (tests of eventvla_jax.events.dvs)."""
 import dataclasses
+import functools
 import math
 
 import jax
@@ -23,8 +24,8 @@ CFG_NOISE = DVSConfig(noise=True, leak_rate_hz=4.0, shot_noise_rate_hz=20.0, cap
                       max_events_per_pixel_step=16)
 PCFG = PREIConfig(window_us=10_000.0)
 
-prei_j = jax.jit(prei, static_argnums=2)
-prei_hist_j = jax.jit(jax.vmap(prei, in_axes=(None, 0, None)), static_argnums=2)
+prei_j = jax.jit(functools.partial(prei, local=True), static_argnums=2)
+prei_hist_j = jax.jit(jax.vmap(functools.partial(prei, local=True), in_axes=(None, 0, None)), static_argnums=2)
 
 
 # ------------------------------------------------------------------ helpers

@@ -1,4 +1,6 @@
 """PREI, time surface, counts and voxel grid against float64 NumPy references."""
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,10 +18,10 @@ from tests.events.reference import (
 H, W, CAP = 12, 16, 600
 T_END = 50_000
 
-prei_j = jax.jit(prei, static_argnums=2)
-ts_j = jax.jit(time_surface, static_argnums=2)
-count_j = jax.jit(event_count, static_argnums=2)
-voxel_j = jax.jit(voxel_grid, static_argnums=2)
+prei_j = jax.jit(functools.partial(prei, local=True), static_argnums=2)
+ts_j = jax.jit(functools.partial(time_surface, local=True), static_argnums=2)
+count_j = jax.jit(functools.partial(event_count, local=True), static_argnums=2)
+voxel_j = jax.jit(functools.partial(voxel_grid, local=True), static_argnums=2)
 
 
 def random_events(seed, n, hot=True):
@@ -102,8 +104,9 @@ def test_vmap_over_streams_and_end_times_equals_loop():
     batch = stack_streams(streams)
     ends = jnp.array([20_000, 35_000, T_END], jnp.int32)
     for f in (prei, time_surface, event_count, voxel_grid):
-        vb = np.asarray(jax.jit(jax.vmap(f, in_axes=(0, None)))(batch, T_END))
-        vt = np.asarray(jax.jit(jax.vmap(f, in_axes=(None, 0)))(streams[0], ends))
+        fl = functools.partial(f, local=True)
+        vb = np.asarray(jax.jit(jax.vmap(fl, in_axes=(0, None)))(batch, T_END))
+        vt = np.asarray(jax.jit(jax.vmap(fl, in_axes=(None, 0)))(streams[0], ends))
         for i, s in enumerate(streams):
             np.testing.assert_allclose(vb[i], np.asarray(f(s, T_END)), rtol=1e-6, atol=1e-6)
         for i, te in enumerate(ends):
@@ -154,3 +157,20 @@ def test_nonzero_percentile_top_k_matches_numpy(shape, density):
         want = np.percentile(nz, q) if nz.size else 0.0
         got = float(nonzero_percentile(jnp.asarray(counts, jnp.float32), q))
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+def test_end_time_is_absolute_unless_local_is_asked_for():
+    x, y, t, p = random_events(6, 300)
+    t0 = 1_000_000  # a stream whose origin is 1 s into the recording; absolute times stay below 2**31
+    s = EventStream.from_numpy(x, y, t + t0, p, H, W, capacity=CAP, t0_us=t0)
+    want = prei_ref(x, y, t, H, W, T_END)
+    for f in (prei, time_surface, event_count, voxel_grid):
+        np.testing.assert_array_equal(np.asarray(f(s, t0 + T_END)), np.asarray(f(s, T_END, local=True)))
+    np.testing.assert_allclose(np.asarray(prei(s, t0 + T_END)), want, rtol=2e-5, atol=2e-6)
+    hour = 3_600_000_000  # far beyond int32: absolute end times are converted exactly on the host
+    s_h = EventStream.from_numpy(x, y, t + hour, p, H, W, capacity=CAP, t0_us=hour)
+    np.testing.assert_allclose(np.asarray(prei(s_h, hour + T_END)), want, rtol=2e-5, atol=2e-6)
+    with pytest.raises(ValueError, match=r"\(absolute\) is outside int32 .*t0_us=3600000000"):
+        prei(s_h, T_END)
+    with pytest.raises(ValueError, match=r"inside jit / vmap .*local=True"):
+        jax.jit(prei)(s, T_END)
