@@ -28,6 +28,9 @@ degrades them in four steps (all pure ``jnp``, jit- and vmap-able):
    ``sigma(I) = sigma_read + sigma_shot * sqrt(I)``.
 4. **Clip** to [0, 1].
 
+Non-finite input pixels (possible only under ``jit``, where the host check is
+skipped) are replaced by 0 before step 1, so the output is always finite.
+
 Severity summary (paper's formulas, ignoring the black floor and clipping):
 ``r18 = e * 0.18**(gamma - 1)``, ``dEV = -log2(r18)``, ``g = 10 log10(r18)``
 dB, ``I18 = e * 0.18**gamma``, ``SNR18 = 20 log10(I18 / sigma(I18))`` dB,
@@ -355,6 +358,7 @@ def motion_blur(images: jax.Array, length_px, angle_rad) -> jax.Array:
 def _apply_core(images: jax.Array, level: LowLight, key: jax.Array) -> jax.Array:
     k_angle, k_noise = jax.random.split(key)
     angle = jax.random.uniform(k_angle, (), jnp.float32, 0.0, jnp.pi)
+    images = jnp.where(jnp.isfinite(images), images, 0.0)  # NaN / inf -> 0: the blur would spread them
     x = motion_blur(images, level.blur_px, angle)
     x = jnp.maximum(x, 0.0)
     powed = jnp.where(level.gamma == 1.0, x, jnp.power(x, level.gamma))  # exact for gamma 1
@@ -374,7 +378,11 @@ def apply(images, level: str | LowLight, key: jax.Array) -> jax.Array:
     level: a name from LEVELS or a (single, unstacked) LowLight; key: a
     ``jax.random`` key (one blur angle for the whole call, i.i.d. noise per
     element). Deterministic given the key. Works under jit / vmap: validation
-    of values is skipped for traced inputs (shape / dtype are still checked).
+    of values is skipped for traced inputs (shape / dtype are still checked);
+    there the output is still defined: a non-finite input pixel (NaN, inf) is
+    taken as 0 (black) before the blur, so it cannot spread to its 7 x 7
+    neighbours, and the result is finite and in [0, 1] (finite inputs are
+    unaffected).
     Sweep stacked levels with ``jax.vmap(apply, in_axes=(None, 0, None))`` or
     ``apply_levels``.
     """

@@ -308,3 +308,18 @@ def test_traced_inputs_skip_value_checks_but_not_shape_checks():
     assert float(out.max()) == 1.0  # clipped
     with pytest.raises(ValueError, match="got shape"):
         jax.jit(lambda x: degrade.apply(x, "clean", key))(np.zeros((8, 8, 2), np.float32))
+
+
+@pytest.mark.parametrize("name", ["clean", "ll_severe"])
+def test_non_finite_pixels_under_jit_are_zeros_not_spread(name):
+    key = jax.random.key(3)
+    rng = np.random.default_rng(0)
+    img = rng.random((12, 12, 3)).astype(np.float32)
+    bad = img.copy()
+    bad[5, 6, 1], bad[2, 2, 0] = np.nan, np.inf
+    zeroed = np.where(np.isfinite(bad), bad, 0.0).astype(np.float32)
+    f = jax.jit(lambda x: degrade.apply(x, name, key))
+    out = np.asarray(f(bad))
+    assert np.isfinite(out).all()  # nothing spreads through the 7 x 7 blur
+    np.testing.assert_array_equal(out, np.asarray(f(zeroed)))  # a non-finite pixel counts as 0 (black)
+    np.testing.assert_array_equal(np.asarray(f(img)), np.asarray(degrade.apply(img, name, key)))  # finite: unchanged
