@@ -155,25 +155,39 @@ def bench_representations(event_counts, resolutions, repeats, with_numpy=True):
     return rows, kind, peak, on_gpu
 
 
+def list_capacity(frames, ts, keys) -> int:
+    """The event-list capacity that holds every event of ``frames`` for each of ``keys`` (one vmapped
+    emulation at the default capacity: kept events + those it dropped for capacity, the fullest video)."""
+    from eventvla_jax.events import DVSConfig, dvs
+
+    t = jnp.asarray(ts)
+    ev, _, st = jax.jit(jax.vmap(lambda k: dvs(jnp.asarray(frames), t, DVSConfig(), key=k)))(keys)
+    return max(1, int(jnp.max(ev.num_valid() + st.n_overflow)))
+
+
 def bench_dvs(resolutions, n_frames, repeats, batches=(1, 64)):
     """Frames/s of the emulator on one sweeping-bar video, and on a vmapped
-    batch of videos (what a batched env feeds it); frames/s counts every video."""
+    batch of videos (what a batched env feeds it); frames/s counts every video.
+    The event list holds every event (:func:`list_capacity`; checked before timing)."""
     from eventvla_jax.events import DVSConfig, dvs, dvs_prei
 
     rows = []
     for res in resolutions:
         h, w = RESOLUTIONS[res]
         frames, ts = moving_scene_frames(n_frames, h, w)
-        cfg = DVSConfig(capacity=max(4 * h * w, 1 << 16))
         f, t = jnp.asarray(frames), jnp.asarray(ts)
         for b in batches:
             if b > 1 and h * w > 128 * 128:
                 continue
             keys = jax.random.split(jax.random.PRNGKey(0), b)
+            cfg = DVSConfig(capacity=list_capacity(frames, ts, keys))
             fb = jnp.broadcast_to(f, (b,) + f.shape)
             run_list = jax.jit(jax.vmap(lambda f_, k: dvs(f_, t, cfg, key=k)[0].x))
             run_fused = jax.jit(jax.vmap(lambda f_, k: dvs_prei(f_, t, cfg=cfg, key=k)[0]))
-            row = {"res": res, "frames": n_frames, "batch": b}
+            lost = int(jnp.max(jax.jit(jax.vmap(lambda f_, k: dvs(f_, t, cfg, key=k)[2].n_overflow))(fb, keys)))
+            if lost:
+                raise RuntimeError(f"dvs {res} batch {b}: capacity {cfg.capacity} dropped {lost} events")
+            row = {"res": res, "frames": n_frames, "batch": b, "capacity": cfg.capacity}
             row["dvs_list_fps"] = b * n_frames / timeit(lambda: run_list(fb, keys).block_until_ready(), repeats)
             row["dvs_fused_fps"] = b * n_frames / timeit(lambda: run_fused(fb, keys).block_until_ready(), repeats)
             rows.append(row)

@@ -59,7 +59,8 @@ Model (per pixel; times in µs; log intensities in natural-log units)
   crossings up to the interval end (``floor(|D(t_b)| / theta)``, ``M`` moves
   by them) and its pending shot events of the interval are discarded and
   counted in ``n_dropped``.  Valid events beyond ``capacity`` (the last ones
-  in time) are dropped and counted too.  Nothing is dropped silently.
+  in time) are dropped and counted too (``DVSState.n_overflow``; a host call
+  of :func:`dvs` also warns).  Nothing is dropped silently.
 
 Noise randomness comes from ``DVSState.key`` (split once per frame
 interval), so the materialised path (:func:`dvs`) and the fused PREI paths
@@ -77,6 +78,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import warnings
 from typing import Optional, Tuple
 
 import jax
@@ -193,6 +195,9 @@ class DVSState:
     n_capped: () int32 events discarded by the per-pixel cap since
       :func:`init_sensor` (also in :func:`dvs`'s ``n_dropped``; the fused PREI
       paths report their cap losses only here).
+    n_overflow: () int32 events :func:`dvs` dropped beyond ``cfg.capacity``
+      since :func:`init_sensor` (also in its ``n_dropped``; the fused PREI
+      paths have no capacity and leave it at 0).
     """
 
     ref_log: jax.Array
@@ -203,6 +208,7 @@ class DVSState:
     t_frame: jax.Array
     key: jax.Array
     n_capped: jax.Array
+    n_overflow: jax.Array
 
 
 # ------------------------------------------------------------------ helpers
@@ -313,7 +319,7 @@ def _check_state(state, h, w, ts0):
         s = tuple(getattr(state, name).shape)
         if s != (h, w):
             raise ValueError(f"state.{name} has shape {s}, expected ({h}, {w}) to match the frames")
-    for name in ("t_frame", "n_capped"):
+    for name in ("t_frame", "n_capped", "n_overflow"):
         s = tuple(getattr(state, name).shape)
         if s != ():
             raise ValueError(f"state.{name} must be a scalar, got shape {s}")
@@ -365,6 +371,7 @@ def _init(key, first_frame, t0_us, cfg: DVSConfig) -> DVSState:
         t_frame=jnp.asarray(t0_us).astype(jnp.int32),
         key=k_rest,
         n_capped=jnp.zeros((), jnp.int32),
+        n_overflow=jnp.zeros((), jnp.int32),
     )
 
 
@@ -532,6 +539,7 @@ def _interval(state: DVSState, log_new, luma_new, t_b, cfg: DVSConfig, fold=None
         t_frame=t_b,
         key=noise_key,
         n_capped=state.n_capped + n_drop,
+        n_overflow=state.n_overflow,
     )
     if fold is not None:
         return new_state, acc, n_drop
@@ -602,6 +610,7 @@ def _dvs_core(frames, ts, key, state, cfg):
         height=int(h),
         width=int(w),
     )
+    state = state.replace(n_overflow=state.n_overflow + (n_valid - n_keep))
     return stream, n_valid - n_keep + n_cap, state
 
 
@@ -644,10 +653,25 @@ def dvs(frames, ts_us, cfg: Optional[DVSConfig] = None, key=None, state: Optiona
       ``(events, n_dropped, new_state)``: an :class:`EventStream` of capacity
       ``cfg.capacity``, time sorted, times in the base of ``ts_us``
       (``t0_us = 0``); () int32 count of events lost to the capacity and the
-      per-pixel cap; the state after the last frame.
+      per-pixel cap; the state after the last frame (``n_overflow``: the
+      capacity's share, ``n_capped``: the cap's).  Called on the host (not
+      inside ``jit`` / ``vmap``), events dropped for capacity also raise a
+      ``RuntimeWarning`` with their count.
     """
     frames, ts, cfg, key, state = _prepare(frames, ts_us, cfg, key, state)
-    return _dvs_jit(frames, ts, key, state, cfg)
+    before = None if state is None else state.n_overflow
+    events, n_dropped, new_state = _dvs_jit(frames, ts, key, state, cfg)
+    if not _is_tracer(new_state.n_overflow):
+        lost = int(new_state.n_overflow) - (0 if before is None else int(before))
+        if lost > 0:
+            warnings.warn(
+                f"dvs: dropped {lost} of {int(events.num_valid()) + lost} events (the latest in time) beyond "
+                f"capacity={cfg.capacity}; counted in n_dropped and state.n_overflow -- raise DVSConfig.capacity "
+                "to keep them",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+    return events, n_dropped, new_state
 
 
 # ------------------------------------------------------------- fused PREI

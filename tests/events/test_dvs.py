@@ -2,6 +2,7 @@
 import dataclasses
 import functools
 import math
+import os
 
 import jax
 import jax.numpy as jnp
@@ -301,7 +302,8 @@ def test_capacity_overflow_counted():
     n = int(full.num_valid())
     assert int(nd_full) == 0 and n > 100
     cfg = dataclasses.replace(CFG_REFR, capacity=100)
-    ev, nd, st = dvs(frames, ts, cfg, key=KEY)
+    with pytest.warns(RuntimeWarning, match="beyond capacity=100"):
+        ev, nd, st = dvs(frames, ts, cfg, key=KEY)
     assert ev.capacity == 100 and int(ev.num_valid()) == 100
     assert int(nd) == n - 100
     for k in ("x", "y", "t", "p"):
@@ -466,3 +468,35 @@ def test_bad_inputs_raise():
     ]:
         with pytest.raises(ValueError, match=msg):
             DVSConfig(**kw)
+
+
+def test_capacity_overflow_is_reported_in_the_state_and_warned():
+    frames, ts = smooth_video(2), random_times(2)
+    full, _, st_full = dvs(frames, ts, CFG_REFR, key=KEY)
+    n = int(full.num_valid())
+    assert int(st_full.n_overflow) == 0
+    cfg = dataclasses.replace(CFG_REFR, capacity=100)
+    with pytest.warns(RuntimeWarning, match=rf"dropped {n - 100} of {n} events .*capacity=100"):
+        ev, nd, st = dvs(frames, ts, cfg, key=KEY)
+    assert int(st.n_overflow) == n - 100 == int(nd) - int(st.n_capped)  # the count is in the result
+    # under jit nothing can be warned; the state still carries the count
+    _, _, st_j = jax.jit(lambda f: dvs(f, ts, cfg, key=KEY))(frames)
+    assert int(st_j.n_overflow) == n - 100
+
+
+def test_bench_sizes_the_event_list_to_hold_every_event():
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+                                    "experiments"))
+    import bench_events
+
+    frames, ts = bench_events.moving_scene_frames(6, 16, 16)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    cap = bench_events.list_capacity(frames, ts, keys)
+    cfg = DVSConfig(capacity=cap)
+    f, t = jnp.asarray(frames), jnp.asarray(ts)
+    counts = [int(dvs(f, t, cfg, key=k)[0].num_valid()) for k in keys]
+    assert max(counts) == cap  # exactly the fullest video's events
+    for k in keys:
+        assert int(dvs(f, t, cfg, key=k)[2].n_overflow) == 0
