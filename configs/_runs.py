@@ -7,10 +7,9 @@ which of them are evaluated with the event pathway on and off, how many rollouts
 which low-light levels, and the batch sizes.  The leading underscore keeps this module out of
 ``configs.names()`` (that registry holds the experiment configs).
 
-* ``tiny``  -- CPU, minutes: the ``tiny`` experiment (32x32 images), 2 object tasks, 3 demos per
-  task, Event-VLA and the RGB-only baseline, 2 rollouts per task of at most 60 control steps
-  under Clean and LL-Severe.  Its numbers exercise the machinery, they say nothing about the
-  method (a few dozen training steps on 6 demos).
+* ``tiny``  -- CPU: the ``tiny`` experiment (32x32 images), 2 object tasks, 10 demos per task,
+  Event-VLA and the RGB-only baseline, 10 rollouts per task at the suite horizon (the episodes can
+  succeed: the experts need 118-188 of the 290 steps) under Clean and LL-Severe.
 * ``small`` -- one GPU: the ``small`` experiment (~25 M parameters, 128x128), all 40 tasks,
   50 demos and 50 rollouts per task, the four levels, the Table 3 interface rows.
 * ``paper`` -- the ``base`` experiment (~100 M parameters), all 40 tasks, 50 demos and
@@ -192,9 +191,9 @@ _RUNS = {
     "tiny": RunConfig(
         name="tiny", experiment="tiny", suites=("object",),
         tasks={"object": ("pick_alphabet_soup_place_basket", "pick_cream_cheese_place_basket")},
-        demos_per_task=3, demo_batch=6, image_size=32, methods=("eventvla", "rgb_only"),
-        evals=("eventvla", "eventvla:no_events", "rgb_only"), trials=2, levels=("clean", "ll_severe"),
-        eval_batch=4, max_steps=60, latency_iters=100, latency_warmup=10,
+        demos_per_task=10, demo_batch=20, image_size=32, methods=("eventvla", "rgb_only"),
+        evals=("eventvla", "eventvla:no_events", "rgb_only"), trials=10, levels=("clean", "ll_severe"),
+        eval_batch=20, max_steps=None, latency_iters=100, latency_warmup=10,
     ),
     "small": RunConfig(
         name="small", experiment="small", demos_per_task=50, demo_batch=64, image_size=128,

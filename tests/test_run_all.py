@@ -186,7 +186,7 @@ def test_named_run_configs_and_validation():
     assert set(_runs.names()) == {"tiny", "small", "paper"}
     tiny, small, paper = (_runs.get_run(n) for n in ("tiny", "small", "paper"))
     assert tiny.experiment == "tiny" and tiny.suites == ("object",) and len(tiny.tasks["object"]) == 2
-    assert tiny.image_size == 32 and tiny.max_steps is not None and tiny.evals[1] == "eventvla:no_events"
+    assert tiny.image_size == 32 and tiny.max_steps is None and tiny.evals[1] == "eventvla:no_events"
     assert paper.experiment == "base" and paper.tasks is None and paper.trials == 50 and paper.demos_per_task == 50
     assert paper.levels == ("clean", "ll_mild", "ll_dark", "ll_severe") and len(paper.suites) == 4
     assert {"eventvla", "rgb_only", "unified", "adapter"} <= set(small.methods) <= set(paper.methods)
