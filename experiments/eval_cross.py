@@ -301,6 +301,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
 
     out_dir = os.fspath(out_dir)
     counts = {name: {lv: {} for lv in levels} for name in names}
+    per_task = {name: {lv: {} for lv in levels} for name in names}  # method -> level -> suite -> task -> [k, n]
     video_paths = []
     for suite in suites:
         for name in names:
@@ -313,6 +314,11 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                 for lv, (s_, n_) in res.totals().items():
                     s0, n0 = counts[name][lv].get(suite, (0, 0))
                     counts[name][lv][suite] = (s0 + s_, n0 + n_)
+                env_names = [t.name for t in ro.env.tasks]
+                for i, lv in enumerate(res.levels):
+                    for j, t in enumerate(res.tasks):
+                        per_task[name][lv].setdefault(suite, {})[env_names[t]] = [int(res.successes[i, j]),
+                                                                                  int(res.trials[i, j])]
                 frames = res.frames if frames is None else frames  # the videos show the first group
             if videos and frames is not None:
                 os.makedirs(os.path.join(out_dir, "videos"), exist_ok=True)
@@ -328,6 +334,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                         "policy_config": m.cfg.to_dict(), "tokenizer_from_checkpoint": bool(
                             (side.get("meta") or {}).get("tokenizer"))}
                     for n, (m, side, ue, d) in policies.items()},
+        "per_task": per_task,
         **dict(extra_meta or {}),
     }
     if used_default:
@@ -341,6 +348,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     paths = report.write_report(out_dir, counts, levels, suites, meta=meta)
     paths["videos"] = video_paths
     paths["counts"] = counts
+    paths["per_task"] = per_task
     paths["meta"] = meta
     return paths
 

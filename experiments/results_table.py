@@ -66,6 +66,11 @@ def section(name: str, doc: dict) -> list[str]:
              + f"; {r['demos_per_task']} demos per task; {r['trials']} trials per task and level"
              + (f"; episodes capped at {r['max_steps']} control steps" if r.get("max_steps") else
                 "; episodes run to the suite horizon") + ".", ""]
+    if doc.get("note"):
+        lines += [doc["note"], ""]
+    plot = os.path.join("results", "learning", f"{name}.png")
+    if os.path.exists(os.path.join(ROOT, plot)):
+        lines += [f"![success vs level]({plot})", ""]
     tr = doc.get("training") or {}
     if tr:
         lines += ["| stage | steps | final loss | final L_act |", "|---|---|---|---|"]
@@ -74,6 +79,17 @@ def section(name: str, doc: dict) -> list[str]:
         lines.append("")
     counts = {m: {lv: {s: tuple(c) for s, c in per.items()} for lv, per in v.items()} for m, v in doc["counts"].items()}
     lines.append(report_lib.markdown_table(counts, list(r["levels"]), list(r["suites"])))
+    per = doc.get("per_task")
+    if per:
+        tasks = sorted({(s, t) for m in per.values() for lv in m.values() for s, d in lv.items() for t in d})
+        lines += ["Per task (successes / trials):", "",
+                  "| Level | Method | " + " | ".join(f"{s}/{t}" for s, t in tasks) + " |",
+                  "|---|---|" + "---|" * len(tasks)]
+        for lv in r["levels"]:
+            for m, v in per.items():
+                cells = [("{}/{}".format(*v[lv][s][t]) if t in v.get(lv, {}).get(s, {}) else "—") for s, t in tasks]
+                lines.append(f"| {report_lib.LEVEL_DISPLAY.get(lv, lv)} | {m} | " + " | ".join(cells) + " |")
+        lines.append("")
     return lines
 
 

@@ -667,7 +667,7 @@ class Job:
         best = max(counts, key=lambda m: sum(c[0] for c in counts[m][hard].values()))
         k = sum(c[0] for c in counts[best][hard].values())
         n = sum(c[1] for c in counts[best][hard].values())
-        out = {"line": f"best at {hard}: {best} {k}/{n}", "counts": counts,
+        out = {"line": f"best at {hard}: {best} {k}/{n}", "counts": counts, "per_task": paths.get("per_task"),
                "files": {k2: paths.get(k2) for k2 in ("markdown", "json", "plot")}, "videos": paths.get("videos", [])}
         if self.event_source is not None:
             out["event_source"] = dict(self.event_source)
@@ -780,7 +780,7 @@ class Job:
                            "distill_pairs": self.exp.distill_pairs, "model_seed": self.exp.model_seed},
             "git": _git_commit(), "device": lat.get("device"), "platform": lat.get("platform"),
             "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "training": self._training_summary(),
-            "table3": rows3, "counts": ev["counts"], "latency": lat["rows"]})
+            "table3": rows3, "counts": ev["counts"], "per_task": ev.get("per_task"), "latency": lat["rows"]})
         plot = (ev.get("files") or {}).get("plot")
         if plot and os.path.exists(plot):
             shutil.copy(plot, os.path.join(d, "success_vs_level.png"))

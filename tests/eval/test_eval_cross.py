@@ -102,6 +102,9 @@ def test_end_to_end_on_the_tiny_env(tmp_path, ckpt, env_ev, env_plain):
     assert doc["meta"]["methods"]["Ours"]["step"] == 7 and doc["meta"]["methods"]["Ours w/o event"]["use_events"] is False
     assert len(paths["videos"]) == 4 and all(os.path.exists(p) for p in paths["videos"])
     assert doc["meta"]["split"] is False  # a test env_factory: no task-group scenes (the registry's default is on)
+    # per-task counts beside the pooled ones: "timed" always succeeds, "never" never does
+    per = doc["meta"]["per_task"]["Ours"][LEVELS[0]]["tiny"]
+    assert sorted(per.values()) == [[0, 1], [1, 1]] and per == paths["per_task"]["Ours"][LEVELS[0]]["tiny"]
     again = m.main(_args(tmp_path / "b", ckpt, "--method", f"Ours w/o event={ckpt}:no_events"), env_factory=factory)
     assert json.load(open(again["json"]))["rows"] == doc["rows"]  # reproducible (videos off: same episodes)
 
