@@ -100,6 +100,7 @@ from .demos import (EVENT_ENCODINGS, EVENT_FIELDS, READABLE_SCHEMAS, DemoFormatE
                     check_event_provenance, open_shard, shard_event_provenance, shard_event_sources)
 from ..sim import expert as expert_lib
 from ..sim import tasks as tasks_lib
+from ..pipeline.lock import pid_alive
 from ..sim.env import EnvConfig, _check_sources
 
 __all__ = ["generate_demos", "episode_seed", "keep_mask", "rollout_batch", "DemoGenerationError",
@@ -363,15 +364,7 @@ class _Task:
 def _pid_alive(pid: int) -> bool:
     if pid == os.getpid():
         return False  # our own leftover from an interrupted earlier call
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    except OSError:
-        return False
-    return True
+    return pid_alive(pid)
 
 
 def _check_schema(d: Path) -> None:

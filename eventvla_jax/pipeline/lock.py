@@ -28,7 +28,7 @@ def lock_path(run_dir) -> str:
     return os.path.join(os.path.abspath(os.fspath(run_dir)), LOCK_NAME)
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
     """Whether process ``pid`` of this host exists (a process of another user counts as alive)."""
     try:
         os.kill(pid, 0)
@@ -36,6 +36,8 @@ def _alive(pid: int) -> bool:
         return False
     except PermissionError:
         return True
+    except OSError:
+        return False
     return True
 
 
@@ -75,7 +77,7 @@ def check_free(run_dir) -> None:
     if rec["host"] != socket.gethostname():
         raise LockError(f"{run_dir} is locked by {_describe(rec)}, which cannot be checked from host "
                         f"{socket.gethostname()}; if that process is gone, delete {path}")
-    if _alive(rec["pid"]):
+    if pid_alive(rec["pid"]):
         raise LockError(f"{run_dir} is in use by {_describe(rec)}; wait for it to finish or choose another "
                         f"folder (lock file {path})")
 

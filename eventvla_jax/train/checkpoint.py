@@ -172,12 +172,15 @@ def _json_normal(obj: Any) -> Any:
     return json.loads(json.dumps(obj, sort_keys=True))
 
 
-def _dict_diff(saved: dict, running: dict, skip=()) -> list[str]:
+def _dict_diff(saved: dict, running: dict, skip=(), defaults: Optional[dict] = None) -> list[str]:
+    """Keys whose values differ; a key missing from ``saved`` (a checkpoint older than the field) counts as
+    its value in ``defaults`` when that is given."""
     out = []
+    defaults = defaults or {}
     for k in sorted(set(saved) | set(running)):
         if k in skip:
             continue
-        a, b = saved.get(k, "<absent>"), running.get(k, "<absent>")
+        a, b = saved.get(k, defaults.get(k, "<absent>")), running.get(k, "<absent>")
         if a != b:
             out.append(f"{k}: checkpoint={a!r}, running={b!r}")
     return out
@@ -294,7 +297,8 @@ class Checkpointer:
         side = self.read_meta(step)
         if train_config is not None:
             saved = side.get("train_config") or {}
-            diff = _dict_diff(saved, train_config.to_dict(), skip=RESUMABLE_FIELDS)
+            diff = _dict_diff(saved, train_config.to_dict(), skip=RESUMABLE_FIELDS,
+                              defaults=type(train_config)().to_dict())
             if diff:
                 raise CheckpointError(f"{where}: training config mismatch with the running config: "
                                       + "; ".join(diff))
