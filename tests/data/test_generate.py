@@ -629,9 +629,9 @@ def test_learned_event_sources_are_stored_and_loaded(tmp_path, monkeypatch):
     seeds, rec = fake.outputs[0]
     for start, length, seed in sh.episodes:
         j = int(np.nonzero(seeds == seed)[0][0])
-        rows = np.nonzero(rec["keep"][j])[0]
+        # every step from the reset to the last sample is stored (the samples flagged)
         np.testing.assert_allclose(sh.events("time_surface", slice(start, start + length)),
-                                   rec["time_surface"][j][rows].astype(np.float64), atol=STEP + 1e-6, rtol=0)
+                                   rec["time_surface"][j][:length].astype(np.float64), atol=STEP + 1e-6, rtol=0)
     # the loader reads either field as the event history; the future PREI targets always come from 'prei'
     ds_ts = DemoDataset(tmp_path, history=3, chunk=2, event_field="time_surface", use_wrist=True)
     ds_p = DemoDataset(tmp_path, history=3, chunk=2)
@@ -644,11 +644,13 @@ def test_learned_event_sources_are_stored_and_loaded(tmp_path, monkeypatch):
     np.testing.assert_array_equal(bt.future_prei, bp.future_prei)
     np.testing.assert_array_equal(bt.rgb, bp.rgb)
     k = 0
+    anchor = np.asarray(sh.arrays["anchor"])
     for start, length, _ in sh.episodes:
-        for t in range(length):
+        for t in np.nonzero(anchor[start:start + length])[0]:
             np.testing.assert_array_equal(bt.events[k], _ref_events(sh.events("time_surface"), start, length, t, 3))
             np.testing.assert_array_equal(bp.events[k], _ref_events(sh.events("prei"), start, length, t, 3))
             k += 1
+    assert k == len(idx)
     # a later run with other event sources must not add to these shards
     with pytest.raises(ValueError, match="event sources"):
         G.generate_demos(SUITE, tmp_path, demos_per_task=3, tasks=[task], env_cfg=CFG, batch_envs=4, progress=None)
