@@ -92,9 +92,9 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
     key_ids: the suite-level index of each of ``ro.env``'s tasks, for an env of a subset of a
     suite's tasks (``make_suite_env(suite, tasks=...)``): episodes are keyed by it, so they start
     as in the shared scene's sweep (default: the env's own indices).
-    Validates names and sizes before anything runs; compiles the rollout first (:func:`precompile`, so
-    ``ro`` then holds an executable for ``len(levels)`` x ``batch_envs``, as after :func:`precompile`) and
-    says so on ``progress``, then prints a progress line with rate and ETA (None: silent)."""
+    Validates names and sizes before anything runs; says on ``progress`` when the first batch compiles the
+    rollout (and how long compile and first batch took), then prints a progress line with rate and ETA
+    (None: silent)."""
     levels = list(levels)
     lv = as_levels(levels)  # unknown names -> ValueError
     ro.check_params(params)
@@ -113,16 +113,14 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
     bad = np.zeros_like(succ)
     steps = np.zeros((n_lv, len(tasks)), np.float64)
     frames = None
-    if not isinstance(ro.fn, jax.stages.Compiled):  # compile first, and say so: it can take minutes on a CPU
-        if progress is not None:
-            progress.write(f"{name}: compiling the rollout ({n_lv} levels x {batch_envs} envs x {ro.steps} steps) ...")
-            progress.flush()
-        secs = precompile(ro, params, levels, batch_envs)
-        if progress is not None:
-            progress.write(f" {secs:.1f} s\n")
-            progress.flush()
+    compiling = progress is not None and not isinstance(ro.fn, jax.stages.Compiled) and ro.fn._cache_size() == 0
+    if compiling:  # the first batch compiles the episode: say so, it can take minutes on a CPU
+        progress.write(f"{name}: compiling the rollout ({n_lv} levels x {batch_envs} envs x {ro.steps} steps) "
+                       "with the first batch ...")
+        progress.flush()
     t0 = time.time()
-    _progress(progress, name, 0, n, t0)
+    if not compiling:
+        _progress(progress, name, 0, n, t0)
     for start in range(0, n, batch_envs):
         sel = np.arange(start, min(start + batch_envs, n))
         real = len(sel)
@@ -137,6 +135,8 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
             cnt[:, col] += 1
         if frames is None and res.frames is not None:
             frames = res.frames
+        if compiling and start == 0:
+            progress.write(f" {time.time() - t0:.1f} s (compile and first batch)\n")
         _progress(progress, name, start + real, n, t0)
     return SuiteCounts(levels=levels, tasks=tasks, successes=succ, trials=cnt, nonfinite=bad,
                        mean_steps=steps / np.maximum(cnt, 1), frames=frames)

@@ -87,6 +87,7 @@ def test_split_defaults_on_for_the_registry():
     assert p.parse_args(base + ["--split"]).split is True and p.parse_args(base + ["--no-split"]).split is False
 
 
+@pytest.mark.slow  # ~200 s on 2 cores: the default run stays under its 15-minute budget
 def test_end_to_end_on_the_tiny_env(tmp_path, ckpt, env_ev, env_plain):
     m = _script()
 

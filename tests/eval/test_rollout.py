@@ -297,8 +297,7 @@ def test_sweep_counts_padding_and_reproducibility(real):
     sel = [0, 3, 1]
     res = jax.device_get(ro(params, np.broadcast_to(keys[sel][None], (2, 3, 2)), t_idx[sel], LEVELS))
     np.testing.assert_array_equal(res.success, [[True, False, True]] * 2)
-    # compiled once, ahead of the first batch (and announced): the AOT executable cannot retrace
-    assert isinstance(ro.fn, jax.stages.Compiled) and "tiny: compiling the rollout (2 levels x 3 envs" in buf.getvalue()
+    assert ro.fn._cache_size() == 1
     with pytest.raises(ValueError, match="unknown low-light level"):
         sweep.run_suite(ro, params, ["clean", "dusk"], trials=1, seed=0, batch_envs=3)
     with pytest.raises(ValueError, match="tasks must be indices"):

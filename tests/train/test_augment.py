@@ -37,7 +37,7 @@ def test_shift_zero_offset_is_identity():
     np.testing.assert_array_equal(np.asarray(shift_images(x, jnp.zeros((2, 2), jnp.int32), 3)), np.asarray(x))
 
 
-CFG = get_config("tiny")
+CFG = get_config("tiny", image_size=16, patch_size=8, history_len=2, chunk_len=2)
 
 
 def _batch(b=16):
@@ -64,7 +64,7 @@ def test_shift_keeps_rgb_events_and_target_aligned():
 
 
 def test_low_light_prob_one_darkens_every_sample_with_a_dark_level():
-    batch = _batch(12).replace(rgb=jnp.full((12, 32, 32, 3), 0.5, jnp.float32))
+    batch = _batch(12).replace(rgb=jnp.full((12, 16, 16, 3), 0.5, jnp.float32))
     out = augment_batch(batch, jax.random.key(3), low_light_prob=1.0)
     means = np.asarray(out.rgb).mean(axis=(1, 2, 3))
     # every dark level attenuates mid-grey well below 0.5 (Table 5 exposures)
@@ -75,7 +75,7 @@ def test_low_light_prob_one_darkens_every_sample_with_a_dark_level():
 
 def test_low_light_uses_each_dark_level_and_prob_zero_keeps_clean():
     assert DARK_LEVELS == tuple(degrade.LEVEL_NAMES[1:])
-    batch = _batch(64).replace(rgb=jnp.full((64, 32, 32, 3), 0.5, jnp.float32))
+    batch = _batch(64).replace(rgb=jnp.full((64, 16, 16, 3), 0.5, jnp.float32))
     out = augment_batch(batch, jax.random.key(4), low_light_prob=0.5)
     means = np.asarray(out.rgb).mean(axis=(1, 2, 3))
     clean = np.isclose(means, 0.5)
