@@ -11,10 +11,13 @@
   checkpoint) are dropped, so the log holds each step once; so is a last line cut by a kill,
   while any other unparsable line is an error naming it.  A fresh run into a folder whose
   log has no checkpoint (an earlier attempt) keeps that log as ``metrics.jsonl.1`` (``.2``, ...).
+* Prefetch: ``prefetch`` worker threads prepare the batches of the next steps (and put them on
+  the devices) while the current step runs; they are handed out in step order, so the data
+  are the same as without prefetch (``prefetch=0``: each batch is made in the loop).  An
+  iterator source gets one worker (its items stay in order).
 * NaN guard: every step's metrics are fetched to the host (one small ``device_get`` of a
-  dict of scalars).  Cost: the host waits for each step to finish before it prepares and
-  dispatches the next one, so host-side batch preparation no longer overlaps device compute
-  (for a jitted batch function this is a few hundred microseconds per step).  A non-finite
+  dict of scalars), so the host waits for each step to finish before it dispatches the next
+  one; the prefetched batches keep the batch preparation off that critical path.  A non-finite
   loss term, metric or gradient norm raises :class:`NonFiniteError`; the jitted step has
   already refused the update (the state is the last good one) and no checkpoint is written
   for it, so the last good checkpoint on disk stays the latest.
@@ -28,6 +31,8 @@
 
 from __future__ import annotations
 
+import collections
+import concurrent.futures
 import dataclasses
 import json
 import math
@@ -150,6 +155,41 @@ def _batch_source(batches: Union[BatchFn, Iterable], seed: int, start: int) -> C
     return lambda s: next(it)
 
 
+class _Prefetcher:
+    """``make(s)`` for ``s`` in ``[start, stop)``, computed ahead by ``workers`` threads (at most
+    ``workers + 1`` in flight) and returned strictly in step order by ``get(s)``.
+
+    ``workers=0`` computes each item on the calling thread.  An exception of ``make`` is raised by the
+    ``get`` of its step.  ``close()`` cancels what has not started and does not wait for the rest."""
+
+    def __init__(self, make: Callable[[int], Any], start: int, stop: int, workers: int):
+        self._make, self._stop, self._next = make, stop, start
+        self._depth = workers + 1
+        self._pool = concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="batch") if workers else None
+        self._pending: collections.deque = collections.deque()
+        self._fill()
+
+    def _fill(self) -> None:
+        while self._pool is not None and len(self._pending) < self._depth and self._next < self._stop:
+            self._pending.append((self._next, self._pool.submit(self._make, self._next)))
+            self._next += 1
+
+    def get(self, s: int) -> Any:
+        if self._pool is None:
+            return self._make(s)
+        if not self._pending or self._pending[0][0] != s:
+            raise RuntimeError(f"batch of step {s} requested out of order (next prepared: "
+                               f"{self._pending[0][0] if self._pending else None})")
+        _, fut = self._pending.popleft()
+        self._fill()
+        return fut.result()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pending.clear()
+
+
 def _rewrite_metrics(path: str, start: int) -> None:
     """Keep only the records of steps < ``start`` (atomic replace).
 
@@ -226,7 +266,7 @@ def train(model: nnx.Module, loss_fn: LossFn, batches: Union[BatchFn, Iterable],
           mesh: Optional[Mesh] = None, with_key: bool = False,
           eval_fn: Optional[Callable[[nnx.Module, int], dict]] = None,
           callback: Optional[Callable[[int, dict], None]] = None, progress: bool = True,
-          name: str = "train") -> TrainResult:
+          name: str = "train", prefetch: int = 3) -> TrainResult:
     """Train ``model`` for ``cfg.num_steps`` optimiser steps (continuing from the latest
     checkpoint of ``run_dir`` if ``resume``).
 
@@ -236,7 +276,8 @@ def train(model: nnx.Module, loss_fn: LossFn, batches: Union[BatchFn, Iterable],
     meta: JSON-able dict saved with every checkpoint (e.g. policy config, tokenizer) and,
     on resume, required to equal the saved one; eval_fn: ``(model, step) -> dict of floats``
     run every ``cfg.eval_every`` steps (if > 0) and at the end; callback: ``(step, metrics)``
-    after each step (host floats).
+    after each step (host floats); prefetch: worker threads preparing the next batches (0: none;
+    the batches are the same either way).
 
     Raises :class:`CheckpointError` (resume without a usable checkpoint, config mismatch, or
     a fresh run into a ``run_dir`` that already holds checkpoints -- nothing is overwritten),
@@ -247,6 +288,8 @@ def train(model: nnx.Module, loss_fn: LossFn, batches: Union[BatchFn, Iterable],
         raise ValueError(f"cfg must be a TrainConfig, got {type(cfg).__name__}")
     if not isinstance(model, nnx.Module):
         raise ValueError(f"model must be an nnx.Module, got {type(model).__name__}")
+    if isinstance(prefetch, bool) or not isinstance(prefetch, int) or prefetch < 0:
+        raise ValueError(f"prefetch must be an int >= 0 (worker threads), got {prefetch!r}")
     mesh = make_mesh() if mesh is None else mesh
     n_dev = mesh.devices.size
     if cfg.batch_size % n_dev:
@@ -286,6 +329,8 @@ def train(model: nnx.Module, loss_fn: LossFn, batches: Union[BatchFn, Iterable],
     step_fn = make_train_step(graphdef, loss_fn, tx, trainable_filter, mesh, lr_fn=lr_schedule(cfg),
                               with_key=with_key)
     get_batch = _batch_source(batches, cfg.seed, start)
+    workers = prefetch if callable(batches) and not hasattr(batches, "__next__") else min(prefetch, 1)
+    feed = _Prefetcher(lambda s: shard_batch(get_batch(s), mesh), start, cfg.num_steps, workers)
     ckpt = Checkpointer(ckpt_dir, keep=cfg.keep, save_every=cfg.save_every)
     bar = _Progress(name, start, cfg.num_steps, cfg.log_every, progress)
     history, evals = [], []
@@ -304,7 +349,7 @@ def train(model: nnx.Module, loss_fn: LossFn, batches: Union[BatchFn, Iterable],
     try:
         with open(metrics_path, "a") as log:
             for s in range(start, cfg.num_steps):
-                batch = shard_batch(get_batch(s), mesh)
+                batch = feed.get(s)
                 state, m = step_fn(state, batch)
                 m = _host_metrics(jax.device_get(m))
                 rec = {"kind": "train", "step": s, "time": time.time(), **m}
@@ -329,6 +374,7 @@ def train(model: nnx.Module, loss_fn: LossFn, batches: Union[BatchFn, Iterable],
                 ckpt.save(state, step=end, train_config=cfg, meta=meta, force=True)
             run_eval(end)
     finally:
+        feed.close()
         ckpt.close()
         # The state is always the last good one (a non-finite step is not applied).
         nnx.update(model, state.params, state.rest)

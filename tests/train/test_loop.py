@@ -209,3 +209,50 @@ def test_disk_full_while_checkpointing_names_the_last_good_step(tmp_path, monkey
         train(StandIn(nnx.Rngs(0)), loss_fn, run_standin.batches, _cfg(), TRAINABLE, tmp_path, progress=False)
     assert e.value.errno == 28 and e.value.last_good == 4
     assert existing_steps(tmp_path / "checkpoints") == [2, 4]
+
+
+def test_prefetched_batches_train_exactly_as_batches_made_in_the_loop(reference, tmp_path):
+    _, ref = reference  # the reference run uses the default prefetch (3 worker threads)
+    res = train(StandIn(nnx.Rngs(0)), loss_fn, run_standin.batches, run_standin.config(STEPS, SAVE_EVERY),
+                TRAINABLE, tmp_path, meta={"model": "standin"}, progress=False, prefetch=0)
+    assert [h["loss"] for h in res.history] == [h["loss"] for h in ref.history]
+    for a, b in zip(jax.tree.leaves(res.state.params), jax.tree.leaves(ref.state.params)):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_prefetch_raises_the_batch_error_of_its_step_and_refuses_bad_values(tmp_path):
+    def batches(step, key):
+        if step == 3:
+            raise OSError("shard 7 unreadable")
+        return make_batch(key, 8)
+
+    with pytest.raises(OSError, match="shard 7 unreadable"):
+        train(StandIn(nnx.Rngs(0)), loss_fn, batches, _cfg(), TRAINABLE, tmp_path / "a", progress=False, prefetch=2)
+    recs = read_metrics(tmp_path / "a")
+    assert [r["step"] for r in recs] == [0, 1, 2]  # steps before the bad batch ran and were logged
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="prefetch must be an int >= 0"):
+            train(StandIn(nnx.Rngs(0)), loss_fn, batches, _cfg(), TRAINABLE, tmp_path / "b", prefetch=bad)
+
+
+def test_prefetcher_hands_items_out_in_step_order():
+    from eventvla_jax.train.loop import _Prefetcher
+
+    import threading
+    import time as _time
+
+    def make(s):
+        _time.sleep(0.02 * (s % 3 == 0))  # some items finish after later ones
+        return (s, threading.current_thread().name)
+
+    f = _Prefetcher(make, 2, 9, workers=3)
+    got = [f.get(s) for s in range(2, 9)]
+    assert [g[0] for g in got] == list(range(2, 9))
+    assert all(name.startswith("batch") for _, name in got)
+    f.close()
+    f = _Prefetcher(make, 0, 5, workers=2)
+    with pytest.raises(RuntimeError, match="step 1 requested out of order"):
+        f.get(1)
+    f.close()
+    inline = _Prefetcher(make, 0, 3, workers=0)
+    assert inline.get(2)[1] == threading.current_thread().name
