@@ -16,6 +16,8 @@
 #     device run: bash experiments/device/run.sh NAME        carry: [".whl", ".carry"]
 #     here:       mkdir -p .carry && cp /work/.device/<files>/NAME.* .carry/
 #     here:       python -m eventvla_jax.pipeline.transfer import .carry/NAME.manifest.json runs/NAME
+# STAGES=eval,latency,report (run_all --stages) limits every run to those stages, e.g. to finish the evaluation
+# of imported checkpoints without regenerating the demos.
 # JAX's persistent compilation cache (.cache/jax) lets the variants of one call share compiled rollouts.
 set -u
 NAME=${1:?usage: bash experiments/device/run.sh CAMPAIGN}
@@ -45,7 +47,7 @@ while read -r variant args; do
   fi
   echo "[run.sh] $variant ($left s left): run_all $args"
   # shellcheck disable=SC2086
-  timeout "$left" python3 experiments/run_all.py --out "$ROOT/$variant" $args 2>&1 | grep -v -i warp | tee -a "$OUT/$NAME.log"
+  timeout "$left" python3 experiments/run_all.py --out "$ROOT/$variant" $args ${STAGES:+--stages $STAGES} 2>&1 | grep -v -i warp | tee -a "$OUT/$NAME.log"
   [ -z "$first" ] && first=$variant
 done < "$PLAN"
 python3 -m eventvla_jax.pipeline.transfer export "$ROOT" "$OUT" "$NAME"
