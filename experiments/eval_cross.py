@@ -187,6 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="one env per sim.tasks.task_groups group (scenes without the other groups' parked objects: "
                          "cheaper physics, same episode starts; results within the solver's tolerance of the shared "
                          "scene). Default: on (off with a test env_factory); --no-split: every suite in its shared scene")
+    ap.add_argument("--fresh", action="store_true",
+                    help="run every unit again, even one an interrupted earlier run into the same folder finished")
     ap.add_argument("--out", default="results")
     ap.add_argument("--quiet", action="store_true")
     return ap
@@ -198,7 +200,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
              wait_steps: int = 10, max_steps: Optional[int] = None, videos: bool = False, video_every: int = 2,
              env_factory: Optional[Callable] = None, progress: Optional[TextIO] = sys.stderr,
              extra_meta: Optional[dict] = None, event_source: Union[None, str, EventSourceSpec] = None,
-             split: Optional[bool] = None, event_fps: float = EnvConfig.event_fps) -> dict:
+             split: Optional[bool] = None, event_fps: float = EnvConfig.event_fps, resume: bool = True) -> dict:
     """Evaluate ``methods`` on every (suite, task, level), ``trials`` episodes each; write the report.
 
     tasks: None (every task of each suite), task names applied to every suite, or a mapping
@@ -208,6 +210,9 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     split: each suite runs as one env per group of ``sim.tasks.task_groups`` (episodes keyed by the
     suite's task indices, so they start as in the shared scene; not with ``env_factory``); None (the
     default): on unless ``env_factory`` is given; False: every suite in its shared scene.
+    resume: take the counts of units (one method on one suite or task group) that an earlier, interrupted
+    evaluation into ``out_dir`` finished with the same settings (``eventvla_jax.eval.units``; not with
+    ``videos``, whose frames are not recorded); every finished unit is recorded either way.
     Every name, checkpoint and policy / env combination is checked before any rollout runs.  Returns ``{"counts":
     {method: {level: {suite: (successes, n)}}}, "meta": dict, "markdown", "json", "plot": paths,
     "videos": [paths]}``.
@@ -295,31 +300,50 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                     rc = rollout.RolloutConfig(use_events=use_events, **cfg_rollout)
                     src = None if kind is None else learned["sources"][kind]
                     compiled[key] = rollout.make_rollout(env, model, rc, tokenizer=tok, event_source=src)  # compat
-                rollouts[(suite, name)].append((compiled[key], task_idx, g))
+                rollouts[(suite, name)].append((compiled[key], task_idx, g, tok.to_json()))
     # ---------------------------------------------------------------- run
     from flax import nnx
 
+    from eventvla_jax.eval import units
+
     out_dir = os.fspath(out_dir)
+    store = units.UnitStore(out_dir, enabled=resume and not videos)
+    digests = {n: units.params_digest(nnx.state(p[0])) for n, p in policies.items()}
     counts = {name: {lv: {} for lv in levels} for name in names}
     per_task = {name: {lv: {} for lv in levels} for name in names}  # method -> level -> suite -> task -> [k, n]
     video_paths = []
     for suite in suites:
         for name in names:
-            model = policies[name][0]
+            model, side, use_events, ckpt = policies[name]
             frames = None
-            for ro, task_idx, g in rollouts[(suite, name)]:
-                res = sweep.run_suite(ro, nnx.state(model), levels, trials=trials, seed=seed, batch_envs=batch,
-                                      tasks=task_idx, key_ids=g, name=f"{name} / {suite}"
-                                      + ("" if g is None else f" tasks {','.join(map(str, g))}"), progress=progress)
-                for lv, (s_, n_) in res.totals().items():
-                    s0, n0 = counts[name][lv].get(suite, (0, 0))
-                    counts[name][lv][suite] = (s0 + s_, n0 + n_)
+            for ro, task_idx, g, tok_json in rollouts[(suite, name)]:
                 env_names = [t.name for t in ro.env.tasks]
-                for i, lv in enumerate(res.levels):
-                    for j, t in enumerate(res.tasks):
-                        per_task[name][lv].setdefault(suite, {})[env_names[t]] = [int(res.successes[i, j]),
-                                                                                  int(res.trials[i, j])]
-                frames = res.frames if frames is None else frames  # the videos show the first group
+                label = f"{name} / {suite}" + ("" if g is None else f" tasks {','.join(map(str, g))}")
+                kind = kind_of.get(name)
+                unit = {"suite": suite, "method": name, "group": None if g is None else list(g),
+                        "tasks": [env_names[int(t)] for t in task_idx], "checkpoint": os.path.abspath(ckpt),
+                        "step": int(side["step"]), "params_sha256": digests[name], "use_events": bool(use_events),
+                        "policy_config": model.cfg.to_dict(), "tokenizer": tok_json, "levels": levels,
+                        "trials": trials, "seed": seed, "batch": batch, "replan": replan, "wait_steps": wait_steps,
+                        "max_steps": max_steps, "event_fps": event_fps,
+                        "event_source": None if kind is None else [kind, learned["run_dir"], learned["step"]]}
+                rec = store.get(unit)
+                if rec is None:
+                    res = sweep.run_suite(ro, nnx.state(model), levels, trials=trials, seed=seed, batch_envs=batch,
+                                          tasks=task_idx, key_ids=g, name=label, progress=progress)
+                    rec = {"totals": {lv: list(c) for lv, c in res.totals().items()},
+                           "per_task": {lv: {env_names[t]: [int(res.successes[i, j]), int(res.trials[i, j])]
+                                             for j, t in enumerate(res.tasks)} for i, lv in enumerate(res.levels)}}
+                    store.put(unit, rec)
+                    frames = res.frames if frames is None else frames  # the videos show the first group
+                elif progress is not None:
+                    progress.write(f"{label}: finished by an earlier run (counts from {units.UNIT_DIR}/)\n")
+                for lv in levels:
+                    s_, n_ = rec["totals"][lv]
+                    s0, n0 = counts[name][lv].get(suite, (0, 0))
+                    counts[name][lv][suite] = (s0 + int(s_), n0 + int(n_))
+                    per_task[name][lv].setdefault(suite, {}).update(
+                        {t: [int(k), int(n)] for t, (k, n) in rec["per_task"][lv].items()})
             if videos and frames is not None:
                 os.makedirs(os.path.join(out_dir, "videos"), exist_ok=True)
                 for i, lv in enumerate(levels):
@@ -330,6 +354,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         "seed": seed, "trials_per_task": trials, "batch": batch, "suites": suites, "levels": levels,
         "tasks": tasks if not isinstance(tasks, Mapping) else {s: list(v) for s, v in tasks.items()},
         "replan": replan, "wait_steps": wait_steps, "max_steps": max_steps, "split": bool(split), "event_fps": event_fps,
+        "units_reused": store.reused,
         "methods": {n: {"checkpoint": d, "step": int(side["step"]), "use_events": ue,
                         "policy_config": m.cfg.to_dict(), "tokenizer_from_checkpoint": bool(
                             (side.get("meta") or {}).get("tokenizer"))}
@@ -367,7 +392,7 @@ def main(argv=None, env_factory: Optional[Callable] = None) -> dict:
                      max_steps=a.max_steps, videos=a.videos, video_every=a.video_every, env_factory=env_factory,
                      progress=None if a.quiet else sys.stderr, extra_meta={"argv": list(argv or sys.argv[1:])},
                      event_source=None if a.event_source is None else parse_event_source(a.event_source),
-                     split=a.split)
+                     split=a.split, resume=not a.fresh)
     if not a.quiet:
         print(report.markdown_table(paths["counts"], a.levels, a.suites))
         print(f"wrote {paths['markdown']}, {paths['json']}" + (f", {paths['plot']}" if paths["plot"] else ""))

@@ -72,6 +72,7 @@ import configs  # noqa: E402
 from configs import _overrides, _runs  # noqa: E402
 from configs._runs import METHODS, RunConfig, eval_label, split_eval  # noqa: E402
 from eventvla_jax.pipeline import lock as run_lock  # noqa: E402
+from eventvla_jax.pipeline.jsonio import normal, write_json_atomic  # noqa: E402,F401  (bench_sweep imports it from here)
 
 FIXED_STAGES = ("demos", "pretrain_rgb", "distill_events")
 FINAL_STAGES = ("eval", "latency", "report")
@@ -81,19 +82,7 @@ START, DONE = "stage.json", "done.json"
 # ------------------------------------------------------------------------------------------ helpers
 
 
-def _normal(obj: Any) -> Any:
-    """JSON-normal form (tuples -> lists, sorted keys) so settings compare equal after a round trip."""
-    return json.loads(json.dumps(obj, sort_keys=True, default=str))
-
-
-def write_json_atomic(path: str, obj: Any) -> None:
-    """Write ``obj`` as JSON to ``path`` via a temporary file and ``os.replace`` (never half-written)."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, sort_keys=True, default=str)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+_normal = normal  # noqa: E305  (kept under its old name for table8.py)
 
 
 def _read_json(path: str) -> Optional[dict]:

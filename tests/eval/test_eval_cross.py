@@ -195,3 +195,76 @@ def test_learned_event_source_end_to_end(tmp_path, ckpt, sim16, env_ev, env_plai
         "learned_prei"
     cell = doc["rows"][0]["cells"]["tiny"]
     assert cell["n"] == 2 and cell["successes"] == 1  # "timed" succeeds whatever the policy does
+
+
+# ------------------------------------------------------------------ resuming an interrupted evaluation
+
+
+def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt, env_ev, env_plain, monkeypatch):
+    """A unit (method x suite) finished before a crash is not run again by the next evaluation into the
+    same folder with the same settings; other settings, other weights or --fresh run it again."""
+    import numpy as np
+
+    from eventvla_jax.eval import sweep
+
+    m = _script()
+    calls = []
+
+    def fake_run_suite(ro, params, levels, *, trials, seed, batch_envs, tasks, key_ids, name, progress):
+        calls.append(name)
+        if name.startswith("Ours w/o event") and crash["on"]:
+            raise KeyboardInterrupt("machine taken back")
+        t = list(tasks)
+        succ = np.array([[(i + j + len(name)) % 2 * trials for j in range(len(t))] for i in range(len(levels))])
+        n = np.full_like(succ, trials)
+        return sweep.SuiteCounts(levels=list(levels), tasks=t, successes=succ, trials=n, nonfinite=0 * n,
+                                 mean_steps=n.astype(float))
+
+    monkeypatch.setattr(m.sweep, "run_suite", fake_run_suite)
+    factory = lambda suite, ecfg: env_ev if ecfg.events else env_plain  # noqa: E731
+    args = _args(tmp_path, ckpt, "--method", f"Ours w/o event={ckpt}:no_events")
+    crash = {"on": True}
+    with pytest.raises(KeyboardInterrupt):
+        m.main(args, env_factory=factory)
+    assert calls == ["Ours / tiny", "Ours w/o event / tiny"]
+    assert len(os.listdir(tmp_path / "r" / "units")) == 1  # Ours finished; w/o event did not
+    crash["on"] = False
+    calls.clear()
+    first = m.main(args, env_factory=factory)
+    assert calls == ["Ours w/o event / tiny"] and first["meta"]["units_reused"] == 1
+    calls.clear()
+    again = m.main(args, env_factory=factory)  # everything finished: nothing runs, same table
+    assert calls == [] and again["counts"] == first["counts"] and again["per_task"] == first["per_task"]
+    fresh = m.main(args + ["--fresh"], env_factory=factory)
+    assert calls == ["Ours / tiny", "Ours w/o event / tiny"] and fresh["counts"] == first["counts"]
+    calls.clear()
+    m.main(args + ["--trials", "2"], env_factory=factory)  # other settings: other units
+    assert calls == ["Ours / tiny", "Ours w/o event / tiny"]
+    # other weights behind the same path and step: the parameter digest differs, the units run again
+    other = tmp_path / "other" / "checkpoints"
+    shutil.copytree(os.path.join(ckpt, "checkpoints"), other)
+    calls.clear()
+    m.main(_args(tmp_path / "o", str(other.parent)), env_factory=factory)
+    m.main(_args(tmp_path / "o", str(other.parent)), env_factory=factory)
+    assert calls == ["Ours / tiny"]  # same weights (a copy): reused the second time
+    # a damaged record is refused, naming the file
+    unit = next((tmp_path / "o" / "r" / "units").iterdir())
+    doc = json.loads(unit.read_text())
+    doc["settings"]["trials"] = 99
+    unit.write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match=f"{unit.name} is not the record of this evaluation unit"):
+        m.main(_args(tmp_path / "o", str(other.parent)), env_factory=factory)
+
+
+def test_params_digest_sees_every_byte():
+    import jax.numpy as jnp
+
+    from eventvla_jax.eval.units import params_digest, unit_key
+
+    a = {"w": jnp.zeros((2, 3)), "b": jnp.ones(3)}
+    assert params_digest(a) == params_digest({"w": jnp.zeros((2, 3)), "b": jnp.ones(3)})
+    assert params_digest(a) != params_digest({"w": jnp.zeros((2, 3)).at[1, 2].set(1e-30), "b": jnp.ones(3)})
+    assert params_digest(a) != params_digest({"w": jnp.zeros((3, 2)), "b": jnp.ones(3)})  # shape
+    assert params_digest(a) != params_digest({"w": jnp.zeros((2, 3), jnp.float16), "b": jnp.ones(3)})  # dtype
+    assert unit_key({"a": (1, 2), "b": None}) == unit_key({"b": None, "a": [1, 2]})
+    assert unit_key({"a": 1}) != unit_key({"a": 2})
