@@ -1,7 +1,20 @@
-"""Event layer: streams, dense representations, the DVS emulator and file I/O."""
+"""Event layer: streams, dense representations, the DVS emulator and file I/O (native camera formats
+in ``formats``)."""
 from .stream import EventStream, MAX_SPAN_US, stack_streams
 from .dvs import DVSConfig, DVSState, dvs, dvs_prei, dvs_prei_history, init_sensor
-from .io import iter_windows, load_events, load_h5, load_npz, load_txt, save_h5, save_npz, save_txt
+from .io import (
+    iter_windows,
+    load_aedat4,
+    load_events,
+    load_h5,
+    load_nmnist,
+    load_npz,
+    load_prophesee,
+    load_txt,
+    save_h5,
+    save_npz,
+    save_txt,
+)
 from .represent import (
     CountConfig,
     PREIConfig,
@@ -38,6 +51,9 @@ __all__ = [
     "load_npz",
     "load_h5",
     "load_txt",
+    "load_prophesee",
+    "load_aedat4",
+    "load_nmnist",
     "save_npz",
     "save_h5",
     "save_txt",

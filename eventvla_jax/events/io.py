@@ -1,4 +1,7 @@
-"""Reading and writing event recordings: ``.npz``, DSEC-style HDF5 and text.
+"""Reading and writing event recordings: ``.npz``, DSEC-style HDF5 and text;
+reading event-camera recordings in their native formats (Prophesee EVT 2.0 /
+EVT 3.0 ``.raw`` and ``.dat``, iniVation AEDAT 4, N-MNIST ``.bin``; see
+:mod:`eventvla_jax.events.formats`).
 
 Every loader returns an :class:`~eventvla_jax.events.stream.EventStream`
 whose absolute times are exact: ``stream.t0_us + stream.t`` equals the file's
@@ -21,8 +24,9 @@ Formats (``load_events`` dispatches on the suffix):
     ``height=480, width=640`` for them.  :func:`save_h5` writes int64
     relative ``t``, uint8 ``p`` in {0, 1}, ``t_offset`` = first timestamp,
     ``ms_to_idx`` and the size attributes.  Needs h5py (``pip install
-    eventvla-jax[io]``); DSEC's blosc-compressed files also need ``import
-    hdf5plugin`` before reading.
+    eventvla-jax[io]``, which also brings hdf5plugin: it is imported before
+    reading, so DSEC's Blosc / Zstd-compressed files open as they are; a
+    dataset whose filter is not installed is refused on opening, naming it).
 ``.txt``  one event ``t x y p`` per line, whitespace separated (RPG / ECD
     ``events.txt``); blank lines and ``#`` comments are skipped; polarity
     {0, 1} or {-1, +1}.  ``time_unit="s"``: ``t`` in seconds, parsed as
@@ -33,6 +37,12 @@ Formats (``load_events`` dispatches on the suffix):
     ``time_unit="us"``: integer µs.  :func:`save_txt` writes seconds with
     exactly six decimals from integer arithmetic (no float rounding) and
     polarity in {0, 1}.
+``.raw`` / ``.dat`` / ``.aedat4`` (or ``.aedat``) / ``.bin``  native
+    event-camera formats, read only (:func:`load_prophesee`,
+    :func:`load_aedat4`, :func:`load_nmnist`), decoded by expelliarmus,
+    aedat or numpy (:mod:`eventvla_jax.events.formats`; ``pip install
+    'eventvla-jax[io]'``).  The sensor size comes from the file when it
+    stores one; a ``.raw`` file's EVT version comes from its header.
 
 Memory behaviour:
 
@@ -49,9 +59,13 @@ Memory behaviour:
 * Text: read as a stream in blocks of ``chunk_bytes``; ``iter_windows`` holds
   one window plus one block.  Text has no index, so a window reader started
   at ``start_us`` still parses every line before it.
+* Native camera formats: decoded as a stream of blocks (``chunk_events``
+  events; one packet for AEDAT 4), as text: one window plus one block in
+  memory, every block before ``start_us`` decoded and dropped.
 
 Timestamps must be sorted.  Text files are checked line by line (a line
-number is given on failure); for HDF5 / ``.npz`` (not read whole) the
+number is given on failure), native camera files event by event (the
+event's index in the file is given); for HDF5 / ``.npz`` (not read whole) the
 search checks the order of every timestamp it reads -- its probes and the
 block of at most 4096 around each window boundary -- and every loaded slice
 or window is checked by ``EventStream.from_numpy``, so an unsorted file read
@@ -68,6 +82,7 @@ from typing import Iterator, Optional
 
 import numpy as np
 
+from . import formats as _native
 from .stream import (
     MAX_SPAN_US,
     EventStream,
@@ -86,14 +101,20 @@ __all__ = [
     "save_h5",
     "load_txt",
     "save_txt",
+    "load_prophesee",
+    "load_aedat4",
+    "load_nmnist",
     "iter_windows",
     "seconds_to_us",
 ]
 
-SUPPORTED_SUFFIXES = (".npz", ".h5", ".hdf5", ".txt")
-_FORMATS = {"npz": "npz", "h5": "h5", "hdf5": "h5", "txt": "txt"}
-_SUFFIX_FORMAT = {".npz": "npz", ".h5": "h5", ".hdf5": "h5", ".txt": "txt"}
+SUPPORTED_SUFFIXES = (".npz", ".h5", ".hdf5", ".txt", ".raw", ".dat", ".aedat4", ".aedat", ".bin")
+_FORMATS = {"npz": "npz", "h5": "h5", "hdf5": "h5", "txt": "txt", "raw": "raw", "evt2": "evt2", "evt3": "evt3",
+            "dat": "dat", "aedat4": "aedat4", "aedat": "aedat4", "bin": "nmnist", "nmnist": "nmnist"}
+_SUFFIX_FORMAT = {".npz": "npz", ".h5": "h5", ".hdf5": "h5", ".txt": "txt", **_native.NATIVE_SUFFIXES}
+_NATIVE_KINDS = ("raw", "evt2", "evt3", "dat", "aedat4", "nmnist")
 _CHUNK_BYTES = 1 << 22  # text block size (4 MiB, ~150k events)
+_CHUNK_EVENTS = 1 << 18  # events per decoded block of a native camera file
 _MAX_LINE_BYTES = 1 << 20
 _SEARCH_BLOCK = 4096  # binary search reads element-wise down to this many timestamps
 _MS_BLOCK = 1 << 20  # ms_to_idx entries computed per step when writing
@@ -122,8 +143,12 @@ def _import_h5py():
         import h5py
     except ImportError as e:
         raise ImportError(
-            "reading or writing HDF5 event files needs h5py: pip install eventvla-jax[io]"
+            "reading or writing HDF5 event files needs h5py: pip install 'eventvla-jax[io]'"
         ) from e
+    try:  # registers the Blosc / Zstd / LZ4 ... filters DSEC files are written with
+        import hdf5plugin  # noqa: F401
+    except ImportError:
+        pass
     return h5py
 
 
@@ -165,7 +190,10 @@ def _int_arg(name: str, v, minimum: int = 0, maximum: Optional[int] = None) -> O
     return v
 
 
-def _resolve_size(path: str, file_h, file_w, height, width) -> tuple[int, int]:
+_DSEC_HINT = "pass height= and width= (DSEC event files: height=480, width=640)"
+
+
+def _resolve_size(path: str, file_h, file_w, height, width, hint: str = "") -> tuple[int, int]:
     out = []
     for name, arg, stored in (("height", height, file_h), ("width", width, file_w)):
         arg = _int_arg(name, arg, minimum=1)
@@ -173,10 +201,7 @@ def _resolve_size(path: str, file_h, file_w, height, width) -> tuple[int, int]:
             raise ValueError(f"{path}: {name}={arg} was passed but the file stores {name}={stored}")
         val = arg if arg is not None else stored
         if val is None:
-            raise ValueError(
-                f"{path}: the file does not store the sensor size ({name}); pass height= and width= "
-                "(DSEC event files: height=480, width=640)"
-            )
+            raise ValueError(f"{path}: the file does not store the sensor size ({name}); {hint or _DSEC_HINT}")
         out.append(int(val))
     return out[0], out[1]
 
@@ -454,6 +479,20 @@ class _NpzSource(_RandomAccess):
         return np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=shape)
 
 
+def _check_filters(h5py, path: str, name: str, ds) -> None:
+    """Refuse a dataset whose HDF5 compression filter is not installed (reads would fail later)."""
+    plist = ds.id.get_create_plist()
+    for i in range(plist.get_nfilters()):
+        code, _flags, _values, label = plist.get_filter(i)
+        if not h5py.h5z.filter_avail(code):
+            label = label.decode("latin-1", "replace") if isinstance(label, bytes) else str(label)
+            raise ValueError(
+                f"{path}: dataset {name!r} is compressed with HDF5 filter {code} ({label or 'unnamed'}), which "
+                f"is not installed: {_native.INSTALL_HINT} (brings hdf5plugin, which DSEC's Blosc / Zstd "
+                "files need)"
+            )
+
+
 class _H5Source(_RandomAccess):
     def __init__(self, path: str):
         h5py = _import_h5py()
@@ -488,6 +527,8 @@ class _H5Source(_RandomAccess):
             cols[k] = self._dataset(h5py, name)
         self.cols = cols
         self.n = _check_columns(path, cols, lambda k: f"dataset 'events/{k}'")
+        for k, ds in cols.items():
+            _check_filters(h5py, path, f"events/{k}", ds)
         if "t_offset" in f:
             ds = self._dataset(h5py, "t_offset")
             self.t_offset = _scalar_int(path, "dataset 't_offset'", self._guard(lambda: ds[()], "t_offset"))
@@ -515,7 +556,7 @@ class _H5Source(_RandomAccess):
         except OSError as e:
             raise ValueError(
                 f"{self.path}: cannot read {what} ({e}); the file may be truncated, or use a compression "
-                "filter that is not installed (DSEC files need `import hdf5plugin`)"
+                f"filter that is not installed (DSEC files need hdf5plugin: {_native.INSTALL_HINT})"
             ) from e
 
     def close(self):
@@ -861,8 +902,21 @@ def load_txt(
     if t_start is not None and t_end is not None and t_end <= t_start:
         raise ValueError(f"t_end_us={t_end} must be > t_start_us={t_start}")
     chunk_bytes = _int_arg("chunk_bytes", chunk_bytes, minimum=1)
+    return _load_blocks(path, _txt_chunks(path, time_unit, h, w, chunk_bytes), h, w, capacity, t_start, t_end)
+
+
+def _time_range(t_start_us, t_end_us):
+    t_start, t_end = _int_arg("t_start_us", t_start_us), _int_arg("t_end_us", t_end_us)
+    if t_start is not None and t_end is not None and t_end <= t_start:
+        raise ValueError(f"t_end_us={t_end} must be > t_start_us={t_start}")
+    return t_start, t_end
+
+
+def _load_blocks(path, blocks, h, w, capacity, t_start, t_end) -> EventStream:
+    """Keep the events of sorted, validated blocks that lie in [t_start, t_end); stop decoding at the
+    first block past t_end."""
     parts = []
-    for ev in _txt_chunks(path, time_unit, h, w, chunk_bytes):
+    for ev in blocks:
         t = ev["t"]
         if t_end is not None and t[0] >= t_end:
             break
@@ -891,6 +945,80 @@ def save_txt(path, events, height: Optional[int] = None, width: Optional[int] = 
             cols = [t // 1_000_000, t % 1_000_000] if time_unit == "s" else [t]
             cols += [ev["x"][a : a + step], ev["y"][a : a + step], (ev["p"][a : a + step] > 0).astype(np.int64)]
             np.savetxt(f, np.stack(cols, axis=1), fmt=fmt)
+
+
+# ------------------------------------------------------- native camera files
+def _native_source(path: str, kind: str, height, width, chunk_events):
+    """(validated block factory, height, width) of a native recording; checks header and decoder."""
+    chunk_events = _int_arg("chunk_events", chunk_events, minimum=1)
+    src = _native.open_native(path, kind)
+    h, w = _resolve_size(path, src.info.height, src.info.width, height, width, src.info.size_hint)
+    return (lambda: _native.validated_blocks(path, src.blocks(chunk_events), h, w)), h, w
+
+
+def _load_native(path, kind, height, width, capacity, t_start_us, t_end_us, chunk_events) -> EventStream:
+    path = os.fspath(path)
+    t_start, t_end = _time_range(t_start_us, t_end_us)
+    blocks, h, w = _native_source(path, kind, height, width, chunk_events)
+    return _load_blocks(path, blocks(), h, w, capacity, t_start, t_end)
+
+
+def load_prophesee(
+    path,
+    height: Optional[int] = None,
+    width: Optional[int] = None,
+    capacity: Optional[int] = None,
+    t_start_us: Optional[int] = None,
+    t_end_us: Optional[int] = None,
+    chunk_events: int = _CHUNK_EVENTS,
+) -> EventStream:
+    """Load a Prophesee recording (events in ``[t_start_us, t_end_us)``, absolute µs).
+
+    ``.raw``: EVT 2.0 or EVT 3.0, whichever the header names; ``.dat``: CD
+    events.  Decoded by expelliarmus (``pip install 'eventvla-jax[io]'``)
+    in blocks of ``chunk_events`` events; decoding stops at the first block
+    past ``t_end_us``.  height/width default to the header's geometry
+    (``% geometry``, ``% format ...;height=;width=``, ``% Height`` /
+    ``% Width``); headers without one need them passed (a passed value that
+    differs from a stored one raises).  Times are the camera's µs.
+    """
+    path = os.fspath(path)
+    kind = "dat" if os.path.splitext(path)[1].lower() == ".dat" else "raw"
+    return _load_native(path, kind, height, width, capacity, t_start_us, t_end_us, chunk_events)
+
+
+def load_aedat4(
+    path,
+    height: Optional[int] = None,
+    width: Optional[int] = None,
+    capacity: Optional[int] = None,
+    t_start_us: Optional[int] = None,
+    t_end_us: Optional[int] = None,
+) -> EventStream:
+    """Load the polarity events of an iniVation AEDAT 4 file (``[t_start_us, t_end_us)``, absolute µs).
+
+    Decoded packet by packet by aedat (``pip install 'eventvla-jax[io]'``);
+    the event stream with the lowest id is read (frames, IMU samples and
+    triggers are skipped).  The sensor size is the stream's (``sizeX`` /
+    ``sizeY``); times are the file's, µs since the Unix epoch for DV
+    recordings.
+    """
+    return _load_native(path, "aedat4", height, width, capacity, t_start_us, t_end_us, _CHUNK_EVENTS)
+
+
+def load_nmnist(
+    path,
+    height: Optional[int] = None,
+    width: Optional[int] = None,
+    capacity: Optional[int] = None,
+    t_start_us: Optional[int] = None,
+    t_end_us: Optional[int] = None,
+    chunk_events: int = _CHUNK_EVENTS,
+) -> EventStream:
+    """Load an N-MNIST / N-Caltech101 ``.bin`` sample (5-byte ATIS events; see
+    :mod:`eventvla_jax.events.formats`).  height, width: required (the file
+    does not store them; N-MNIST is 34 x 34).  Needs only numpy."""
+    return _load_native(path, "nmnist", height, width, capacity, t_start_us, t_end_us, chunk_events)
 
 
 # ------------------------------------------------------------------ windows
@@ -1036,6 +1164,7 @@ def iter_windows(
     time_unit: str = "s",
     on_overflow: str = "raise",
     chunk_bytes: int = _CHUNK_BYTES,
+    chunk_events: int = _CHUNK_EVENTS,
 ) -> Iterator[EventStream]:
     """Read a recording as consecutive fixed-capacity windows.
 
@@ -1050,21 +1179,27 @@ def iter_windows(
       height, width: sensor size; required for text and for files that do
         not store it.
       capacity: events per window; None sizes it to the fullest window with a
-        first pass (HDF5 / .npz: boundary searches only; text: one extra parse
-        of the whole file -- pass it for big text files) that jumps over empty
-        windows, so a sparse recording costs one step per event at most.
+        first pass (HDF5 / .npz: boundary searches only; text and native
+        camera files: one extra parse / decode of the whole file -- pass it
+        for big files) that jumps over empty windows, so a sparse recording
+        costs one step per event at most.
       start_us, end_us: absolute µs; default the first timestamp and one past
         the last.
       stride_us: window step (default ``window_us``; smaller overlaps,
         larger skips events).
-      fmt: "npz", "h5" or "txt" (default from the suffix).
+      fmt: "npz", "h5", "txt", "raw" (Prophesee EVT 2.0 / 3.0 as the
+        header says; "evt2" / "evt3" also check it), "dat", "aedat4" or
+        "nmnist" (default from the suffix).
       time_unit: text only, "s" or "us".
       on_overflow: "raise" (default: ValueError naming the window and its
         count) or "truncate" (keep the newest ``capacity`` events, warn).
       chunk_bytes: text block size.
+      chunk_events: events per decoded block of a Prophesee or N-MNIST file
+        (AEDAT 4 is read a packet at a time).
     Yields:
       EventStream per window.  HDF5 / .npz files are opened (and their layout
-      checked) by this call; text is parsed lazily while iterating.
+      checked) by this call, native camera files have their header read;
+      text and native files are decoded lazily while iterating.
     """
     path = os.fspath(path)
     kind = _format_of(path, fmt)
@@ -1076,15 +1211,20 @@ def iter_windows(
     capacity = _int_arg("capacity", capacity, minimum=1)
     if on_overflow not in ("raise", "truncate"):
         raise ValueError(f"on_overflow must be 'raise' or 'truncate', got {on_overflow!r}")
-    if kind == "txt":
-        _check_time_unit(time_unit)
-        chunk_bytes = _int_arg("chunk_bytes", chunk_bytes, minimum=1)
-        h, w = _txt_size(path, height, width)
-        _require_file(path)
+    if kind == "txt" or kind in _NATIVE_KINDS:
+        if kind == "txt":
+            _check_time_unit(time_unit)
+            chunk_bytes = _int_arg("chunk_bytes", chunk_bytes, minimum=1)
+            h, w = _txt_size(path, height, width)
+            _require_file(path)
+
+            def blocks():
+                return _txt_chunks(path, time_unit, h, w, chunk_bytes)
+        else:
+            blocks, h, w = _native_source(path, kind, height, width, chunk_events)
 
         def windows(skip_empty=False):
-            return _sequential_windows(_txt_chunks(path, time_unit, h, w, chunk_bytes), start, end, window, stride,
-                                       skip_empty)
+            return _sequential_windows(blocks(), start, end, window, stride, skip_empty)
 
         if capacity is None:
             capacity = max([len(ev["t"]) for *_, ev in windows(skip_empty=True)] + [1])
@@ -1104,10 +1244,13 @@ def iter_windows(
 def load_events(path, **kw) -> EventStream:
     """Load a recording, dispatching on the suffix (see ``SUPPORTED_SUFFIXES``).
 
-    Keyword arguments go to :func:`load_npz`, :func:`load_h5` or
-    :func:`load_txt`.
+    Keyword arguments go to :func:`load_npz`, :func:`load_h5`,
+    :func:`load_txt`, :func:`load_prophesee` (``.raw``: EVT 2.0 / 3.0 from
+    the header; ``.dat``), :func:`load_aedat4` (``.aedat4`` / ``.aedat``)
+    or :func:`load_nmnist` (``.bin``).
     """
     path = os.fspath(path)
     kind = _format_of(path, None)
-    loader = {"npz": load_npz, "h5": load_h5, "txt": load_txt}[kind]
+    loader = {"npz": load_npz, "h5": load_h5, "txt": load_txt, "raw": load_prophesee, "dat": load_prophesee,
+              "aedat4": load_aedat4, "nmnist": load_nmnist}[kind]
     return loader(path, **kw)

@@ -242,8 +242,8 @@ def test_load_events_dispatch(tmp_path):
     eio.save_txt(tmp_path / "a.txt", ev, time_unit="us")
     for name, kw in [("a.npz", {}), ("a.hdf5", {}), ("a.txt", dict(height=H, width=W, time_unit="us"))]:
         assert_same_events(eio.load_events(tmp_path / name, **kw).to_numpy(), ev)
-    with pytest.raises(ValueError, match=r"unsupported file type '\.bin'.*\.npz.*\.h5.*\.txt"):
-        eio.load_events(tmp_path / "a.bin")
+    with pytest.raises(ValueError, match=r"unsupported file type '\.evt'.*\.npz.*\.h5.*\.txt.*\.raw"):
+        eio.load_events(tmp_path / "a.evt")
 
 
 # ---------------------------------------------------------- windowed reading
@@ -393,7 +393,7 @@ def test_iter_windows_empty_windows_and_args(tmp_path):
     with pytest.raises(ValueError, match="end_us"):
         eio.iter_windows(path, 1000, start_us=10, end_us=10)
     with pytest.raises(ValueError, match="fmt"):
-        eio.iter_windows(path, 1000, fmt="bin")
+        eio.iter_windows(path, 1000, fmt="mp4")
     with pytest.raises(ValueError, match=re.escape(str(tmp_path / "e.txt")) + ".*sensor size"):
         eio.iter_windows(tmp_path / "e.txt", 1000)
 
@@ -687,9 +687,9 @@ def test_h5py_missing_gives_install_hint(tmp_path, monkeypatch):
     import sys
 
     monkeypatch.setitem(sys.modules, "h5py", None)
-    with pytest.raises(ImportError, match=re.escape("pip install eventvla-jax[io]")):
+    with pytest.raises(ImportError, match=re.escape("pip install 'eventvla-jax[io]'")):
         eio.load_h5(tmp_path / "x.h5", height=H, width=W)
-    with pytest.raises(ImportError, match=re.escape("pip install eventvla-jax[io]")):
+    with pytest.raises(ImportError, match=re.escape("pip install 'eventvla-jax[io]'")):
         eio.save_h5(tmp_path / "x.h5", _good(), H, W)
 
 
