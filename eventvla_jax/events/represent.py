@@ -17,6 +17,9 @@ Windows are half-open, ``(t_end - window_us, t_end]``: an event exactly at
 ``t_end`` counts, one exactly ``window_us`` before it does not, so
 consecutive windows never count an event twice.  Events after ``t_end`` are
 ignored (they are the future).  Padding (``valid=False``) never counts.
+Tonic's frames are ``[a, a + W)`` instead: with integer µs, its frame from
+``a`` is our window ending at ``a + W - 1`` (docs/event_files.md lists every
+difference from Tonic and the matched settings the tests use).
 
 Channel order of the polarity-split maps follows Tonic's polarity index:
 channel 0 = OFF (p = -1), channel 1 = ON (p = +1).
@@ -127,6 +130,9 @@ class VoxelGridConfig:
     ``t_start = t_end - window_us``.  Unlike Zhu et al., who normalise by the
     first and last timestamp of the event set, time is normalised by the
     window so that the grid does not depend on which events happen to be in it.
+    Tonic's ``ToVoxelGrid(n_time_bins=N)`` maps the first..last event to
+    ``[0, N]`` and drops what falls on ``N``: its grid is our first N bins of
+    ``bins = N + 1`` over the recording's span (docs/event_files.md).
     """
 
     bins: int = 5

@@ -28,6 +28,9 @@ from flax import struct
 MAX_SPAN_US = 2**31 - 1
 _WORD = 2**31
 MAX_TIME_US = 2**62 - 1  # the largest origin two int32 words hold (~146,000 years)
+# the ecosystem's structured-array convention (Tonic, expelliarmus, aedat): one record per event
+STRUCT_DTYPE = np.dtype([("x", np.int16), ("y", np.int16), ("t", np.int64), ("p", np.int8)])
+_STRUCT_FIELDS = ("x", "y", "t", "p")
 
 
 def _split_origin(t0_us: int) -> np.ndarray:
@@ -130,6 +133,76 @@ class EventStream:
         if capacity < n:
             raise ValueError(f"capacity {capacity} is smaller than the event count {n}")
         return cls.from_arrays_unchecked(xi, yi, rel, pi, height, width, capacity, t0_us)
+
+    @classmethod
+    def from_structured(
+        cls,
+        events,
+        sensor_size,
+        capacity: Optional[int] = None,
+        t0_us: Optional[int] = None,
+    ) -> "EventStream":
+        """Build a stream from a NumPy structured array of events (Tonic's convention).
+
+        Args:
+          events: (n,) structured array with fields ``x``, ``y``, ``t``
+            (absolute µs, sorted) and ``p`` ({0, 1}, bool or {-1, +1}), in any
+            order; other fields are ignored.  This is what Tonic's datasets
+            and readers return (and expelliarmus / aedat decoders).
+          sensor_size: Tonic's order, ``(width, height)`` or ``(width,
+            height, polarities)`` with polarities 1 or 2, e.g.
+            ``tonic.datasets.NMNIST.sensor_size == (34, 34, 2)``.
+          capacity, t0_us: as :meth:`from_numpy`.
+        Raises:
+          ValueError naming a missing field, a bad ``sensor_size``, or (from
+          :meth:`from_numpy`) the first offending event.
+        """
+        arr = np.asarray(events)
+        names = arr.dtype.names
+        if names is None:
+            raise ValueError(
+                f"expected a structured array with fields x, y, t, p, got dtype {arr.dtype} "
+                "(for separate arrays use EventStream.from_numpy)"
+            )
+        missing = [k for k in _STRUCT_FIELDS if k not in names]
+        if missing:
+            raise ValueError(f"the structured array lacks field(s) {missing}; it has {list(names)}")
+        if arr.ndim != 1:
+            raise ValueError(f"expected a 1-D structured array of events, got shape {arr.shape}")
+        try:
+            size = tuple(int(v) for v in sensor_size)
+        except (TypeError, ValueError):
+            raise ValueError(f"sensor_size must be (width, height[, polarities]), got {sensor_size!r}") from None
+        if len(size) not in (2, 3) or (len(size) == 3 and size[2] not in (1, 2)):
+            raise ValueError(
+                f"sensor_size must be Tonic's (width, height) or (width, height, polarities) with polarities "
+                f"1 or 2, got {sensor_size!r}"
+            )
+        width, height = size[0], size[1]
+        return cls.from_numpy(arr["x"], arr["y"], arr["t"], arr["p"], height, width, capacity=capacity, t0_us=t0_us)
+
+    def to_structured(self, dtype=None) -> np.ndarray:
+        """Valid events as a NumPy structured array (unbatched stream; the inverse of
+        :meth:`from_structured`).
+
+        dtype: a structured dtype with fields ``x, y, t, p`` (e.g.
+          ``tonic.datasets.NMNIST.dtype``); default ``STRUCT_DTYPE``: x, y
+          int16, t int64 absolute µs, p int8 in {0, 1} (1 = ON).  Polarity is
+          always written as {0, 1} (``True``/``False`` for a bool field), as
+          Tonic's transforms index polarity channels with it.
+        """
+        ev = self.to_numpy()
+        dt = STRUCT_DTYPE if dtype is None else np.dtype(dtype)
+        if dt.names is None or any(k not in dt.names for k in _STRUCT_FIELDS):
+            raise ValueError(f"dtype must be structured with fields x, y, t, p, got {dt}")
+        out = np.zeros(len(ev["t"]), dtype=dt)
+        vals = {"x": ev["x"], "y": ev["y"], "t": ev["t"], "p": (ev["p"] > 0).astype(np.int8)}
+        for k, v in vals.items():
+            field = dt.fields[k][0]
+            if field.kind in "iu" and len(v) and (v.max() > np.iinfo(field).max or v.min() < np.iinfo(field).min):
+                raise ValueError(f"field {k!r} of dtype {field} cannot hold the values ({v.min()} .. {v.max()})")
+            out[k] = v
+        return out
 
     @classmethod
     def from_arrays_unchecked(cls, x, y, t_rel, p, height, width, capacity, t0_us=0):

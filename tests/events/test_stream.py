@@ -97,3 +97,48 @@ def test_times_beyond_2_62_microseconds_are_a_value_error():
         EventStream.from_numpy(**ev)
     with pytest.raises(ValueError, match=r"2\*\*62"):
         EventStream.empty(8, 10, capacity=4, t0_us=2**62)
+
+
+def test_structured_arrays_in_any_field_order_round_trip():
+    ev = _ev(n=12, seed=3)
+    hour = 3_600_000_000
+    # Tonic datasets use several layouts: (x, y, t, p) int64, (t, x, y, p) with bool polarity, ...
+    layouts = [
+        [("x", "<i8"), ("y", "<i8"), ("t", "<i8"), ("p", "<i8")],
+        [("t", "<u8"), ("x", "<u2"), ("y", "<u2"), ("p", "?"), ("extra", "<f4")],
+    ]
+    for layout in layouts:
+        arr = np.zeros(12, dtype=layout)
+        arr["x"], arr["y"], arr["t"] = ev["x"], ev["y"], ev["t_us"] + hour
+        arr["p"] = ev["p"] > 0
+        s = EventStream.from_structured(arr, (ev["width"], ev["height"], 2), capacity=16)
+        assert (s.height, s.width, s.capacity, s.t0_us) == (ev["height"], ev["width"], 16, int(arr["t"][0]))
+        np.testing.assert_array_equal(s.to_numpy()["p"], ev["p"])
+        np.testing.assert_array_equal(s.to_structured(arr.dtype)[["x", "y", "t", "p"]], arr[["x", "y", "t", "p"]])
+        out = s.to_structured()
+        assert out.dtype.names == ("x", "y", "t", "p")
+        np.testing.assert_array_equal(out["p"], (ev["p"] > 0).astype(np.int8))
+        np.testing.assert_array_equal(out["t"], ev["t_us"] + hour)
+    np.testing.assert_array_equal(
+        EventStream.from_structured(arr, (ev["width"], ev["height"])).to_numpy()["x"], ev["x"])
+
+
+def test_structured_arrays_bad_input_is_named():
+    ev = _ev(n=5)
+    arr = np.zeros(5, dtype=[("x", int), ("y", int), ("t", int), ("p", int)])
+    arr["x"], arr["y"], arr["t"], arr["p"] = ev["x"], ev["y"], ev["t_us"], ev["p"] > 0
+    with pytest.raises(ValueError, match=r"lacks field\(s\) \['p'\]"):
+        EventStream.from_structured(arr[["x", "y", "t"]], (10, 8))
+    with pytest.raises(ValueError, match="expected a structured array"):
+        EventStream.from_structured(np.zeros((5, 4)), (10, 8))
+    with pytest.raises(ValueError, match=r"\(width, height\) or \(width, height, polarities\)"):
+        EventStream.from_structured(arr, (10, 8, 3))
+    with pytest.raises(ValueError, match="sensor_size must be"):
+        EventStream.from_structured(arr, 10)
+    with pytest.raises(ValueError, match=r"x\[\d\]=\d is outside the sensor \(0 <= x < 2\)"):
+        EventStream.from_structured(arr, (2, 8))  # Tonic's order: width first
+    big = EventStream.from_numpy([40_000], [0], [0], [1], 1, 40_001)
+    with pytest.raises(ValueError, match="field 'x' of dtype int16 cannot hold"):
+        big.to_structured()
+    with pytest.raises(ValueError, match="fields x, y, t, p"):
+        big.to_structured(np.int64)
