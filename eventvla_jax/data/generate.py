@@ -449,8 +449,12 @@ def _scan_task(root: Path, suite: str, task: _Task, cfg: EnvConfig, seed: int, a
 
 
 class _Progress:
+    """A one-line bar: demos done, batches, rate and ETA.  The first batch compiles the collector (minutes
+    on a CPU): the bar says so while it runs, and rate and ETA count from the end of the first batch."""
+
     def __init__(self, stream: Optional[TextIO], total: int, width: int = 30):
         self.stream, self.total, self.width, self.t0 = stream, max(total, 0), width, time.time()
+        self.first: Optional[tuple] = None  # (time, demos) when the first batch finished
 
     def log(self, msg: str) -> None:
         if self.stream is not None:
@@ -460,13 +464,24 @@ class _Progress:
     def update(self, done: int, batches: int) -> None:
         if self.stream is None:
             return
-        el = time.time() - self.t0
+        now = time.time()
+        el = now - self.t0
         frac = done / self.total if self.total else 1.0
         bar = "#" * int(round(frac * self.width))
-        rate = done / el if el > 0 else 0.0
-        eta = "?" if rate <= 0 else _hms((self.total - done) / rate)
-        self.stream.write(f"\r[{bar:<{self.width}}] {done}/{self.total} demos  {batches} batches  "
-                          f"{rate:.2f} demos/s  elapsed {_hms(el)}  ETA {eta}   ")
+        head = f"\r[{bar:<{self.width}}] {done}/{self.total} demos  {batches} batches  "
+        if batches == 0:
+            self.stream.write(head + "compiling the collector with the first batch ...   ")
+            self.stream.flush()
+            return
+        if self.first is None:
+            self.first = (now, done)
+            tail = f"first batch {_hms(el)} (compile included)"
+        else:
+            t1, d1 = self.first
+            rate = (done - d1) / (now - t1) if now > t1 else 0.0
+            eta = "?" if rate <= 0 else _hms((self.total - done) / rate)
+            tail = f"{rate:.2f} demos/s  elapsed {_hms(el)}  ETA {eta}"
+        self.stream.write(head + tail + "   ")
         self.stream.flush()
 
     def end(self) -> None:

@@ -22,7 +22,8 @@
   ``cfg.save_every`` steps and at the end, ``cfg.keep`` kept; pending saves are waited for
   before returning or raising.  The checkpoint is labelled with the number of completed
   steps (a checkpoint ``k`` resumes at batch ``k``).
-* Progress: a line on stderr every ``cfg.log_every`` steps (step, loss, steps/s, ETA);
+* Progress: "compiling the train step with the first batch ... N s" for the first step, then
+  a line on stderr every ``cfg.log_every`` steps (step, loss, steps/s, ETA);
   TensorBoard is not used (no extra dependency).
 """
 
@@ -122,12 +123,22 @@ class _Progress:
     def __init__(self, name: str, start: int, total: int, every: int, enabled: bool):
         self.name, self.start, self.total, self.every, self.enabled = name, start, total, every, enabled
         self.t_first: Optional[float] = None
+        self.t_begin: Optional[float] = None
         self.n_after_first = 0
+
+    def begin(self) -> None:
+        """Say that the first step compiles (it can take minutes on a CPU); ``update`` adds its time."""
+        self.t_begin = time.perf_counter()
+        if self.enabled and self.start < self.total:
+            print(f"[{self.name}] compiling the train step with the first batch ...", end="", file=sys.stderr,
+                  flush=True)
 
     def update(self, step: int, m: dict) -> None:
         now = time.perf_counter()
         if self.t_first is None:
             self.t_first = now
+            if self.enabled and self.t_begin is not None:
+                print(f" {now - self.t_begin:.1f} s (compile and first step)", file=sys.stderr, flush=True)
         else:
             self.n_after_first += 1
         done = step + 1
@@ -303,6 +314,7 @@ def train(model: nnx.Module, loss_fn: LossFn, batches: Union[BatchFn, Iterable],
 
     try:
         with open(metrics_path, "a") as log:
+            bar.begin()
             for s in range(start, cfg.num_steps):
                 batch = shard_batch(get_batch(s), mesh)
                 state, m = step_fn(state, batch)
@@ -319,9 +331,9 @@ def train(model: nnx.Module, loss_fn: LossFn, batches: Union[BatchFn, Iterable],
                 history.append({k: v for k, v in rec.items() if k != "kind"})
                 done = s + 1
                 ckpt.save(state, step=done, train_config=cfg, meta=meta)
+                bar.update(s, m)
                 if eval_fn is not None and cfg.eval_every and done % cfg.eval_every == 0 and done != cfg.num_steps:
                     run_eval(done)
-                bar.update(s, m)
                 if callback is not None:
                     callback(s, m)
             end = int(jax.device_get(state.step))

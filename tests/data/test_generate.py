@@ -112,7 +112,7 @@ def test_generated_episodes_are_the_successful_rollouts_minus_noops(generated):
     # the recorded images are real renders in uint8, the PREI saw events, the actions are in range
     assert sh.arrays["agentview"].dtype == np.uint8 and np.asarray(sh.arrays["agentview"]).std() > 10
     assert np.asarray(sh.arrays["prei"]).max() > 0 and np.abs(np.asarray(sh.arrays["action"])).max() <= 1
-    assert "2/2 demos" in log and "ETA" in log
+    assert "2/2 demos" in log and "compiling the collector with the first batch" in log
     # events are encoded on device as uint8 round(255 x); the shard says so and where they came from
     assert rec["prei"].dtype == np.uint8 and sh.arrays["prei"].dtype == np.uint8
     assert (sh.meta["schema"], sh.meta["event_encoding"], sh.event_encoding) == ("eventvla-demos/2", "uint8_255",
@@ -784,3 +784,20 @@ def test_split_demo_is_the_shared_scenes_demo_to_rounding(tmp_path):
     img = np.abs(a.arrays["agentview"][:n].astype(int) - b.arrays["agentview"][:n].astype(int))
     assert img.max() <= 1
     assert np.abs(a.arrays["proprio"][:n] - b.arrays["proprio"][:n]).max() < 2e-3
+
+
+def test_progress_bar_announces_the_compile_and_times_the_rest_without_it(monkeypatch):
+    clock = iter([0.0, 1.0, 61.0, 71.0, 81.0])
+    monkeypatch.setattr(G.time, "time", lambda: next(clock))
+    buf = io.StringIO()
+    bar = G._Progress(buf, 0)
+    bar.total = 40
+    bar.update(0, 0)  # t = 1 s: the first batch is compiling
+    bar.update(10, 1)  # t = 61 s: compile and first batch took a minute
+    bar.update(20, 2)  # t = 71 s: 10 demos in 10 s
+    bar.update(30, 3)  # t = 81 s
+    lines = [ln.strip() for ln in buf.getvalue().split("\r") if ln.strip()]
+    assert lines[0].endswith("0/40 demos  0 batches  compiling the collector with the first batch ...")
+    assert lines[1].endswith("10/40 demos  1 batches  first batch 0:01:01 (compile included)")
+    assert lines[2].endswith("20/40 demos  2 batches  1.00 demos/s  elapsed 0:01:11  ETA 0:00:20")
+    assert lines[3].endswith("30/40 demos  3 batches  1.00 demos/s  elapsed 0:01:21  ETA 0:00:10")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -142,7 +143,7 @@ def test_refuses_to_overwrite_and_bad_resume(reference, tmp_path):
         train(StandIn(nnx.Rngs(0)), *args, {"lr": 1.0}, TRAINABLE, tmp_path / "x")
 
 
-def test_eval_hook_and_iterable_batches(tmp_path):
+def test_eval_hook_and_iterable_batches(tmp_path, capsys):
     data = [make_batch(jax.random.key(i), 8) for i in range(4)]
     seen = []
 
@@ -153,6 +154,11 @@ def test_eval_hook_and_iterable_batches(tmp_path):
     res = train(StandIn(nnx.Rngs(0)), loss_fn, iter(data), _cfg(num_steps=4, eval_every=2), TRAINABLE, tmp_path,
                 eval_fn=eval_fn, progress=True)
     assert seen == [2, 4] and len(res.evals) == 2
+    # the compiling first step is announced and timed; rate and ETA come from the steps after it
+    err = capsys.readouterr().err.splitlines()
+    assert re.fullmatch(r"\[train\] compiling the train step with the first batch \.\.\. \d+\.\d s "
+                        r"\(compile and first step\)", err[0]), err
+    assert re.search(r"step 4/4 \(100\.0%\) loss \S+ \| \d+\.\d\d it/s \| ETA 0s", "\n".join(err)), err
     evals = read_metrics(tmp_path, "eval")
     assert [r["step"] for r in evals] == [1, 3] and all(np.isfinite(r["val_mse"]) for r in evals)
     with open(tmp_path / "train_config.json") as f:
