@@ -1,15 +1,14 @@
 """Event-camera recordings in their native formats, decoded by maintained libraries.
 
-=========  ==========================  ================  ===========================================
-suffix     format                      decoder           sensor size from the file
-=========  ==========================  ================  ===========================================
-``.raw``   Prophesee EVT 2.0 / 3.0     ``expelliarmus``  header ``% geometry WxH`` or ``% format
-                                                         EVT3;height=H;width=W`` when present
-``.dat``   Prophesee DAT (CD events)   ``expelliarmus``  header ``% Height H`` / ``% Width W`` when
-                                                         present
-``.aedat4``  iniVation AEDAT 4         ``aedat``         always (the event stream's sizeX / sizeY)
-``.bin``   N-MNIST / N-Caltech101      numpy (here)      never (N-MNIST: height=34, width=34)
-=========  ==========================  ================  ===========================================
+* ``.raw``: Prophesee EVT 2.0 / EVT 3.0, decoded by ``expelliarmus``; the
+  sensor size comes from the header's ``% geometry WxH`` or ``% format
+  EVT3;height=H;width=W`` line when there is one.
+* ``.dat``: Prophesee DAT (CD events), ``expelliarmus``; size from
+  ``% Height H`` / ``% Width W`` when present.
+* ``.aedat4`` (or ``.aedat``): iniVation AEDAT 4.0, ``aedat``; size always
+  stored (the event stream's sizeX / sizeY).
+* ``.bin``: N-MNIST / N-Caltech101, decoded here with numpy; size never
+  stored (N-MNIST: height=34, width=34).
 
 ``expelliarmus`` and ``aedat`` come with ``pip install 'eventvla-jax[io]'``;
 a missing one is named in the ImportError.  A ``.raw`` file's encoding is
@@ -28,7 +27,7 @@ N-MNIST / N-Caltech101 ``.bin`` (Orchard et al. 2015): 5 bytes per event,
 µs), big-endian.  An event with ``y == 240`` is a timestamp-overflow marker,
 not an event: it is dropped and every later timestamp is advanced by
 2**13 µs, as in the dataset authors' reader (which Tonic's ``read_mnist_file``
-follows).  No N-MNIST or N-Caltech101 sample is long enough to hold one.
+follows).  The N-MNIST sample in the tests (311 ms) holds none.
 
 Events are returned with absolute int64 µs timestamps as the file gives them
 (Prophesee: since the camera started; AEDAT 4: µs since the Unix epoch;
