@@ -41,6 +41,7 @@ from typing import Callable, Mapping, NamedTuple, Optional, Sequence, TextIO, Un
 
 from eventvla_jax import degrade
 from eventvla_jax.eval import report, rollout, sweep
+from eventvla_jax.events.source import LEARNED_OF_REPR
 from eventvla_jax.model import PolicyConfig, WordTokenizer
 from eventvla_jax.sim.env import EnvConfig
 
@@ -71,10 +72,9 @@ def parse_method(spec: str) -> tuple[str, str, bool]:
     return name.strip(), path, use_events
 
 
-# policy event_repr -> the simulator head that produces it (rgb2event.EVENT_SOURCES)
-SOURCE_KIND_OF_REPR = {"prei": "learned_prei", "time_surface": "learned_ts"}
-_KIND_SUFFIXES = {"learned_prei": "learned_prei", "learned_ts": "learned_ts", "prei": "learned_prei",
-                  "ts": "learned_ts", "time_surface": "learned_ts"}
+# policy event_repr -> the simulator head that produces it (events.source.LEARNED_OF_REPR)
+SOURCE_KIND_OF_REPR = LEARNED_OF_REPR
+_KIND_SUFFIXES = {**{k: k for k in LEARNED_OF_REPR.values()}, **LEARNED_OF_REPR, "ts": LEARNED_OF_REPR["time_surface"]}
 
 
 class EventSourceSpec(NamedTuple):

@@ -75,6 +75,8 @@ from typing import Optional
 
 import numpy as np
 
+from ..events.source import DEFAULT_EVENT_SOURCES, SOURCE_CHANNELS
+
 SCHEMA = "eventvla-demos/2"  # schema of uint8-encoded shards (the default)
 SCHEMA_V1 = "eventvla-demos/1"  # float16 event maps; what float16 shards are written with
 READABLE_SCHEMAS = (SCHEMA_V1, SCHEMA)
@@ -93,8 +95,6 @@ FIELDS = {  # name: (dtype, trailing-shape kind); event fields: dtype of the sha
 }
 REQUIRED = ("agentview", "prei", "proprio", "action")
 EVENT_FIELDS = tuple(k for k, (_, kind) in FIELDS.items() if kind == "events")
-SOURCE_CHANNELS = {"dvs_prei": 3, "learned_prei": 3, "learned_ts": 2}  # event source kind -> map channels
-DEFAULT_EVENT_SOURCES = {"prei": "dvs_prei"}
 
 
 def check_event_sources(event_sources) -> dict:

@@ -1,81 +1,14 @@
 """Expert demonstrations generated on device, written as :mod:`.demos` shards.
 
-:func:`generate_demos` runs a suite's scripted expert (:func:`sim.expert.make_expert`) in the
-suite env (:func:`sim.tasks.make_suite_env`): one ``jit`` of ``vmap`` over ``batch_envs``
-episodes of ``lax.scan`` over the suite horizon (:func:`sim.tasks.suite_horizon`, the
-``WAIT_STEPS`` no-op steps included).  Per control step ``t`` it records the observation the
-policy sees *before* acting and the action taken:
+:func:`generate_demos` runs a suite's scripted expert in the suite env, one ``jit`` of ``vmap``
+over ``batch_envs`` episodes of ``lax.scan`` over the suite horizon, and records per control
+step the clean RGB (uint8), the newest event map(s), proprio (8,) and the action (7,) taken.
+An episode is kept if its task succeeded; its sample rows (``anchor``) are the steps up to the
+success minus no-op steps (:func:`keep_mask`).  Seeds are a hash of (seed, suite, task, attempt)
+(:func:`episode_seed`); one shard per task and batch, written atomically, so a run resumes.
 
-* ``agentview`` / ``wrist`` (if the env renders it): the clean RGB (``obs['rgb_clean']`` when
-  the env's ``low_light`` option degrades ``obs['rgb']``), as uint8 ``round(255 x)`` on device;
-* ``prei``: the newest map of the env's PREI history ``obs['prei'][-1]`` (events of the
-  control step that led to ``t``), encoded on device by ``event_dtype`` (default ``'uint8'``:
-  ``round(255 clip(x, 0, 1))``, the shard encoding ``uint8_255`` of :mod:`.demos`, error <= 1/510,
-  zeros and ones exact; ``'float16'``: the older float16 shards) -- the loader decodes it and
-  rebuilds the history window.  With
-  ``event_source`` (a learned :class:`~eventvla_jax.rgb2event.train.EventSource`, the frozen
-  RGB-to-event simulator) the env's event camera is that source (``Env.with_event_source``) and
-  ``prei`` holds its maps (C = its channels; the shard's ``meta['event_sources']`` names the
-  kind); each ``extra_event_sources`` entry (``{'time_surface': learned_ts source}``) is run by
-  the env on the same clean frames and stored as that field (e.g. learned PREI for the
-  auxiliary targets plus learned time surfaces as a second policy input, from one rollout), with the
-  same encoding;
-* ``proprio`` (8,) float32 and ``action`` (7,) float32 in [-1, 1];
-
-plus the success flag after the step.  The whole episode is one device program; the batch's
-records go to the host in one transfer.
-
-Training samples (:func:`keep_mask`, computed on device): an episode is kept only if the task's
-success predicate held at some step; with ``T`` the first step after which it held, the steps
-``WAIT_STEPS <= t <= T`` are samples (``anchor``) except no-op steps.  The shard stores every step
-``0 .. t_last`` (``t_last`` the last sample), the wait and no-op steps with ``anchor = False``, so
-that the loader's event history and action chunk of a sample are the env's consecutive steps.  **No-op rule** (after OpenVLA's
-LIBERO regeneration, which drops actions with ``||a[:6]|| < 1e-4`` and an unchanged gripper
-command): step ``t`` is a no-op when
-
-1. ``||a_t[:6]||_2 < NOOP_ACTION_EPS`` (no commanded motion, normalised units),
-2. ``|a_t[6] - a_{t-1}[6]| < NOOP_GRIPPER_EPS`` (gripper command unchanged; before the first
-   step the command is open, -1, as during the wait steps), and
-3. ``max |proprio_{t+1} - proprio_t| < NOOP_MOTION_EPS`` (m / rad: the robot did not move).
-
-Condition 3 is ours: LIBERO's OSC controller holds the pose on a zero action, but this env's
-targets accumulate and may lead the pose (``max_lead``), and the fingers take several steps
-to close, so a zero action can still move the robot; such "waiting" steps are kept.  An
-episode with no row left is dropped.
-
-Seeds: attempt ``a`` of task ``name`` gets the episode seed :func:`episode_seed` ``(seed,
-suite, name, a)`` (a 31-bit hash) and the reset key ``jax.random.PRNGKey(episode_seed)``;
-the shards store that seed, so ``env.reset(PRNGKey(s), task_index)`` replays an episode.
-A task gets at most ``max_attempts * demos_per_task`` attempts (attempt indices
-``0 .. max_attempts * demos_per_task - 1``).  Batches mix tasks: each pending task first gets
-as many slots as it still needs, spare slots then go round-robin to pending tasks as extra
-attempts (at most its need again per batch); successes beyond a task's need are discarded.
-
-On disk: after every batch each task with new episodes gets one new shard
-(``demos.shard_dir(out_dir, suite, task, i)``, ``i`` = next free index), written atomically
-by :class:`.demos.ShardWriter`, so the host holds at most one batch.  Resuming reads what
-exists: a shard folder counts only if :func:`.demos.open_shard` accepts it (the writer's
-rename makes a complete folder appear at once; a folder that fails the check is deleted and
-redone); ``.tmp-PID`` folders of dead processes are deleted.  A task whose shards hold
-``demos_per_task`` episodes is skipped; a partial task continues after the highest attempt
-index stored.  Existing shards made with another image size, wrist setting, control rate,
-instruction, ``seed``, event sources (kinds) or event provenance raise ValueError (two generators
-must not share a task folder).  Shards of the other event encoding do not: a task folder (and a
-dataset) may mix ``uint8_255`` and ``float16`` shards, each decoded by its own attribute.
-
-Scenes: by default a suite's tasks run in its shared scene; ``split=True`` runs each task in the
-scene of its whole group of :func:`sim.tasks.task_groups` (whichever tasks a call generates), without
-the other groups' parked objects (only long has several groups: 43 instead of 85 dofs).  An episode seed starts a task in the same state in
-both (the parked objects lie outside the views), the episodes then drift apart by well under a
-millimetre (``experiments/check_split_scene.py``).  Shards record the scene as ``meta['scene_tasks']``
-(the group's suite task indices, None: shared); resuming with another scene raises ValueError.
-
-Provenance (``meta['event_provenance']``, see :mod:`.demos`): the DVS field records the emulator
-settings of ``env_cfg`` (``dvs``, ``prei``, ``event_fps``, low light); a learned source records its
-kind, channels, history and ``checkpoint``: the string given in ``event_provenance={field: path}``
-(e.g. the simulator's run directory as passed to ``load_simulator``), None when not given (an
-``EventSource`` does not know where its weights came from).  On resume the recorded provenance of
-existing shards must equal this run's (shards from before the key existed are not checked).
+The full description (what is recorded, the no-op rule, seeds and batches, resuming, split
+scenes, provenance) is ``docs/demo_generation.md``.
 """
 from __future__ import annotations
 
@@ -96,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..events.source import DEFAULT_EVENT_SOURCES, DVS_PREI
 from .demos import (EVENT_ENCODINGS, EVENT_FIELDS, READABLE_SCHEMAS, DemoFormatError, ShardWriter, check_event_dtype,
                     check_event_provenance, open_shard, shard_event_provenance, shard_event_sources)
 from ..sim import expert as expert_lib
@@ -129,7 +63,7 @@ def episode_seed(seed: int, suite: str, task: str, attempt: int) -> int:
 
 
 def keep_mask(action, proprio, proprio_next, success, wait_steps: int = tasks_lib.WAIT_STEPS):
-    """Rows of one recorded episode that go into a demo (see the module doc).
+    """Rows of one recorded episode that go into a demo (docs/demo_generation.md).
 
     action (T, 7), proprio (T, 8), proprio_next (T, 8) (proprio after step t), success (T,) bool
     (after step t) -> ``(keep (T,) bool, ok () bool)``; ``ok``: the task succeeded and at least
@@ -263,11 +197,11 @@ def _check_sources_arg(cfg: EnvConfig, event_source, extra_event_sources) -> tup
 
 
 def _event_sources_meta(event_source, extras: tuple) -> dict:
-    return {"prei": "dvs_prei" if event_source is None else event_source.kind, **{k: v.kind for k, v in extras}}
+    return {"prei": DVS_PREI if event_source is None else event_source.kind, **{k: v.kind for k, v in extras}}
 
 
 def _event_provenance_meta(cfg: EnvConfig, event_source, extras: tuple, given) -> dict:
-    """``{event field: provenance dict}`` of this run (module doc); ``given``: None or ``{field: str}``
+    """``{event field: provenance dict}`` of this run (docs/demo_generation.md); ``given``: None or ``{field: str}``
     naming the checkpoint of learned sources."""
     if given is not None and not isinstance(given, dict):
         raise ValueError(f"event_provenance must be None or a dict event field -> checkpoint path (str), got "
@@ -284,7 +218,7 @@ def _event_provenance_meta(cfg: EnvConfig, event_source, extras: tuple, given) -
         raise ValueError(f"event_provenance values must be checkpoint paths (str), got {bad}")
     prov = {}
     if event_source is None:
-        prov["prei"] = {"source": "dvs_prei", "dvs": dataclasses.asdict(cfg.dvs), "prei": dataclasses.asdict(cfg.prei),
+        prov["prei"] = {"source": DVS_PREI, "dvs": dataclasses.asdict(cfg.dvs), "prei": dataclasses.asdict(cfg.prei),
                         "event_fps": cfg.event_fps, "low_light": cfg.low_light,
                         "low_light_events": cfg.low_light_events}
     for k, src in learned.items():
@@ -385,7 +319,7 @@ def _check_schema(d: Path) -> None:
 def _scan_task(root: Path, suite: str, task: _Task, cfg: EnvConfig, seed: int, attempts: dict, log,
                event_sources: Optional[dict] = None, provenance: Optional[dict] = None,
                scene: Optional[list] = None) -> None:
-    """Fill ``task.on_disk / next_attempt / next_shard`` from the complete shards on disk (see the module doc)."""
+    """Fill ``task.on_disk / next_attempt / next_shard`` from the complete shards on disk (docs/demo_generation.md)."""
     folder = root / suite / task.name
     if not folder.is_dir():
         return
@@ -417,7 +351,7 @@ def _scan_task(root: Path, suite: str, task: _Task, cfg: EnvConfig, seed: int, a
         if ("wrist" in meta.get("fields", [])) != cfg.render_wrist:
             raise ValueError(f"{d}: existing shard {'has' if not cfg.render_wrist else 'lacks'} wrist images but this "
                              f"run has render_wrist={cfg.render_wrist}; use another out_dir or delete the old shards")
-        want_ev = {"prei": "dvs_prei"} if event_sources is None else event_sources
+        want_ev = dict(DEFAULT_EVENT_SOURCES) if event_sources is None else event_sources
         if shard_event_sources(meta) != want_ev:
             raise ValueError(f"{d}: existing shard has event sources {shard_event_sources(meta)} but this run makes "
                              f"{want_ev}; use another out_dir or delete the old shards")
@@ -484,7 +418,7 @@ def _hms(s: float) -> str:
 
 
 def _plan_batch(pending: Sequence[_Task], slots: int) -> list:
-    """(task, attempt) pairs for one batch: needs first, then spare slots round-robin (see the module doc)."""
+    """(task, attempt) pairs for one batch: needs first, then spare slots round-robin (docs/demo_generation.md)."""
     plan, free = [], slots
     nxt = {t.name: t.next_attempt for t in pending}
     for t in pending:
@@ -528,14 +462,15 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
     on; the horizon is the suite's); seed: base seed of the episode seeds; batch_envs: episodes
     per device program; max_attempts: attempts per demo allowed per task; progress: stream of
     the progress bar (None = silent); event_source: None (the env's DVS) or a learned
-    :class:`~eventvla_jax.rgb2event.train.EventSource` giving the stored ``prei`` maps;
+    :class:`~eventvla_jax.events.source.EventSource` giving the stored ``prei`` maps;
     extra_event_sources: None or ``{'time_surface': learned EventSource}`` (more stored event maps);
     event_dtype: 'uint8' (default, encoding ``uint8_255``) or 'float16' (the older format) for the
     stored event maps; event_provenance: None or ``{event field: checkpoint path}`` of the learned
     sources (recorded in the shards); split: run each task in the scene of its group of
     ``sim.tasks.task_groups`` (without the other groups' parked objects; only long has several
-    groups; the same episode seeds give the same starts), recorded as the shards' ``scene_tasks``.  See the module doc for what
-    is recorded, the no-op rule, seeds, batching, resumption and provenance.
+    groups; the same episode seeds give the same starts), recorded as the shards' ``scene_tasks``.
+    See docs/demo_generation.md for what is recorded, the no-op rule, seeds, batching, resumption
+    and provenance.
 
     Returns ``{'demos', 'steps', 'bytes', 'bytes_per_step', 'seconds', 'demos_per_s', 'skipped_tasks',
     'per_task'}``: demos / steps / bytes (and bytes per step) written by this call, its wall time

@@ -29,9 +29,10 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from .demos import EVENT_FIELDS, SOURCE_CHANNELS, Shard, find_shards, open_shard, shard_event_sources
+from ..events.source import SOURCE_CHANNELS, sources_of_repr
+from .demos import EVENT_FIELDS, Shard, find_shards, open_shard, shard_event_sources
 
-PREI_SOURCES = ("dvs_prei", "learned_prei")  # source kinds whose maps are PREI (the future_prei target)
+PREI_SOURCES = sources_of_repr("prei")  # source kinds whose maps are PREI (the future_prei target)
 
 
 class DemoDataset:

@@ -18,7 +18,7 @@ wait steps):
   current observation -- agentview RGB degraded by the env's level with the key
   ``fold_in(degrade_key, k)`` (``degrade.apply``), proprio, the task's instruction tokens,
   and the event history (the env's DVS-based PREI history, or a learned
-  :class:`~eventvla_jax.rgb2event.train.EventSource` fed with the clean control-rate frames:
+  :class:`~eventvla_jax.events.source.EventSource` fed with the clean control-rate frames:
   the event sensor is a separate camera, not affected by the RGB degradation) -- giving a
   ``K``-step chunk; the action executed is ``chunk[i % replan]``.
 * the env steps; a done env (success, failure or horizon) is frozen by ``Env.step`` (the env
@@ -48,6 +48,7 @@ from flax import nnx, struct
 
 from .. import degrade
 from ..model import Batch, EventVLAPolicy, PolicyConfig, WordTokenizer
+from ..events.source import DVS_PREI, SOURCE_CHANNELS
 from ..sim.env import ACTION_DIM, PROPRIO_DIM, Env
 
 __all__ = ["RolloutConfig", "RolloutResult", "Rollout", "make_rollout", "policy_actions", "episode_keys", "as_levels",
@@ -197,7 +198,7 @@ def _check_compat(env: Env, pcfg: PolicyConfig, cfg: RolloutConfig, event_source
             if not ecfg.events:
                 raise ValueError("the policy's event pathway needs events but the env has EnvConfig.events=False "
                                  "(enable events, pass an event_source, or use use_events=False)")
-            if pcfg.event_repr != "prei" or pcfg.event_channels != 3:
+            if pcfg.event_repr != "prei" or pcfg.event_channels != SOURCE_CHANNELS[DVS_PREI]:
                 raise ValueError(f"the env produces PREI maps (3 channels); the policy expects "
                                  f"event_repr={pcfg.event_repr!r} ({pcfg.event_channels} channels)")
             if pcfg.history_len != ecfg.history:
@@ -206,7 +207,7 @@ def _check_compat(env: Env, pcfg: PolicyConfig, cfg: RolloutConfig, event_source
             ch = getattr(event_source, "channels", None)
             if not (callable(getattr(event_source, "init", None)) and callable(getattr(event_source, "step", None))):
                 raise ValueError(f"event_source must be an EventSource (init/step), got {type(event_source).__name__}")
-            if getattr(event_source, "kind", "") == "dvs_prei":
+            if getattr(event_source, "kind", "") == DVS_PREI:
                 raise ValueError("event_source 'dvs_prei' duplicates the env's own DVS; pass event_source=None "
                                  "and EnvConfig(events=True) instead")
             if ch != pcfg.event_channels:
@@ -429,7 +430,7 @@ def make_rollout(env: Env, policy, cfg: RolloutConfig = RolloutConfig(), *, toke
     abstract: only its graph is kept; the parameters are passed at call time);
     tokenizer: a :class:`WordTokenizer` (the env's task instructions are encoded with it) or a
     pair ``(ids, mask)`` of shape (num_tasks, L); event_source: None (the env's DVS PREI) or a
-    learned :class:`~eventvla_jax.rgb2event.train.EventSource`.
+    learned :class:`~eventvla_jax.events.source.EventSource`.
     """
     return Rollout(env, policy, cfg, tokenizer, event_source)
 

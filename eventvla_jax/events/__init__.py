@@ -1,6 +1,7 @@
-"""Event layer: streams, dense representations, the DVS emulator and file I/O."""
+"""Event layer: streams, dense representations, the DVS emulator, event sources and file I/O."""
 from .stream import EventStream, MAX_SPAN_US, stack_streams
 from .dvs import DVSConfig, DVSState, dvs, dvs_prei, dvs_prei_history, init_sensor
+from .source import EVENT_SOURCES, SOURCE_CHANNELS, EventSource, dvs_source
 from .io import iter_windows, load_events, load_h5, load_npz, load_txt, save_h5, save_npz, save_txt
 from .represent import (
     CountConfig,
@@ -33,6 +34,10 @@ __all__ = [
     "dvs",
     "dvs_prei",
     "dvs_prei_history",
+    "EVENT_SOURCES",
+    "SOURCE_CHANNELS",
+    "EventSource",
+    "dvs_source",
     "load_events",
     "iter_windows",
     "load_npz",

@@ -1,77 +1,13 @@
 """v2e-style DVS emulator in pure ``jnp`` (App. C: pseudo-events from rendered RGB).
 
-Model (per pixel; times in µs; log intensities in natural-log units)
---------------------------------------------------------------------
-* **Luma**: ``Y = 0.299 R + 0.587 G + 0.114 B`` (Rec.601, as OpenCV's
-  ``cvtColor(RGB2GRAY)`` that v2e uses); one-channel frames are used as is.
-  Frames are clipped to [0, 1] inside ``jit`` (host calls reject values
-  outside it).
-* **Log**: ``L = log(Y + log_eps)``.  v2e uses a lin-log curve that is linear
-  below 20/255; a plain offset log is used here: it keeps contrast
-  sensitivity in dark scenes (``log_eps = 1e-3`` ~ 0.26 DN) and is smooth.
-* **Low pass** (``lowpass=True``): a first-order filter whose cutoff falls in
-  the dark, as in v2e: ``f_c(Y) = lowpass_cutoff_hz * (Y + o) / (1 + o)``
-  with ``o = lowpass_intensity_offset = 20/255`` (v2e's ``(DN + 20) / 275``),
-  discretised exactly for a held input,
-  ``lp_k = lp_{k-1} + (1 - exp(-2 pi f_c(Y_k) dt)) (L_k - lp_{k-1})``.
-  v2e's update is Euler (``eps = dt / tau`` clipped to 1) and lags one frame;
-  the exact form is stable for any frame interval.
-* **Change detector**: the pixel memorises a level ``M`` (log intensity at
-  its last event).  Within a frame interval ``[t_a, t_b]`` the filtered log
-  intensity is interpolated linearly from ``lp_{k-1}`` to ``lp_k``, so
-  ``D(t) = lp(t) - M`` is linear and every threshold crossing is known in
-  closed form.  An ON event fires when ``D >= theta_on`` (then
-  ``M += theta_on``), an OFF event when ``D <= -theta_off`` (then
-  ``M -= theta_off``); a change of ``n`` thresholds gives ``n`` events at the
-  interpolated crossing times (v2e spaces them evenly over the interval
-  instead).
-* **Event times** are int32 µs in the time base of ``ts_us``: the crossing
-  time rounded *up* to the next µs (an event is never reported before its
-  crossing), so the events of an interval lie in ``(t_a, t_b]``.
-* **Refractory period** (``refractory_us``, R): a pixel fires at the earliest
-  time ``tau >= t_last + R`` (``t_last``: its previous event, in integer µs)
-  at which ``|D(tau)|`` is beyond a threshold.  A crossing during the
-  refractory period is thus delayed, not lost, and ``M`` moves only for
-  emitted events (v2e likewise suppresses the event and keeps the memorised
-  level, so the change is emitted later); a crossing that is undone before
-  the refractory period ends is lost.  The event time is then
-  ``ceil(max(crossing, t_last + R))``.
-* **Thresholds**: ``theta_on, theta_off ~ N(threshold_on/off,
-  threshold_sigma)`` per pixel, drawn once by :func:`init_sensor` and
-  clipped to ``>= threshold_min`` (fixed-pattern mismatch: drawn also when
-  ``noise=False``; set ``threshold_sigma=0`` for uniform thresholds).
-* **Leak** (``noise=True``): ``M`` drifts down continuously at
-  ``leak_rate_hz * theta_on`` per second, i.e. ON leak events at
-  ``leak_rate_hz`` per pixel in a static scene.  The leak phase is random:
-  :func:`init_sensor` starts ``M`` at ``L_0 - U(0, 1) theta_on`` (as v2e).
-  The drift is exact in continuous time (it only changes the slope of ``D``).
-* **Shot noise** (``noise=True``): per polarity, a Poisson rate
-  ``shot_noise_rate_hz / 2 * (1 - (1 - shot_noise_bright_factor) * Y) *
-  threshold_nominal / theta_pixel`` (v2e: the full rate in the dark, a
-  quarter of it at white, higher for low thresholds), ``Y`` the new frame's
-  luma.  At most one shot event per polarity per pixel per frame interval
-  (probability ``1 - exp(-rate dt)``, uniform time in the interval).  Shot
-  events obey and restart the refractory period but, unlike v2e, do **not**
-  move ``M`` (v2e's does, which makes a shot ON event trigger a spurious OFF
-  event wherever ``theta_on >= theta_off``).
-* **Caps**: a pixel emits at most ``max_events_per_pixel_step`` (K) events
-  per frame interval.  If it had more to emit, all of its remaining
-  crossings up to the interval end (``floor(|D(t_b)| / theta)``, ``M`` moves
-  by them) and its pending shot events of the interval are discarded and
-  counted in ``n_dropped``.  Valid events beyond ``capacity`` (the last ones
-  in time) are dropped and counted too (``DVSState.n_overflow``; a host call
-  of :func:`dvs` also warns).  Nothing is dropped silently.
+Per pixel: Rec.601 luma, log intensity ``log(Y + log_eps)``, an intensity-dependent first-order
+low pass, a change detector with per-pixel mismatched ON/OFF thresholds whose crossings are
+found in closed form between frames (event times int32 µs, rounded up), a refractory period,
+leak and shot noise, and a per-interval event cap (drops counted, never silent).
+:func:`init_sensor` makes the state, :func:`dvs` the event list, :func:`dvs_prei` /
+:func:`dvs_prei_history` the fused PREI path (same noise for the same key).
 
-Noise randomness comes from ``DVSState.key`` (split once per frame
-interval), so the materialised path (:func:`dvs`) and the fused PREI paths
-(:func:`dvs_prei`, :func:`dvs_prei_history`) see *the same* noise events for
-the same state/key: with enough capacity their PREI are identical, noise or
-not.
-
-Time base: frame times ``ts_us`` are int32 µs (>= 0, strictly increasing);
-events are in the same base (``EventStream.t0_us = 0``), so ``t_end_us`` of
-the PREI is in that base too.  One frame interval should stay below 2**24 µs
-(16.7 s) to keep 1 µs resolution in float32.
+The full model (every stage, its v2e differences, noise and time base) is ``docs/dvs.md``.
 """
 from __future__ import annotations
 

@@ -12,21 +12,24 @@
   in the data.  The simulator config and the split are saved in the checkpoint meta.
 * :func:`load_simulator` -- the frozen simulator from a run directory.
 * :func:`make_event_source` -- the event-side observation for an environment: the DVS
-  emulator + PREI, or the frozen learned simulator (PREI or time surface).
+  emulator + PREI, or the frozen learned simulator (PREI or time surface); the protocol and
+  kind names are :mod:`eventvla_jax.events.source` (``EventSource`` / ``EVENT_SOURCES`` are
+  re-exported here).
 """
 from __future__ import annotations
 
 import dataclasses
 import json
 import os
-from typing import Any, Callable, Optional
+from typing import Any, Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from ..events import DVSConfig, PREIConfig, dvs_prei, init_sensor
+from ..events import DVSConfig, PREIConfig
+from ..events.source import DVS_PREI, EVENT_SOURCES, LEARNED_PREI, EventSource, dvs_source
 from ..train.checkpoint import CheckpointError, load_params, read_meta
 from ..train.loop import TrainResult, train
 from ..train.optim import TrainConfig
@@ -189,63 +192,27 @@ _predict_jit = jax.jit(lambda g, s, f: nnx.merge(g, s)(f), static_argnums=0)
 
 
 # -------------------------------------------------------------- event source
-EVENT_SOURCES = ("dvs_prei", "learned_prei", "learned_ts")
-
-
-@dataclasses.dataclass(frozen=True)
-class EventSource:
-    """An event-side observation model for an environment (pure functions, jit/vmap-able).
-
-    kind: one of :data:`EVENT_SOURCES`; channels: C of the map; history: control-rate RGB
-    frames the learned kinds look at (1 for ``dvs_prei``).
-    init(key, first_frame (H, W, 3), t0_us) -> carry: a DVSState (``dvs_prei``) or the
-      causal frame buffer ``(history, H, W, 3)`` filled with ``first_frame`` (learned kinds).
-    step(carry, frames (F, H, W, 3), ts_us (F,)) -> (map (H, W, C) float32 in [0, 1], carry):
-      one control step; ``frames`` are the step's camera frames (DVS rate) ending at the
-      control instant.  The learned kinds push ``frames[-1]`` (the current control-rate
-      frame) into the buffer and apply the frozen predictor to it; they never see a later
-      frame.
-    predict(frames_hist (history, H, W, 3)) -> (H, W, C): the frozen predictor itself
-      (learned kinds; None for ``dvs_prei``).
-    """
-
-    kind: str
-    channels: int
-    history: int
-    init: Callable
-    step: Callable
-    predict: Optional[Callable]
-
-
 def make_event_source(kind: str, *, model: Optional[RGB2EventSim] = None, dvs_cfg: Optional[DVSConfig] = None,
                       prei_cfg: Optional[PREIConfig] = None) -> EventSource:
-    """The event source ``kind`` (see :class:`EventSource`).
+    """The event source ``kind`` (:class:`~eventvla_jax.events.source.EventSource`).
 
-    ``dvs_prei``: the DVS emulator + fused PREI (``dvs_cfg``, ``prei_cfg``; the env's current
-    path).  ``learned_prei`` / ``learned_ts``: the frozen ``model`` (a trained
-    :class:`RGB2EventSim`, e.g. from :func:`load_simulator`); its parameters are copied and
-    closed over as constants, so later changes to ``model`` do not leak in."""
+    ``dvs_prei``: the DVS emulator + fused PREI (``dvs_cfg``, ``prei_cfg``;
+    :func:`~eventvla_jax.events.source.dvs_source`, the env's default event camera).
+    ``learned_prei`` / ``learned_ts``: the frozen ``model`` (a trained :class:`RGB2EventSim`,
+    e.g. from :func:`load_simulator`); its parameters are copied and closed over as constants,
+    so later changes to ``model`` do not leak in."""
     if kind not in EVENT_SOURCES:
         raise ValueError(f"unknown event source {kind!r}; expected one of {list(EVENT_SOURCES)}")
-    if kind == "dvs_prei":
+    if kind == DVS_PREI:
         if model is not None:
             raise ValueError("kind='dvs_prei' takes no model (pass dvs_cfg / prei_cfg)")
-        dcfg = DVSConfig() if dvs_cfg is None else dvs_cfg
-        pcfg = PREIConfig() if prei_cfg is None else prei_cfg
-
-        def init(key, first_frame, t0_us=0):
-            return init_sensor(key, first_frame, jnp.asarray(t0_us, jnp.int32), dcfg)
-
-        def step(carry, frames, ts_us):
-            return dvs_prei(frames, ts_us, cfg=dcfg, prei_cfg=pcfg, state=carry)
-
-        return EventSource(kind=kind, channels=3, history=1, init=init, step=step, predict=None)
+        return dvs_source(dvs_cfg, prei_cfg)
 
     if not isinstance(model, RGB2EventSim):
         raise ValueError(f"kind={kind!r} needs model=<trained RGB2EventSim>, got {type(model).__name__}")
     if dvs_cfg is not None or prei_cfg is not None:
         raise ValueError(f"kind={kind!r} takes no dvs_cfg / prei_cfg (the learned simulator replaces the emulator)")
-    net = model.prei if kind == "learned_prei" else model.ts
+    net = model.prei if kind == LEARNED_PREI else model.ts
     graphdef, state = nnx.split(net)
     state = jax.tree.map(jnp.array, state)  # frozen copy
     hist = model.cfg.history

@@ -23,10 +23,12 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from ..events.source import LEARNED_PREI, LEARNED_TS, SOURCE_CHANNELS
+
 __all__ = ["UNetConfig", "UNet", "RGB2EventSim", "PREI_CHANNELS", "TS_CHANNELS"]
 
-PREI_CHANNELS = 3
-TS_CHANNELS = 2
+PREI_CHANNELS = SOURCE_CHANNELS[LEARNED_PREI]
+TS_CHANNELS = SOURCE_CHANNELS[LEARNED_TS]
 
 
 @dataclasses.dataclass(frozen=True)

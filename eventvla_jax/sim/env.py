@@ -1,75 +1,14 @@
 """Pure-function tabletop environment on MJX (Playground / Brax style).
 
-``env.reset(key, task_index) -> State`` and ``env.step(state, action) -> State``
-work on ONE environment and are meant to be ``jax.vmap``-ed and ``jax.jit``-ed
-(``env.reset_batch`` / ``env.step_batch`` do both, validating their inputs on
-the host).  All tasks of one :class:`Env` share one model, so a whole suite is
-one compiled function; the task index lives in the state.
+``env.reset(key, task_index) -> State`` and ``env.step(state, action) -> State`` work on ONE
+environment and are meant to be ``jax.vmap``-ed and ``jax.jit``-ed (``reset_batch`` /
+``step_batch`` do both, validating their inputs on the host).  Control at 20 Hz, physics at
+5 ms; actions are LIBERO's 7-D in [-1, 1], proprio is 8-D; the event camera is an
+:class:`~eventvla_jax.events.source.EventSource` (the DVS emulator + PREI at 100 Hz by default,
+or a learned one); ``EnvConfig.low_light`` degrades the RGB observations.
 
-Timing (defaults): control at 20 Hz (``control_dt`` 50 ms), physics at 5 ms
-(10 sub-steps per control step), the event camera at 100 Hz: 5 agentview
-frames per control step (every 2 physics steps) feed the DVS emulator, whose
-per-pixel state lives in ``state.info['dvs']``.  Each control step appends one
-PREI map (of that step's events) to a history of ``history`` maps.
-
-A rendered frame shows the state that ``mjx.step`` last ran its kinematics on,
-i.e. the state one physics step before the data's ``qpos``; frame times (µs,
-since reset) are those of the shown state: ``t_us = (j - 1) * physics_dt`` after
-physics step ``j`` (the reset frame is ``t = 0``).  Proprio and success use the
-same kinematics, so every observation of a step describes one instant.
-
-Actions (LIBERO's 7-D, each in [-1, 1], clipped):
-
-* ``a[0:3]`` Δ position of the end-effector target in the world frame:
-  ``pos_scale`` m per control step at ±1 (default 1 cm, i.e. 0.2 m/s).
-* ``a[3:6]`` Δ rotation (world-frame axis-angle vector): ``rot_scale`` rad per
-  control step at ±1 (default 0.05 rad, i.e. 1 rad/s).
-* ``a[6]`` gripper: -1 open (8 cm), +1 closed (the finger targets then sit
-  5 mm past closed so that a grasped object is squeezed); values between
-  interpolate the finger targets linearly.
-
-Targets accumulate on the previous targets (``data.ctrl``), stay within the
-joint ranges, and are kept within ``max_lead`` m / ``max_lead_rot`` rad of the
-current pose so that a blocked gripper does not wind up.
-
-Proprio (8-D float32): TCP position (3, world m), end-effector orientation as
-the (yaw, pitch, roll) joint angles relative to the pointing-down pose (3, rad;
-continuous, unlike the axis-angle of a pointing-down gripper which sits at the
-pi singularity), finger openings (2, m, 0 closed to 0.04 open).
-
-Low light (``EnvConfig.low_light``, a :data:`degrade.LEVEL_NAMES` level; None or
-``'clean'`` = off, the default, which leaves every observation exactly as without the
-option): ``obs['rgb']`` (and ``obs['wrist']``) become ``degrade.apply`` of the clean
-render, which stays available as ``obs['rgb_clean']`` (``obs['wrist_clean']``).  The
-degradation keys of the observation at control step ``t`` are
-:func:`low_light_keys` ``(state.key, t)`` (``t = 0`` at reset; the state's key is fixed
-for the episode), so an episode's degraded frames are a function of its reset key.
-With ``low_light_events=True`` the event camera is in the dark too; see
-:func:`dark_event_model` (a separate sensor: it never sees the RGB camera's noise/blur).
-
-Event source (``Env(..., event_source=src)`` or ``env.with_event_source(src)``, which shares the
-compiled MuJoCo / render models; for a suite env: ``tasks.make_suite_env(suite, cfg).with_event_source(src)``):
-by default (``event_source=None``) the event camera is the DVS emulator above.  A learned
-:class:`~eventvla_jax.rgb2event.train.EventSource` (kind ``learned_prei`` / ``learned_ts``, the frozen
-RGB-to-event simulator of App. C) replaces it: reset calls ``src.init`` on the reset frame and every
-control step calls ``src.step`` on the step's last clean agentview frame (the control-rate frame, also
-``obs['rgb']`` / ``obs['rgb_clean']``; the simulator never sees the degraded RGB, the robot state or a
-later frame), so only that one frame per step is rendered.  ``obs['prei']`` keeps its name but then
-holds the history of the source's maps, ``(history, H, W, C)`` with ``C = src.channels`` (3 for
-``learned_prei``, 2 for ``learned_ts``): read the key as "event map history".  The source's carry (its
-causal frame buffer) is ``state.info['events']['prei']``.  ``extra_event_sources={name: src}`` runs more
-learned sources on the same frames alongside (``obs[name]``, same layout; e.g. a time surface next to
-the PREI, for demos that hold both).  Learned sources need ``cfg.events=True`` (for ``event_source``)
-and ``low_light_events=False`` (the simulator was trained on normally lit frames).
-
-``env.step_trace(state, action)`` is ``step`` plus the joint positions after every physics sub-step
-and ``env.render_qpos(qpos)`` renders a configuration (kinematics only): together they let
-:class:`~eventvla_jax.rgb2event.data.EnvVideoSource` render episodes at any (DVS) frame rate.
-
-Non-finite actions are replaced by zeros inside ``jit`` (a NaN never reaches
-the physics), ``info['nonfinite_action']`` is set and the episode ends as a
-failure.  Episodes end (``done``) on success, failure or the horizon; a done
-state is frozen by ``step``.
+The full description (timing and frame times, actions, proprio, low light, event sources,
+traces) is ``docs/env.md``.
 """
 from __future__ import annotations
 
@@ -88,8 +27,9 @@ from mujoco import mjx
 from . import render as render_lib
 from . import scene as scene_lib
 from .. import degrade
-from ..events.dvs import DVSConfig, init_sensor, dvs_prei  # the module, not events.dvs (the function)
+from ..events.dvs import DVSConfig  # the module, not events.dvs (the function)
 from ..events.represent import PREIConfig
+from ..events.source import DVS_PREI, LEARNED_SOURCES, EventSource, dvs_source
 
 ACTION_DIM = 7
 PROPRIO_DIM = 8
@@ -98,7 +38,7 @@ FINGER_CLOSED_TARGET = -0.005
 
 @dataclasses.dataclass(frozen=True)
 class TaskSpec:
-    """A task plugged into the env (tasks.py builds these).
+    """A task plugged into the env (``catalogue.Task.spec`` builds these).
 
     init_fn(key, qpos0) -> qpos: (nq,) float32 initial joint positions from a key and
       the model's qpos0 with open fingers (object poses jittered; the gripper joints may
@@ -270,12 +210,11 @@ def _strong(tree):
     return jax.tree.map(lambda x: jax.lax.convert_element_type(x, x.dtype) if hasattr(x, "dtype") else x, tree)
 
 
-LEARNED_SOURCES = ("learned_prei", "learned_ts")
 _OBS_KEYS = ("rgb", "wrist", "proprio", "prei", "rgb_clean", "wrist_clean")
 
 
 def _check_sources(cfg: EnvConfig, main, extras):
-    """Validate the event sources of an Env (module doc); returns ``(main or None, {name: source})``."""
+    """Validate the event sources of an Env (docs/env.md); returns ``(main or None, {name: source})``."""
     extras = {} if extras is None else extras
     if not isinstance(extras, Mapping):
         raise ValueError(f"extra_event_sources must be None or a mapping obs key -> EventSource, got "
@@ -283,8 +222,6 @@ def _check_sources(cfg: EnvConfig, main, extras):
     extras = dict(extras)
     if main is None and not extras:
         return None, {}
-    from ..rgb2event.train import EventSource  # lazy: the simulator pulls in the training stack
-
     named = ([("event_source", main)] if main is not None else []) + [(f"extra_event_sources[{k!r}]", v)
                                                                       for k, v in extras.items()]
     for what, src in named:
@@ -329,7 +266,7 @@ class Env:
       model: mujoco.MjModel from :func:`scene.build_scene`; info: its SceneInfo;
       tasks: non-empty sequence of :class:`TaskSpec`; cfg: :class:`EnvConfig`;
       event_source: None (the DVS emulator) or a learned
-        :class:`~eventvla_jax.rgb2event.train.EventSource` feeding ``obs['prei']`` (module doc);
+        :class:`~eventvla_jax.events.source.EventSource` feeding ``obs['prei']`` (docs/env.md);
       extra_event_sources: None or ``{obs key: learned EventSource}`` run alongside.
     """
 
@@ -366,11 +303,15 @@ class Env:
     def _set_sources(self, event_source, extra_event_sources) -> None:
         main, extras = _check_sources(self.cfg, event_source, extra_event_sources)
         self.event_source, self.extra_event_sources = main, extras
-        # learned sources: (obs key, source), the main one first
-        self._learned = ((("prei", main),) if main is not None else ()) + tuple(extras.items())
+        # the event camera (obs['prei']): the learned main source, else the DVS emulator of cfg.dvs /
+        # cfg.prei (in the dark of cfg.low_light with low_light_events); then the extra sources
+        camera = main
+        if camera is None and self.cfg.events:
+            camera = dvs_source(self._dvs_cfg, self.cfg.prei, gain=self._event_gain)
+        self._sources = ((("prei", camera),) if camera is not None else ()) + tuple(extras.items())
         # every DVS-rate frame is rendered only for the DVS emulator; a learned source or no event
         # camera at all needs only the control-rate frame (the last sub-step's)
-        self._all_frames = main is None and self.cfg.events
+        self._all_frames = camera is not None and camera.kind == DVS_PREI
         self._reset_b = jax.jit(jax.vmap(self.reset))
         self._step_b = jax.jit(jax.vmap(self.step))
 
@@ -411,7 +352,7 @@ class Env:
     def render_qpos(self, qpos, camera: str = "agentview") -> jax.Array:
         """(H, W, 3) float32 in [0, 1]: ``camera``'s clean render of the joint configuration ``qpos``
         (nq,) (kinematics only, as at reset).  After physics step ``j`` the env shows
-        ``render_qpos(qpos_{j-1})`` (module doc; a stove's burner colour there follows ``qpos_j``)."""
+        ``render_qpos(qpos_{j-1})`` (docs/env.md; a stove's burner colour there follows ``qpos_j``)."""
         data = mjx.make_data(self.mx).replace(qpos=jnp.asarray(qpos, jnp.float32))
         data = mjx.camlight(self.mx, mjx.kinematics(self.mx, data))
         return self._render_obs(data, camera)
@@ -430,10 +371,6 @@ class Env:
                 obs["wrist"] = degrade.apply(obs["wrist"], self.cfg.low_light, k_wrist)
         return obs
 
-    def _event_frames(self, frames):
-        """The frames the event camera sees: the clean renders, dimmed by the dark model's gain."""
-        return frames if self._event_gain == 1.0 else frames * jnp.float32(self._event_gain)
-
     # ------------------------------------------------------------ reset
     def reset(self, key, task_index) -> State:
         """Initial state of one env: task ``task_index`` (int32 scalar) sampled from ``key``."""
@@ -449,15 +386,15 @@ class Env:
         rgb = self._render_obs(data, "agentview")
         info = {"nonfinite_action": jnp.array(False), "failed": jnp.array(False), "frame_t_us": jnp.int32(0)}
         s = self.cfg.image_size
-        ev = {}
-        if self.cfg.events and self.event_source is None:
-            ev["prei"] = jnp.zeros((self.cfg.history, s, s, 3), jnp.float32)
-            info["dvs"] = init_sensor(k_dvs, self._event_frames(rgb), jnp.int32(0), self._dvs_cfg)
-        if self._learned:
-            info["events"] = {}
-            for i, (name, src) in enumerate(self._learned):
-                info["events"][name] = src.init(jax.random.fold_in(k_dvs, i + 1), rgb, jnp.int32(0))
-                ev[name] = jnp.zeros((self.cfg.history, s, s, src.channels), jnp.float32)
+        ev, carries = {}, {}
+        for name, src in self._sources:
+            if src.kind == DVS_PREI:  # the emulator: state info['dvs'], key k_dvs
+                info["dvs"] = src.init(k_dvs, rgb, jnp.int32(0))
+            else:  # learned: state info['events'][name]; the i-th learned source's key is fold_in(k_dvs, i)
+                carries[name] = src.init(jax.random.fold_in(k_dvs, len(carries) + 1), rgb, jnp.int32(0))
+            ev[name] = jnp.zeros((self.cfg.history, s, s, src.channels), jnp.float32)
+        if carries:
+            info["events"] = carries
         success = self.success(data, task)
         state = State(data=data, obs=self._obs(data, rgb, ev, k_next, jnp.int32(0)), success=success,
                       done=success, t=jnp.int32(0), task=task, key=k_next, info=info)
@@ -485,7 +422,7 @@ class Env:
 
     # ------------------------------------------------------------ step
     def step(self, state: State, action) -> State:
-        """One control step of one env; ``action`` (7,) float in [-1, 1] (see module doc)."""
+        """One control step of one env; ``action`` (7,) float in [-1, 1] (docs/env.md)."""
         return self._step(state, action, trace=False)[0]
 
     def step_trace(self, state: State, action) -> Tuple[State, jax.Array]:
@@ -529,21 +466,19 @@ class Env:
         cfg = self.cfg
         data = state.data.replace(ctrl=self.targets(state.data, action))
         data, frames, qtrace = self._physics(data, trace)
-        # time of the state shown by frame f (see module doc), µs since reset
+        # time of the state shown by frame f (docs/env.md), µs since reset
         t0 = state.t * (cfg.n_substeps * self._step_us)
         offs = (jnp.arange(1, cfg.frames_per_step + 1, dtype=jnp.int32) * self._frame_steps - 1) * self._step_us
         ts = (t0 + offs)[-frames.shape[0]:]
         info = dict(state.info)
-        ev = {}
-        if cfg.events and self.event_source is None:
-            prei, info["dvs"] = dvs_prei(self._event_frames(frames), ts, cfg=self._dvs_cfg, prei_cfg=cfg.prei,
-                                         state=state.info["dvs"])
-            ev["prei"] = jnp.concatenate([state.obs["prei"][1:], prei[None]], 0)
-        if self._learned:
-            carries = dict(state.info["events"])
-            for name, src in self._learned:  # the clean control-rate frame only (module doc)
+        ev, carries = {}, {}
+        for name, src in self._sources:
+            if src.kind == DVS_PREI:  # the emulator sees every DVS-rate frame of the step
+                m, info["dvs"] = src.step(state.info["dvs"], frames, ts)
+            else:  # a learned source the clean control-rate frame only (docs/env.md)
                 m, carries[name] = src.step(state.info["events"][name], frames[-1:], ts[-1:])
-                ev[name] = jnp.concatenate([state.obs[name][1:], jnp.asarray(m, jnp.float32)[None]], 0)
+            ev[name] = jnp.concatenate([state.obs[name][1:], jnp.asarray(m, jnp.float32)[None]], 0)
+        if carries:
             info["events"] = carries
         bad_physics = ~jnp.all(jnp.isfinite(data.qpos))
         info["nonfinite_action"] = state.info["nonfinite_action"] | ~finite

@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from ..events.source import sources_of_repr
 from ..model import EventVLAPolicy, PolicyConfig, synthetic_batch, trainable_filter
 from .checkpoint import CheckpointError, load_params
 from .distill import make_distill_eval_fn, make_distill_loss_fn, train_val_split
@@ -94,8 +95,8 @@ def _meta(exp: ExperimentConfig, stage: str, data=None, **extra) -> dict:
     return meta
 
 
-# event_repr -> the stored event-map source kinds it accepts (``data.demos.SOURCE_CHANNELS``)
-REPR_SOURCES = {"prei": ("dvs_prei", "learned_prei"), "time_surface": ("learned_ts",)}
+# event_repr -> the stored event-map source kinds it accepts (``events.source.SOURCE_REPR``)
+REPR_SOURCES = {rep: sources_of_repr(rep) for rep in ("prei", "time_surface")}
 
 _TS_HOWTO = ("generate the demos with the RGB-to-event simulator's time-surface head alongside, e.g. "
              "data.generate.generate_demos(..., extra_event_sources={'time_surface': "
