@@ -22,6 +22,7 @@ from .catalogue import FIX, PARK_X, SUITE_OBJECTS, Task, get_suite, suite_horizo
 from .env import Env, EnvConfig
 from .scene import Placement
 
+
 def suite_layout(suite: str) -> dict:
     """Placements for :func:`scene.build_scene`: fixtures at their suite place, free objects parked."""
     get_suite(suite)
