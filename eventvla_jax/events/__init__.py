@@ -1,7 +1,8 @@
-"""Event layer: streams, dense representations, the DVS emulator and file I/O (native camera formats
-in ``formats``)."""
+"""Event layer: streams, dense representations, the DVS emulator, event sources and file I/O (native
+camera formats in ``formats``)."""
 from .stream import EventStream, MAX_SPAN_US, stack_streams
 from .dvs import DVSConfig, DVSState, dvs, dvs_prei, dvs_prei_history, init_sensor
+from .source import EVENT_SOURCES, SOURCE_CHANNELS, EventSource, dvs_source
 from .io import (
     iter_windows,
     load_aedat4,
@@ -46,6 +47,10 @@ __all__ = [
     "dvs",
     "dvs_prei",
     "dvs_prei_history",
+    "EVENT_SOURCES",
+    "SOURCE_CHANNELS",
+    "EventSource",
+    "dvs_source",
     "load_events",
     "iter_windows",
     "load_npz",
