@@ -626,7 +626,7 @@ class Job:
             pre, dist = init_dir, None
         res = self.backend.train_eventvla(exp_m, s.dir, pre, dist if pol.has_events else None,
                                           resume=resume and self._has_ckpt(s), progress=self.progress is not None,
-                                          data_dir=self._demos_dir())
+                                          data_dir=self._demos_dir(), name=s.name)
         out = {"line": _train_line(res), "start_step": res.start_step, "end_step": res.end_step}
         if init is not None:
             out["initialised"] = init["initialised"]

@@ -106,7 +106,9 @@ class Fakes:
         assert existing_steps(os.path.join(pretrain_dir, "checkpoints"))
         return self._train("distill_events", exp, run_dir, resume, seed=2)
 
-    def train_eventvla(self, exp, run_dir, pretrain_dir, distill_dir, *, resume, progress, data_dir):
+    def train_eventvla(self, exp, run_dir, pretrain_dir, distill_dir, *, resume, progress, data_dir, name):
+        # the progress lines are labelled with the method's stage, not "train_eventvla" for every method
+        assert name.startswith("train_") and (exp.policy.fusion != "none" or name == "train_rgb_only"), name
         # what the real stage checks first: the start checkpoint holds this very config
         side = read_meta(os.path.join(pretrain_dir, "checkpoints"))
         assert side["meta"]["policy_config"] == exp.policy.to_dict()

@@ -263,8 +263,10 @@ def distill_events(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_d
 
 def train_eventvla(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_dir: str | os.PathLike,
                    distill_dir: Optional[str | os.PathLike] = None, *, resume: bool = False,
-                   steps: Optional[int] = None, progress: bool = True, data_dir=None) -> TrainResult:
-    """Stage 3: Event-VLA training from stage 1 (and the stage-2 event encoder if ``distill_dir``)."""
+                   steps: Optional[int] = None, progress: bool = True, data_dir=None,
+                   name: str = "train_eventvla") -> TrainResult:
+    """Stage 3: Event-VLA training from stage 1 (and the stage-2 event encoder if ``distill_dir``);
+    ``name`` labels the progress lines (the method's stage, e.g. ``train_rgb_only``)."""
     cfg = _with_steps(exp.train, steps)
     data = None if data_dir is None else open_dataset(exp.policy, data_dir)
     model = _new_model(exp)
@@ -283,4 +285,4 @@ def train_eventvla(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_d
                  _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed), cfg,
                  trainable_filter("train_eventvla"), run_dir, resume=resume,
                  meta=_meta(exp, "train_eventvla", data, **loaded),
-                 with_key=True, progress=progress, name="train_eventvla")
+                 with_key=True, progress=progress, name=name)
