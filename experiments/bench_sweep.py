@@ -39,7 +39,7 @@ from eventvla_jax.eval.sweep import precompile_many, run_suite  # noqa: E402
 from eventvla_jax.model import EventVLAPolicy, WordTokenizer, get_config  # noqa: E402
 from eventvla_jax.sim import tasks as tasks_lib  # noqa: E402
 from eventvla_jax.sim.env import EnvConfig  # noqa: E402
-from run_all import write_json_atomic  # noqa: E402
+from eventvla_jax.pipeline.jsonio import write_json_atomic  # noqa: E402
 
 SUITES = ("spatial", "object", "goal", "long")
 

@@ -54,7 +54,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import shutil
 import sys
@@ -72,7 +71,7 @@ import configs  # noqa: E402
 from configs import _overrides, _runs  # noqa: E402
 from configs._runs import METHODS, RunConfig, eval_label, split_eval  # noqa: E402
 from eventvla_jax.pipeline import lock as run_lock  # noqa: E402
-from eventvla_jax.pipeline.jsonio import normal, write_json_atomic  # noqa: E402,F401  (bench_sweep imports it from here)
+from eventvla_jax.pipeline.jsonio import normal, read_json, write_json_atomic  # noqa: E402
 
 FIXED_STAGES = ("demos", "pretrain_rgb", "distill_events")
 FINAL_STAGES = ("eval", "latency", "report")
@@ -82,17 +81,13 @@ START, DONE = "stage.json", "done.json"
 # ------------------------------------------------------------------------------------------ helpers
 
 
-_normal = normal  # noqa: E305  (kept under its old name for table8.py)
-
-
 def _read_json(path: str) -> Optional[dict]:
-    if not os.path.exists(path):
-        return None
     try:
-        with open(path) as f:
-            doc = json.load(f)
-    except (OSError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path} is unreadable ({e}); delete the stage folder or use --force") from e
+        doc = read_json(path)
+    except ValueError as e:
+        raise ValueError(f"{e}; delete the stage folder or use --force") from e
+    if doc is None:
+        return None
     if not isinstance(doc, dict):
         raise ValueError(f"{path} is not a stage record")
     return doc
@@ -375,7 +370,7 @@ class Job:
     # -- state of a stage on disk -----------------------------------------------------------
     def _state(self, s: Stage) -> str:
         """'new', 'partial', 'done' or 'stale' (inputs redone since); ValueError for foreign folders."""
-        want = _normal(s.settings)
+        want = normal(s.settings)
         if os.path.exists(s.dir) and not os.path.isdir(s.dir):
             raise ValueError(f"stage {s.name}: {s.dir} is a file, not a folder; remove it or choose another --out")
         done = _read_json(os.path.join(s.dir, DONE))
@@ -387,8 +382,8 @@ class Job:
                 raise ValueError(f"stage {s.name}: {s.dir} exists but was not made by run_all (no {START})"
                                  f"{extra}; use --force {s.name} to replace it or choose another --out")
             return "new"
-        if rec.get("stage") != s.name or _normal(rec.get("settings")) != want:
-            diff = _diff_keys(_normal(rec.get("settings") or {}), want)
+        if rec.get("stage") != s.name or normal(rec.get("settings")) != want:
+            diff = _diff_keys(normal(rec.get("settings") or {}), want)
             raise ValueError(f"stage {s.name}: {s.dir} was made with other settings (differing: {diff[:8]}); "
                              f"use --force {s.name} to redo it or choose another --out")
         bad = self._ckpt_mismatch(s)
@@ -545,7 +540,7 @@ class Job:
             t0 = time.perf_counter()
             summary = s.run(True)
             rec["restored"] = {"wall_s": time.perf_counter() - t0, "finished": time.time(),
-                               "summary": _normal(summary)}
+                               "summary": normal(summary)}
             write_json_atomic(os.path.join(s.dir, DONE), rec)
             self.say(f"[run_all] {s.name:<24} restored in {_fmt_s(rec['restored']['wall_s'])}")
             return rec.get("summary", {})
@@ -558,17 +553,17 @@ class Job:
                     else:
                         os.remove(p)
         inputs = self._inputs(s)
-        write_json_atomic(os.path.join(s.dir, START), {"stage": s.name, "settings": _normal(s.settings),
+        write_json_atomic(os.path.join(s.dir, START), {"stage": s.name, "settings": normal(s.settings),
                                                         "inputs": inputs, "started": time.time()})
         self.say(f"[run_all] {s.name:<24} {action} ...")
         t0 = time.perf_counter()
         summary = s.run(action == "resume")
         wall = time.perf_counter() - t0
         write_json_atomic(os.path.join(s.dir, DONE), {
-            "stage": s.name, "settings": _normal(s.settings), "inputs": inputs, "id": uuid.uuid4().hex,
-            "wall_s": wall, "finished": time.time(), "summary": _normal(summary)})
+            "stage": s.name, "settings": normal(s.settings), "inputs": inputs, "id": uuid.uuid4().hex,
+            "wall_s": wall, "finished": time.time(), "summary": normal(summary)})
         self.say(f"[run_all] {s.name:<24} done in {_fmt_s(wall)}  {summary.get('line', '')}")
-        return _normal(summary)
+        return normal(summary)
 
     # -- the stage bodies -------------------------------------------------------------------
     def _demos_dir(self) -> str:

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import shutil
 import sys
@@ -150,15 +149,10 @@ def get_config(name: str) -> Table8Config:
 # ----------------------------------------------------------------------------------------- helpers
 
 
-# the main job's JSON-normal form and atomic JSON writer (one implementation for both resumable jobs)
-from run_all import _normal, write_json_atomic as _write_json  # noqa: E402
-
-
-def _read_json(path: str) -> Optional[dict]:
-    if not os.path.exists(path):
-        return None
-    with open(path) as f:
-        return json.load(f)
+# the JSON-normal form and atomic JSON records shared by both resumable jobs
+from eventvla_jax.pipeline.jsonio import normal as _normal  # noqa: E402
+from eventvla_jax.pipeline.jsonio import read_json as _read_json  # noqa: E402
+from eventvla_jax.pipeline.jsonio import write_json_atomic as _write_json  # noqa: E402
 
 
 def _fmt_s(s: float) -> str:

@@ -25,6 +25,8 @@ import tarfile
 from pathlib import Path
 from typing import Optional
 
+from .jsonio import write_json_atomic
+
 FORMAT = "eventvla-run-export/1"
 PART_BYTES = 15 * 2 ** 20  # under the 16 MiB a device call returns per file
 MAX_PARTS = 6  # + the manifest and a log: the 8 files a device call returns
@@ -108,10 +110,7 @@ def export_run(run_dir, out_dir, name: Optional[str] = None, *, part_bytes: int 
             stages.setdefault(rel.parts[0], "started")
     manifest = {"format": FORMAT, "name": name, "parts": parts, "files": [str(r) for r in files],
                 "stages": stages, "total_bytes": len(data)}
-    tmp = os.path.join(out_dir, f"{name}.manifest.json.tmp")
-    with open(tmp, "w") as f:
-        json.dump(manifest, f, indent=1, sort_keys=True)
-    os.replace(tmp, os.path.join(out_dir, f"{name}.manifest.json"))
+    write_json_atomic(os.path.join(out_dir, f"{name}.manifest.json"), manifest)
     return manifest
 
 
