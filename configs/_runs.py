@@ -21,7 +21,11 @@ Methods (:data:`METHODS`): each is the experiment's policy config with a few fie
 every method is fine-tuned by stage 3 (``train_eventvla``) from the same stage-1 checkpoint and
 (if it has an event encoder) the same stage-2 event encoder.  An evaluation entry is a method
 name, optionally with ``:no_events`` (the trained model with its event pathway off at inference,
-"Ours w/o event").
+"Ours w/o event").  The controls ``blind`` (proprio + language) and ``events_only`` (+ events) get no image
+from stage 3 on (``PolicyConfig.blind``; stage 1 still saw images): if ``blind`` comes close to ``rgb_only``,
+the tasks do not need vision.  ``rgb_only_ll`` / ``eventvla_ll``: the same policies with stage 3 trained on
+low-light-augmented RGB (``TrainConfig.low_light_prob`` = 0.5; a documented deviation from the paper, reported as
+its own row).
 """
 from __future__ import annotations
 
@@ -34,22 +38,31 @@ from eventvla_jax import degrade
 @dataclasses.dataclass(frozen=True)
 class Method:
     """A fine-tuned policy variant: ``label`` in the tables, ``overrides`` of the experiment's
-    PolicyConfig (field -> value; empty = the experiment's own policy), ``row`` its Table 3 group."""
+    PolicyConfig (field -> value; empty = the experiment's own policy), ``row`` its Table 3 group,
+    ``train``: overrides of the experiment's stage-3 TrainConfig (e.g. low-light augmentation)."""
 
     label: str
     overrides: Mapping[str, object]
     row: str
+    train: Mapping[str, object] = dataclasses.field(default_factory=dict)
 
 
 METHODS: Mapping[str, Method] = {
     "eventvla": Method("Ours", {}, "Interface: query routing (ours)"),
     "rgb_only": Method("RGB only", {"fusion": "none", "aux": "none"}, "Repr.: no event"),
+    # a deviation from the paper, as its own row: stage 3 sees degraded RGB (one of the low-light levels, p = 0.5)
+    "rgb_only_ll": Method("RGB only + low-light aug.", {"fusion": "none", "aux": "none"}, "Repr.: no event, aug.",
+                          {"low_light_prob": 0.5}),
+    "eventvla_ll": Method("Ours + low-light aug.", {}, "Interface: query routing, aug.", {"low_light_prob": 0.5}),
     "unified": Method("Unified enc.", {"fusion": "unified"}, "Interface: unified encoding"),
     "adapter": Method("RGB/event adapter", {"fusion": "adapter"}, "Interface: RGB/event adapter"),
     "no_common": Method("w/o common queries", {"queries": "no_common"}, "Query: w/o common"),
     "no_event_queries": Method("w/o event queries", {"queries": "no_event"}, "Query: w/o event"),
     "reg_none": Method("Reg. none", {"aux": "none"}, "Reg.: none"),
     "reg_no_mask": Method("Reg. w/o mask", {"aux": "no_mask"}, "Reg.: w/o mask"),
+    # controls (does the benchmark need vision / events?): no image in stage 3 or at evaluation
+    "blind": Method("Blind (no image)", {"fusion": "none", "aux": "none", "blind": True}, "Control: no image, no events"),
+    "events_only": Method("Events only", {"blind": True}, "Control: events, no image"),
 }
 NO_EVENTS = ":no_events"
 
@@ -92,7 +105,8 @@ class RunConfig:
     warm-up calls of the policy for the ΔLat column (batch 1); event_fps: frames per second the
     event camera's DVS emulator sees (demos and evaluation; a whole number of frames per 20 Hz control
     step: 100 renders 5 sub-frames per step, 20 only the observation frame, like a simulator run on
-    LIBERO's 20 fps videos).
+    LIBERO's 20 fps videos); layout_shift: metres by which each episode (demos and evaluation) moves the task's
+    layout by one random offset (``EnvConfig.layout_shift``; object suite only; 0 = LIBERO-like fixed layouts).
     """
 
     name: str
@@ -115,6 +129,7 @@ class RunConfig:
     latency_iters: int = 200
     latency_warmup: int = 10
     event_fps: float = 100.0
+    layout_shift: float = 0.0
 
     def __post_init__(self):
         own = "RunConfig"
@@ -172,6 +187,12 @@ class RunConfig:
             raise ValueError(f"{own}.max_steps={self.max_steps} must exceed wait_steps={self.wait_steps}")
         if isinstance(self.event_fps, bool) or not isinstance(self.event_fps, (int, float)) or self.event_fps <= 0:
             raise ValueError(f"{own}.event_fps must be a positive number, got {self.event_fps!r}")
+        v = self.layout_shift
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 0.1:
+            raise ValueError(f"{own}.layout_shift must be a number of metres in [0, 0.1], got {v!r}")
+        if v > 0 and any(s != "object" for s in self.suites):
+            raise ValueError(f"{own}.layout_shift={v} is defined for the object suite only; suites are "
+                             f"{list(self.suites)}")
         if not isinstance(self.videos, bool):
             raise ValueError(f"{own}.videos must be a bool, got {self.videos!r}")
 

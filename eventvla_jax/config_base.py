@@ -6,6 +6,12 @@ import json
 from typing import Any
 
 
+OMIT_DEFAULT = {"omit_default": True}
+"""``dataclasses.field(metadata=OMIT_DEFAULT)``: a field added after records were written; :meth:`JsonConfig.to_dict`
+leaves it out while it holds its default, so the dicts stored in earlier checkpoints and stage records (which lack it)
+still compare equal, and :meth:`JsonConfig.from_dict` fills it in."""
+
+
 class JsonConfig:
     """Mixin for frozen dataclasses: checked ``replace``, and a JSON round trip
     that rejects unknown fields (so a checkpoint of another version fails loudly)."""
@@ -18,7 +24,11 @@ class JsonConfig:
         return dataclasses.replace(self, **overrides)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        for f in dataclasses.fields(self):
+            if f.metadata.get("omit_default") and d[f.name] == f.default:
+                del d[f.name]
+        return d
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)

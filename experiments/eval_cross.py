@@ -200,7 +200,8 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
              wait_steps: int = 10, max_steps: Optional[int] = None, videos: bool = False, video_every: int = 2,
              env_factory: Optional[Callable] = None, progress: Optional[TextIO] = sys.stderr,
              extra_meta: Optional[dict] = None, event_source: Union[None, str, EventSourceSpec] = None,
-             split: Optional[bool] = None, event_fps: float = EnvConfig.event_fps, resume: bool = True) -> dict:
+             split: Optional[bool] = None, event_fps: float = EnvConfig.event_fps, resume: bool = True,
+             layout_shift: float = 0.0) -> dict:
     """Evaluate ``methods`` on every (suite, task, level), ``trials`` episodes each; write the report.
 
     tasks: None (every task of each suite), task names applied to every suite, or a mapping
@@ -210,6 +211,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     split: each suite runs as one env per group of ``sim.tasks.task_groups`` (episodes keyed by the
     suite's task indices, so they start as in the shared scene; not with ``env_factory``); None (the
     default): on unless ``env_factory`` is given; False: every suite in its shared scene.
+    layout_shift: ``EnvConfig.layout_shift`` of every episode (m; object suite only; 0 = the fixed layouts).
     resume: take the counts of units (one method on one suite or task group) that an earlier, interrupted
     evaluation into ``out_dir`` finished with the same settings (``eventvla_jax.eval.units``; not with
     ``videos``, whose frames are not recorded); every finished unit is recorded either way.
@@ -259,7 +261,8 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     def env_cfg(model, use_events, kind=None):
         pc = model.cfg  # a learned event camera runs in the rollout: the env needs no DVS then
         return EnvConfig(image_size=pc.image_size, history=pc.history_len, render_wrist=pc.use_wrist,
-                         events=bool(use_events and pc.has_events and kind is None), event_fps=event_fps)
+                         events=bool(use_events and pc.has_events and kind is None), event_fps=event_fps,
+                         layout_shift=float(layout_shift))
 
     groups = {}  # suite -> [(task group (suite indices) or None: the shared scene), ...]
     for suite in suites:
@@ -326,6 +329,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                         "policy_config": model.cfg.to_dict(), "tokenizer": tok_json, "levels": levels,
                         "trials": trials, "seed": seed, "batch": batch, "replan": replan, "wait_steps": wait_steps,
                         "max_steps": max_steps, "event_fps": event_fps,
+                        **({"layout_shift": float(layout_shift)} if layout_shift else {}),
                         "event_source": None if kind is None else [kind, learned["run_dir"], learned["step"]]}
                 rec = store.get(unit)
                 if rec is None:
@@ -354,7 +358,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         "seed": seed, "trials_per_task": trials, "batch": batch, "suites": suites, "levels": levels,
         "tasks": tasks if not isinstance(tasks, Mapping) else {s: list(v) for s, v in tasks.items()},
         "replan": replan, "wait_steps": wait_steps, "max_steps": max_steps, "split": bool(split), "event_fps": event_fps,
-        "units_reused": store.reused,
+        "layout_shift": float(layout_shift), "units_reused": store.reused,
         "methods": {n: {"checkpoint": d, "step": int(side["step"]), "use_events": ue,
                         "policy_config": m.cfg.to_dict(), "tokenizer_from_checkpoint": bool(
                             (side.get("meta") or {}).get("tokenizer"))}

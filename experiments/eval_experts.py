@@ -67,7 +67,7 @@ def episode_keys(seed: int, task_ids, seeds: int) -> tuple:
 
 
 def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int = 0, seed: int = 0,
-              coarse: bool = False, split: bool = False) -> dict:
+              coarse: bool = False, split: bool = False, layout_shift: float = 0.0) -> dict:
     """Roll the suite's expert over ``seeds`` episodes of each task in ``task_ids``.
 
     split: one env per group of :func:`tasks.task_groups` (each group's scene without the other
@@ -86,7 +86,7 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
     t0 = time.time()
     first_total = 0.0
     reported = set()
-    cfg = EnvConfig(image_size=image_size, render_wrist=False, events=False)
+    cfg = EnvConfig(image_size=image_size, render_wrist=False, events=False, layout_shift=float(layout_shift))
     for gi, g in enumerate(groups):
         env = tasks_lib.make_suite_env(suite, cfg, coarse=coarse, tasks=g)
         ex = expert_lib.make_expert(env, suite, tasks=g)
@@ -193,6 +193,8 @@ def main(argv=None) -> int:
     ap.add_argument("--split", action=argparse.BooleanOptionalAction, default=True,
                     help="one env per tasks.task_groups group (scenes without the other groups' parked objects; "
                          "default, validated at 50 seeds on the GPU); --no-split: the shared scene")
+    ap.add_argument("--layout-shift", type=float, default=0.0,
+                    help="m: each episode moves the task's layout by one random offset in ±this (object suite only)")
     args = ap.parse_args(argv)
     if args.suite != "all" and args.suite not in tasks_lib.SUITE_NAMES:
         raise ValueError(f"--suite must be one of {list(tasks_lib.SUITE_NAMES)} or 'all', got {args.suite!r}")
@@ -203,6 +205,9 @@ def main(argv=None) -> int:
     if not 0.0 <= args.min_rate <= 1.0:
         raise ValueError(f"--min-rate must be in [0, 1], got {args.min_rate}")
     suites = list(tasks_lib.SUITE_NAMES) if args.suite == "all" else [args.suite]
+    EnvConfig(layout_shift=args.layout_shift)  # ValueError for a bad value, before any compile
+    if args.layout_shift > 0 and suites != ["object"]:
+        raise ValueError(f"--layout-shift is defined for --suite object only, got --suite {args.suite}")
     selected = {s: select_tasks(s, args.tasks) for s in suites}
     if args.tasks:
         wanted = {x.strip() for x in args.tasks.split(",") if not x.strip().isdigit()}
@@ -217,7 +222,7 @@ def main(argv=None) -> int:
         if not selected[s]:
             continue
         res = run_suite(s, selected[s], args.seeds, args.image_size, args.batch, args.seed, coarse=args.coarse,
-                        split=args.split)
+                        split=args.split, layout_shift=args.layout_shift)
         rows = summarize(res, selected[s])
         print_table(s, rows, res["seconds"], res["compile_seconds"])
         report["suites"][s] = {"seconds": res["seconds"], "compile_seconds": res["compile_seconds"], "tasks": rows}

@@ -311,12 +311,16 @@ class Job:
         from eventvla_jax.sim.env import EnvConfig
 
         env_cfg = EnvConfig(image_size=r.image_size, history=exp.policy.history_len,
-                            render_wrist=exp.policy.use_wrist, events=True, event_fps=r.event_fps)
+                            render_wrist=exp.policy.use_wrist, events=True, event_fps=r.event_fps,
+                            layout_shift=float(r.layout_shift))
         self.env_cfg = env_cfg
+        env_rec = dataclasses.asdict(env_cfg)
+        if not r.layout_shift:  # absent at the default: earlier runs' settings still match
+            del env_rec["layout_shift"]
         stages = [
             Stage("demos", d("demos"), (), {"suites": r.suites, "tasks": r.to_dict()["tasks"],
                                             "demos_per_task": r.demos_per_task, "seed": r.demo_seed,
-                                            "env_cfg": dataclasses.asdict(env_cfg)}, self._run_demos),
+                                            "env_cfg": env_rec}, self._run_demos),
             Stage("pretrain_rgb", d("pretrain_rgb"), ("demos",),
                   {"policy": exp.policy.to_dict(), "train": exp.pretrain.to_dict(), "model_seed": exp.model_seed},
                   self._run_pretrain, exp.policy, exp.pretrain.num_steps),
@@ -327,10 +331,11 @@ class Job:
         for m in r.methods:
             pol = self.policies[m]
             deps = ("demos", "pretrain_rgb") + (("distill_events",) if pol.has_events else ())
+            tcfg = self._train_cfg(m)
             stages.append(Stage(f"train_{m}", d(f"train_{m}"), deps,
-                                {"method": m, "policy": pol.to_dict(), "train": exp.train.to_dict(),
+                                {"method": m, "policy": pol.to_dict(), "train": tcfg.to_dict(),
                                  "model_seed": exp.model_seed},
-                                lambda resume, m=m: self._run_train(m, resume), pol, exp.train.num_steps))
+                                lambda resume, m=m: self._run_train(m, resume), pol, tcfg.num_steps))
         trained = tuple(f"train_{split_eval(e)[0]}" for e in r.evals)
         trained = tuple(dict.fromkeys(trained))
         eval_settings = {"evals": r.evals, "suites": r.suites, "tasks": r.to_dict()["tasks"], "levels": r.levels,
@@ -338,6 +343,8 @@ class Job:
                          "videos": r.videos}
         if r.event_fps != 100.0:  # absent at the default: earlier runs' settings still match
             eval_settings["event_fps"] = r.event_fps
+        if r.layout_shift:
+            eval_settings["layout_shift"] = float(r.layout_shift)
         if self.event_source is not None:  # absent without --event-source: earlier runs' settings still match
             eval_settings["event_source"] = {k: self.event_source[k] for k in ("path", "kind", "step")}
         stages.append(Stage("eval", d("eval"), trained, eval_settings, self._run_eval))
@@ -605,10 +612,15 @@ class Job:
 
         return bool(existing_steps(os.path.join(s.dir, "checkpoints")))
 
+    def _train_cfg(self, method: str):
+        """The stage-3 TrainConfig of ``method``: the experiment's, with the method's ``train`` overrides."""
+        over = dict(METHODS[method].train)
+        return self.exp.train.replace(**over) if over else self.exp.train
+
     def _run_train(self, method: str, resume: bool) -> dict:
         s = self.by_name[f"train_{method}"]
         pol = self.policies[method]
-        exp_m = dataclasses.replace(self.exp, policy=pol)
+        exp_m = dataclasses.replace(self.exp, policy=pol, train=self._train_cfg(method))
         pre, dist = self.by_name["pretrain_rgb"].dir, self.by_name["distill_events"].dir
         init = None
         if pol != self.exp.policy:
@@ -637,6 +649,8 @@ class Job:
     def _run_eval(self, resume: bool) -> dict:
         r = self.run_cfg
         extra = {} if r.event_fps == 100.0 else {"event_fps": r.event_fps}
+        if r.layout_shift:
+            extra["layout_shift"] = float(r.layout_shift)
         if self.event_source is not None:
             import eval_cross
 

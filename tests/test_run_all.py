@@ -206,11 +206,40 @@ def test_named_run_configs_and_validation():
         (dict(suites=("object", "object")), "duplicates"),
         (dict(trials=0), "trials must be an int >= 1"),
         (dict(suites="object"), "non-empty tuple"),
+        (dict(layout_shift=0.5), "layout_shift must be a number of metres"),
+        (dict(layout_shift=0.03, suites=("object", "goal")), "object suite only"),
     ]
     for kw, msg in bad:
         with pytest.raises(ValueError, match=msg):
             RunConfig(**{**base, **kw})
     assert _runs.eval_label("eventvla:no_events") == "Ours w/o event"
+    ctl = RunConfig(**{**base, "methods": ("rgb_only", "blind", "events_only"), "layout_shift": 0.05,
+                       "suites": ("object",)})
+    assert ctl.evals == ("rgb_only", "blind", "events_only") and ctl.layout_shift == 0.05
+    with pytest.raises(ValueError, match="has no event pathway"):
+        RunConfig(**{**base, "methods": ("blind",), "evals": ("blind:no_events",)})
+
+
+def test_layout_shift_and_controls_reach_the_stage_settings(tmp_path):
+    """The default run's demo / eval settings carry no layout_shift (earlier run folders still match); a
+    shifted run records it in both; the controls' policies are blind; a method's training overrides reach its stage."""
+    out = io.StringIO()
+    job = run_all.Job(RUN, str(tmp_path / "a"), experiment=EXP, progress=None, out=out)
+    assert "layout_shift" not in job.by_name["demos"].settings["env_cfg"]
+    assert "layout_shift" not in job.by_name["eval"].settings
+    run = RunConfig(**{**RUN.to_dict(), "methods": ("eventvla", "blind", "events_only", "rgb_only_ll"), "evals": None,
+                       "layout_shift": 0.04})
+    job = run_all.Job(run, str(tmp_path / "b"), experiment=EXP, progress=None, out=out)
+    assert job.by_name["demos"].settings["env_cfg"]["layout_shift"] == 0.04
+    assert job.by_name["eval"].settings["layout_shift"] == 0.04 and job.env_cfg.layout_shift == 0.04
+    assert job.policies["blind"].blind and job.policies["blind"].fusion == "none"
+    assert job.policies["events_only"].blind and job.policies["events_only"].has_events
+    assert not job.policies["eventvla"].blind
+    # a method's own stage-3 training settings (the low-light-augmented baseline)
+    assert job.by_name["train_rgb_only_ll"].settings["train"]["low_light_prob"] == 0.5
+    assert job.by_name["train_eventvla"].settings["train"]["low_light_prob"] == EXP.train.low_light_prob == 0.0
+    assert job._train_cfg("rgb_only_ll").replace(low_light_prob=0.0) == EXP.train
+    assert out.getvalue() == ""
 
 
 def test_named_run_configs_plan_everything(tmp_path):

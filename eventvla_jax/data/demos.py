@@ -287,6 +287,7 @@ class ShardWriter:
     event_dtype: str = "uint8"  # 'uint8' (encoding uint8_255) | 'float16' (the schema-1 format); module doc
     event_provenance: Optional[dict] = None  # {event field: {"source": kind, ...}}; None = {"source": kind}
     scene_tasks: Optional[list] = None  # suite task indices of the task-group scene made in; None: the shared scene
+    layout_shift: float = 0.0  # m: EnvConfig.layout_shift of the episodes (recorded only when > 0)
 
     def __post_init__(self):
         self.root = Path(self.root)
@@ -341,6 +342,8 @@ class ShardWriter:
                 "num_episodes": len(lengths), "num_steps": int(sum(lengths)),
                 "num_anchors": int(sum(int(np.sum(e["anchor"])) if "anchor" in e else len(e["action"])
                                        for e in self._episodes)), "seeds": self._seeds}
+        if self.layout_shift:
+            meta["layout_shift"] = float(self.layout_shift)
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
         os.replace(tmp, final)
         return final

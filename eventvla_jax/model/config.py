@@ -38,7 +38,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from ..config_base import JsonConfig
+from ..config_base import OMIT_DEFAULT, JsonConfig
 
 FUSIONS = ("routed", "none", "unified", "adapter")
 QUERIES = ("full", "no_common", "no_event")
@@ -100,6 +100,9 @@ class PolicyConfig(JsonConfig):
     image_size: int = 128
     patch_size: int = 16
     use_wrist: bool = False
+    # control: the policy gets no image (RGB and wrist replaced by zeros before the vision encoder, in training
+    # and at evaluation); with fusion="none" it sees proprio + language only, with events proprio + language + events
+    blind: bool = dataclasses.field(default=False, metadata=OMIT_DEFAULT)
     proprio_dim: int = 8
     action_dim: int = 7
     chunk_len: int = 8  # K
@@ -195,6 +198,8 @@ class PolicyConfig(JsonConfig):
             if self.num_event_queries == 0 and self.aux != "none":
                 raise ValueError("the event head needs common or event queries; got queries="
                                                   f"{self.queries!r}, n_common={self.n_common}, n_event={self.n_event}")
+        if not isinstance(self.blind, bool):
+            raise ValueError(f"PolicyConfig.blind must be a bool, got {self.blind!r}")
         if self.fusion == "none" and self.aux != "none":
             raise ValueError(f"fusion='none' (RGB only) builds no event module, so aux must be 'none', got {self.aux!r}")
 

@@ -226,7 +226,11 @@ class EventVLAPolicy(nnx.Module):
         k_vis, k_evt, k_lm, k_x = split_key(key, 4)
         b = batch.rgb.shape[0]
 
-        z_v = self.backbone.visual_tokens(batch.rgb, batch.wrist if cfg.use_wrist else None, k_vis)
+        rgb, wrist = batch.rgb, (batch.wrist if cfg.use_wrist else None)
+        if cfg.blind:  # the no-image control: the vision encoder sees a constant
+            rgb = jnp.zeros_like(rgb)
+            wrist = None if wrist is None else jnp.zeros_like(wrist)
+        z_v = self.backbone.visual_tokens(rgb, wrist, k_vis)
         y_e = self.event_encoder(batch.events, k_evt) if events_on else None
         if events_on and cfg.fusion == "adapter":
             p = cfg.num_patches

@@ -48,6 +48,8 @@ WAIT_STEPS = 10
 DROP = 0.003  # m: free objects start this far above their support
 PARK_X = 0.9  # m: parked objects stand on the floor at x >= PARK_X (outside the table and the views)
 HALF_PI = math.pi / 2
+MAX_SHIFT = 0.1  # m: largest layout shift (EnvConfig.layout_shift) a task accepts
+SHIFTABLE_SUITES = ("object",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,17 +78,25 @@ class Task:
     movers: tuple
     plan: tuple
     joints: tuple = ()  # ((part, value), ...)
+    shiftable: bool = False  # every posed object stands on the bare table: a common layout shift keeps it valid
 
     def success(self, info, data) -> jax.Array:
         """() bool: every goal holds and the moved objects are at rest."""
         return P.And(*self.goals, P.AtRest(*self.movers))(info, data)
 
-    def init_fn(self, info: scene_lib.SceneInfo, draw: Optional[Sequence[str]] = None):
+    def init_fn(self, info: scene_lib.SceneInfo, draw: Optional[Sequence[str]] = None, shift: float = 0.0):
         """``(key, qpos0 (nq,)) -> qpos (nq,)`` float32: this task's objects jittered, the rest parked.
 
         draw: the free objects the key's jitter is drawn for, in order (default: the scene's own);
         a scene of a subset of a suite's objects passes the suite's list, so one key gives the same
-        start in both."""
+        start in both.  shift (m, default 0): every posed object also moves by one common offset drawn
+        uniformly in ``±shift`` in x and y (from ``fold_in(key, 1)``; the jitter's draw is unchanged), so
+        the layout's place on the table varies and a policy has to see it; only for ``shiftable`` tasks."""
+        if not (isinstance(shift, (int, float)) and math.isfinite(shift) and 0.0 <= shift <= MAX_SHIFT):
+            raise ValueError(f"task {self.name!r}: shift must be in [0, {MAX_SHIFT}] m, got {shift!r}")
+        if shift > 0 and not self.shiftable:
+            raise ValueError(f"task {self.name!r}: a layout shift is defined only for tasks whose objects all stand "
+                             f"on the bare table (the {SHIFTABLE_SUITES} suite); this one places objects on fixtures")
         placed = {p.name: p for p in self.poses}
         unknown = [n for n in placed if n not in info.qpos_adr]
         if unknown:
@@ -107,6 +117,7 @@ class Task:
             if k not in info.parts:
                 raise ValueError(f"task {self.name!r}: unknown part {k!r}; valid: {sorted(info.parts)}")
         base_j, jit_j = jnp.asarray(base), jnp.asarray(jit)
+        posed = jnp.asarray([n in placed for n in free])
         draw = free if draw is None else list(draw)
         missing = [n for n in free if n not in draw]
         if missing:
@@ -116,6 +127,9 @@ class Task:
         def init(key, qpos0):
             u = jax.random.uniform(key, (len(draw), 3), minval=-1.0, maxval=1.0)[pick]
             xy = base_j[:, :2] + u[:, :2] * jit_j[:, :2]
+            if shift > 0:  # one offset for the posed objects (parked ones have zero jitter and stay put)
+                d = jax.random.uniform(jax.random.fold_in(key, 1), (2,), minval=-shift, maxval=shift)
+                xy = xy + jnp.where(posed[:, None], d[None, :], 0.0)
             yaw = base_j[:, 3] + u[:, 2] * jit_j[:, 2]
             quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw), jnp.sin(yaw / 2)], -1)
             q7 = jnp.concatenate([xy, base_j[:, 2:3], quat], -1)
@@ -127,8 +141,8 @@ class Task:
 
         return init
 
-    def spec(self, info: scene_lib.SceneInfo, draw: Optional[Sequence[str]] = None) -> TaskSpec:
-        return TaskSpec(self.name, self.instruction, self.init_fn(info, draw), self.success)
+    def spec(self, info: scene_lib.SceneInfo, draw: Optional[Sequence[str]] = None, shift: float = 0.0) -> TaskSpec:
+        return TaskSpec(self.name, self.instruction, self.init_fn(info, draw, shift), self.success)
 
 
 def park_position(info, name: str) -> tuple:
@@ -254,7 +268,7 @@ def _object() -> tuple:
         words = item.replace("_", " ")
         out.append(Task(s, f"pick_{item}_place_basket", f"pick up the {words} and place it in the basket",
                         tuple(poses), (P.In(item, "basket/inside"),), REST(item),
-                        (("pick", item), ("place", item, "basket/inside"))))
+                        (("pick", item), ("place", item, "basket/inside")), shiftable=True))
     return tuple(out)
 
 

@@ -73,8 +73,12 @@ class EnvConfig:
     prei: PREIConfig = PREIConfig()
     low_light: Optional[str] = None
     low_light_events: bool = False
+    layout_shift: float = 0.0  # m: each episode moves the task's layout by one offset in ±layout_shift (object suite)
 
     def __post_init__(self):
+        v = self.layout_shift
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v <= 0.1):
+            raise ValueError(f"EnvConfig.layout_shift must be a number of metres in [0, 0.1], got {v!r}")
         if self.low_light is not None and self.low_light not in degrade.LEVEL_NAMES:
             raise ValueError(f"low_light must be None or one of {list(degrade.LEVEL_NAMES)}, got {self.low_light!r}")
         if not isinstance(self.low_light_events, bool):

@@ -18,7 +18,7 @@ from typing import Optional, Sequence, Union
 import mujoco
 
 from . import scene as scene_lib
-from .catalogue import FIX, PARK_X, SUITE_OBJECTS, Task, get_suite, suite_horizon, task_indices_of
+from .catalogue import FIX, PARK_X, SHIFTABLE_SUITES, SUITE_OBJECTS, Task, get_suite, suite_horizon, task_indices_of
 from .env import Env, EnvConfig
 from .scene import Placement
 
@@ -255,7 +255,8 @@ def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None, *, coarse: bool 
                    tasks: Optional[Sequence[Union[int, str]]] = None) -> Env:
     """One :class:`Env` over all 10 tasks of ``suite`` (task index = position in ``SUITES[suite]``).
 
-    cfg: env settings (default ``EnvConfig()``); its horizon is replaced by :func:`suite_horizon`.
+    cfg: env settings (default ``EnvConfig()``); its horizon is replaced by :func:`suite_horizon`;
+    ``cfg.layout_shift`` > 0 moves each episode's layout by a common random offset (object suite only).
     coarse: opt-in coarser collision model (:func:`coarse_collisions`); default off.
     tasks: opt-in, a subset of the suite's tasks (names or indices; e.g. a group of
     :func:`task_groups`): the env holds only those (task index = position in ``tasks``) in a scene
@@ -269,9 +270,13 @@ def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None, *, coarse: bool 
     cfg = EnvConfig() if cfg is None else cfg
     if not isinstance(cfg, EnvConfig):
         raise ValueError(f"cfg must be an EnvConfig, got {type(cfg).__name__}")
+    if cfg.layout_shift > 0 and suite not in SHIFTABLE_SUITES:
+        raise ValueError(f"EnvConfig.layout_shift={cfg.layout_shift} is defined for the {list(SHIFTABLE_SUITES)} "
+                         f"suite(s) only (their objects stand on the bare table); suite {suite!r} places objects on "
+                         "fixtures: use layout_shift=0")
     cfg = dataclasses.replace(cfg, horizon=suite_horizon(suite))
     m, info = build_suite_scene(suite, coarse=coarse, tasks=tasks)
     # the jitter is drawn over the suite's free objects (the shared scene's own list), so a key
     # starts a task alike in the shared scene and in any subset scene
     draw = [n for n in SUITE_OBJECTS[suite] if scene_lib.OBJECTS[n].kind == "free"]
-    return Env(m, info, [get_suite(suite)[i].spec(info, draw) for i in idx], cfg)
+    return Env(m, info, [get_suite(suite)[i].spec(info, draw, cfg.layout_shift) for i in idx], cfg)

@@ -3,6 +3,8 @@
 # resumable GPU calls.  A campaign is a file experiments/device/campaigns/NAME.txt, one run a line:
 #     VARIANT  run_all arguments (--config, --set ...)
 # Runs go to runs/NAME/VARIANT.  Each call:
+# A line `@check SCRIPT ARGS` runs a check script once per campaign (e.g. experiments/eval_experts.py, which must
+# take --json): its record goes to runs/NAME/checks/ and travels with the export, so a later call skips it.
 #   1. installs the carried wheels (source .whl/on_device.sh; see ../shared/device/README.md),
 #   2. imports the progress of earlier calls if this machine has none (.carry/NAME.manifest.json),
 #   3. runs the campaign's runs in order under one time budget (LIMIT s, default 540); run_all skips
@@ -38,6 +40,15 @@ while read -r variant args; do
   case "$variant" in ''|'#'*) continue ;; esac
   left=$(( LIMIT - ($(date +%s) - t0) - 45 ))  # 45 s kept for the export
   if [ "$left" -lt 30 ]; then echo "[run.sh] out of time before $variant"; break; fi
+  if [ "$variant" = "@check" ]; then  # a check script, run once per campaign: its JSON goes to $ROOT/checks/ (exported)
+    f="$ROOT/checks/$(printf %s "$args" | md5sum | cut -c1-10).json"
+    if [ ! -f "$f" ]; then
+      mkdir -p "$ROOT/checks"; echo "[run.sh] check ($left s left): $args" | tee -a "$OUT/$NAME.log"
+      # shellcheck disable=SC2086
+      timeout "$left" python3 $args --json "$f" 2>&1 | grep -v -i warp | tee -a "$OUT/$NAME.log"
+    fi
+    continue
+  fi
   if [ -n "$first" ] && [ -f "$ROOT/$first/demos/done.json" ]; then
     a=$(python3 -c "import json,sys;print(json.load(open(sys.argv[1])).get('id'))" "$ROOT/$first/demos/done.json")
     b=$(python3 -c "import json,sys,os;p=sys.argv[1];print(json.load(open(p)).get('id') if os.path.exists(p) else 'none')" "$ROOT/$variant/demos/done.json")

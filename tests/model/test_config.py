@@ -88,3 +88,17 @@ def test_named_size_param_budget(name, target):
     assert param_count(cfg, trainable_filter("train_eventvla")) < 0.5 * n
     # bf16 master weights would halve the memory, not change the count
     assert param_count(cfg.replace(param_dtype="bfloat16"), nnx.Param) == n
+
+
+def test_blind_is_left_out_of_records_at_its_default():
+    """A field added after checkpoints were written (``blind``) is absent from ``to_dict`` at its default, so
+    earlier records (which lack it) still compare equal, and ``from_dict`` of such a record restores it."""
+    from eventvla_jax.model import PolicyConfig
+
+    d = PolicyConfig().to_dict()
+    assert "blind" not in d
+    assert PolicyConfig.from_dict(d) == PolicyConfig()
+    on = PolicyConfig(blind=True)
+    assert on.to_dict()["blind"] is True and PolicyConfig.from_dict(on.to_dict()) == on
+    with pytest.raises(ValueError, match="blind"):
+        PolicyConfig(blind=1)

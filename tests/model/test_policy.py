@@ -318,3 +318,18 @@ def test_model_call_errors():
         drop(batch, deterministic=False)
     with pytest.raises(ValueError, match="PolicyConfig"):
         EventVLAPolicy({"width": 64}, rngs=nnx.Rngs(0))
+
+
+def test_blind_policy_ignores_the_images():
+    """blind=True: other RGB gives bit-identical outputs; the same weights without blind do depend on it."""
+    cfg = TINY.replace(blind=True)
+    model = nnx.clone(model_for(TINY))
+    blind = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
+    nnx.update(blind, nnx.state(model))
+    batch = batch_for(TINY)
+    other = batch.replace(rgb=batch_for(TINY, seed=5).rgb)
+    a = forward(blind, batch, True).actions
+    b = forward(blind, other, True).actions
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    seeing = forward(model, batch, True).actions
+    assert np.max(np.abs(np.asarray(forward(model, other, True).actions) - np.asarray(seeing))) > 1e-5

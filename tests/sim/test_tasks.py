@@ -137,6 +137,61 @@ def test_initial_states_are_jittered_settled_and_not_solved(scenes):
             assert not bool(t.success(info, d)), t.name
 
 
+def test_layout_shift_moves_every_posed_object_by_one_offset(scenes):
+    """shift > 0: the posed objects move together by one offset in ±shift (NumPy check against the
+    unshifted start of the same key: the jitter's draw is unchanged), parked objects stay, the start
+    settles (no overlaps: the layout moves rigidly); shift = 0 gives the unshifted start bit for bit."""
+    m, info = scenes["object"]
+    q0 = jnp.asarray(_qpos0(m, info))
+    t = T.SUITES["object"][2]
+    placed = {p.name for p in t.poses}
+    base = jax.jit(t.init_fn(info))
+    moved = jax.jit(t.init_fn(info, shift=0.06))
+    offsets = []
+    for j in range(4):
+        key = jax.random.PRNGKey(7 + j)
+        a = np.asarray(base(key, q0), np.float64)
+        b = np.asarray(moved(key, q0), np.float64)
+        np.testing.assert_array_equal(a, np.asarray(jax.jit(t.init_fn(info, shift=0.0))(key, q0)))
+        d = {n: b[adr:adr + 2] - a[adr:adr + 2] for n, adr in info.qpos_adr.items()}
+        ref = d[t.poses[0].name]
+        assert np.all(np.abs(ref) <= 0.06 + 1e-6)
+        for n, adr in info.qpos_adr.items():
+            if n in placed:
+                np.testing.assert_allclose(d[n], ref, atol=1e-6)
+            else:
+                np.testing.assert_array_equal(d[n], 0.0)
+            np.testing.assert_array_equal(b[adr + 2:adr + 7], a[adr + 2:adr + 7])  # height and yaw unchanged
+        offsets.append(ref)
+    assert np.min(np.abs(np.diff(np.asarray(offsets), axis=0))) > 0  # keys differ -> offsets differ
+    dd = mujoco.MjData(m)
+    dd.qpos[:] = np.asarray(moved(jax.random.PRNGKey(3), q0), np.float64)
+    dd.ctrl[info.finger_act] = scene.FINGER_OPEN
+    mujoco.mj_forward(m, dd)
+    x0 = {n: dd.xpos[info.body_id[n]].copy() for n in placed}
+    for _ in range(60):
+        mujoco.mj_step(m, dd)
+    for n in placed:
+        assert np.linalg.norm(dd.xpos[info.body_id[n]] - x0[n]) < 0.01, n
+
+
+def test_layout_shift_is_validated(scenes):
+    m, info = scenes["object"]
+    t = T.SUITES["object"][0]
+    for bad in (-0.01, 0.2, float("nan")):
+        with pytest.raises(ValueError, match="shift"):
+            t.init_fn(info, shift=bad)
+    ms, info_s = scenes["spatial"]
+    with pytest.raises(ValueError, match="fixtures"):
+        T.SUITES["spatial"][0].init_fn(info_s, shift=0.03)
+    with pytest.raises(ValueError, match="layout_shift"):
+        sim.EnvConfig(layout_shift=0.5)
+    with pytest.raises(ValueError, match="layout_shift"):
+        sim.EnvConfig(layout_shift=True)
+    with pytest.raises(ValueError, match="object"):  # raised before the scene is built
+        T.make_suite_env("goal", sim.EnvConfig(layout_shift=0.02))
+
+
 # ----------------------------------------------------------------------------- predicates
 def _np_in(d, info, obj, region, margin=0.0):
     """float64 NumPy: the object's base + 1 cm inside the region box of its body frame."""
