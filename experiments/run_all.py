@@ -5,6 +5,7 @@
     python experiments/run_all.py --config paper            # the paper's protocol (base model)
         [--out runs/<config>] [--stages demos,pretrain_rgb,...] [--force STAGE[,STAGE]] [--dry-run] [--quiet]
         [--event-source runs/<config>/rgb2event[:learned_prei|:learned_ts]]
+    python experiments/run_all.py --from results/policies/NAME.manifest.json   # evaluate released policies
 
 Stages, in order (``--stages`` / ``--force`` take these names; ``train`` means every
 ``train_<method>``), each in its own folder of ``--out`` (default ``runs/<config>``):
@@ -53,6 +54,7 @@ suite, task, level, method or stage names and missing inputs -- raised before an
 from __future__ import annotations
 
 import argparse
+import atexit
 import dataclasses
 import os
 import shutil
@@ -826,6 +828,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="override a field of the run config (run.), the policy (policy.), a training stage "
                          "(pretrain. / distill. / train. / stages. for all three) or the experiment (exp.); VALUE "
                          "is JSON or a string; repeatable. Default --out then is runs/<config>-<hash of the sets>")
+    ap.add_argument("--from", dest="release", default=None, metavar="RELEASE_MANIFEST",
+                    help="evaluate trained policies released by `python -m eventvla_jax.pipeline.transfer release`: "
+                         "the run config and --set overrides come from the release (your --set go on top), its "
+                         f"stages are imported into a new --out, and --stages defaults to {','.join(RELEASE_STAGES)}")
     ap.add_argument("--import", dest="import_from", default=None, metavar="MANIFEST",
                     help="first unpack an --export (its *.manifest.json) into --out, which must hold no stage yet; "
                          "the demo shards are then regenerated from their seeds")
@@ -843,6 +849,9 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+RELEASE_STAGES = ("eval", "latency", "report")
+
+
 def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
          backend: Optional[Backend] = None, out: TextIO = sys.stdout) -> dict:
     """CLI entry point; ``run_config`` / ``experiment`` / ``backend`` replace the named ones (tests).
@@ -850,13 +859,38 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
     Returns ``{"plan": [(stage, action)], "summaries": {stage: summary}, "out_dir": str}``."""
     a = build_parser().parse_args(argv)
     try:
+        release = None
+        if a.release:  # trained policies from elsewhere: their config and overrides, then the user's --set
+            from eventvla_jax.pipeline import transfer
+
+            release = transfer.read_release(a.release)
+            if a.import_from:
+                raise ValueError("--from and --import both bring a run folder; give one")
+            a.config = release["run_all"]["config"]
+            a.sets = list(release["run_all"]["sets"]) + list(a.sets)
+            if a.stages is None:
+                a.stages = ",".join(RELEASE_STAGES)
         run = _runs.get_run(a.config) if run_config is None else run_config
         if a.sets:
             run, experiment = _overrides.apply_overrides(
                 run, configs.get(run.experiment) if experiment is None else experiment, a.sets)
         folder = run.name + (f"-{_overrides.overrides_tag(a.sets)}" if a.sets else "")
+        if release is not None:
+            folder = release["name"] + (f"-{_overrides.overrides_tag(a.sets[len(release['run_all']['sets']):])}"
+                                        if len(a.sets) > len(release["run_all"]["sets"]) else "")
         out_dir = a.out or os.path.join(ROOT, "runs", folder)
         check_out_dir(out_dir)
+        if release is not None and not os.path.exists(os.path.join(out_dir, "demos", START)):
+            if a.dry_run:  # plan against a scratch copy: a dry run writes nothing into --out
+                import tempfile
+
+                scratch = tempfile.mkdtemp(prefix="run_all_dry_")
+                atexit.register(shutil.rmtree, scratch, True)
+                out_dir = os.path.join(scratch, os.path.basename(os.path.abspath(out_dir)))
+            man = transfer.import_run(a.release, out_dir)  # a folder that has them already: its records are checked
+            print(f"[run_all] imported the trained policies {', '.join(man['released_stages'])} from {a.release}"
+                  + (f" ({man['note']})" if man.get("note") else "") + (" into a scratch folder (dry run)"
+                                                                         if a.dry_run else ""), file=out, flush=True)
         if a.import_from and not a.dry_run:
             from eventvla_jax.pipeline import transfer
 

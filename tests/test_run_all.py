@@ -358,6 +358,52 @@ def test_export_import_carries_on_without_redoing_anything(finished, tmp_path):
         _main(dst, Fakes(), "--import", str(tmp_path / "exp" / "micro.manifest.json"))
 
 
+def test_release_is_params_only_and_evaluates_without_the_training_inputs(finished, tmp_path):
+    """A release holds every stage record and each train_* stage's final checkpoint with the parameters only (equal
+    to the trained ones), nothing of the demos, stages 1-2 or the evaluation; ``run_all --from`` imports it into a
+    new folder and runs just eval, latency and report, with the same counts as the original run."""
+    from eventvla_jax.pipeline import transfer
+    from eventvla_jax.train.checkpoint import read_leaves
+
+    out = _copy(finished, tmp_path)
+    man = transfer.release_run(out, tmp_path / "rel", "micro_rel", config="micro", sets=["run.trials=1"],
+                               note="test")
+    assert man["released_stages"] == ["train_eventvla", "train_rgb_only", "train_unified"]
+    tops = {f.split("/")[0] for f in man["files"]}
+    assert not tops & {"eval", "latency", "results"}
+    assert not any(f.startswith(("pretrain_rgb/checkpoints", "distill_events/checkpoints", "demos/"))
+                   and not f.endswith(".json") for f in man["files"])
+    assert {"demos/done.json", "pretrain_rgb/done.json", "train_rgb_only/stage.json"} <= set(man["files"])
+    dst = tmp_path / "from"
+    transfer.import_run(tmp_path / "rel" / "micro_rel.manifest.json", dst)
+    for t in man["released_stages"]:
+        side0, _, orig = read_leaves(out / t / "checkpoints")
+        side1, _, rel = read_leaves(dst / t / "checkpoints")
+        assert side1["step"] == side0["step"] and side1["meta"]["policy_config"] == side0["meta"]["policy_config"]
+        want = {k: v for k, v in orig.items() if k.split("/")[0] in ("params", "rest")}
+        assert want and rel.keys() == want.keys()
+        for k in want:
+            np.testing.assert_array_equal(np.asarray(rel[k]), np.asarray(want[k]), err_msg=k)
+    shutil.rmtree(dst)
+    f = Fakes()
+    res = _main(dst, f, "--from", str(tmp_path / "rel" / "micro_rel.manifest.json"))
+    acts = dict(res["plan"])
+    assert [k for k, a in acts.items() if a != "skip"] == ["eval", "latency", "report"], acts
+    assert f.stages_run() == ["eval"]
+    rep0 = json.load(open(out / "results" / "report.json"))
+    rep1 = json.load(open(dst / "results" / "report.json"))
+    assert rep1["counts"] == rep0["counts"]
+    # an ordinary export is not a release; a run with an unfinished train stage cannot be released
+    _main(out, Fakes(), "--export", str(tmp_path / "exp"))
+    with pytest.raises(transfer.TransferError, match="not a release"):
+        transfer.read_release(tmp_path / "exp" / "micro.manifest.json")
+    with pytest.raises(run_all.PlanError, match="not a release"):
+        _main(tmp_path / "x", Fakes(), "--from", str(tmp_path / "exp" / "micro.manifest.json"))
+    os.remove(out / "train_unified" / "done.json")
+    with pytest.raises(transfer.TransferError, match="unfinished"):
+        transfer.release_run(out, tmp_path / "rel2", "r", config="micro")
+
+
 def test_import_refuses_truncated_missing_or_foreign_exports(finished, tmp_path):
     from eventvla_jax.pipeline import transfer
 

@@ -158,12 +158,88 @@ def import_run(manifest_path, run_dir) -> dict:
     return man
 
 
-__all__ = ["export_run", "import_run", "read_manifest", "run_files", "TransferError", "PART_BYTES", "MAX_PARTS"]
+RELEASE_DROP = ("eval", "latency", "results")  # redone by whoever evaluates a release
+
+
+def _params_only_checkpoint(src_ckpts: Path, dst_ckpts: Path) -> int:
+    """Re-save the newest checkpoint of ``src_ckpts`` with the model parameters only (no optimiser state,
+    no RNG; ``params/...`` and ``rest/...`` leaves), same step and side-car meta; returns the step."""
+    import numpy as np
+
+    from ..train.checkpoint import Checkpointer, read_leaves
+    from ..train.loop import existing_steps
+
+    if not existing_steps(src_ckpts):
+        raise TransferError(f"{src_ckpts}: no checkpoint to release")
+    side, _, leaves = read_leaves(src_ckpts)
+    step = int(side["step"])
+    tree = {p: np.asarray(x) for p, x in leaves.items() if p.split("/", 1)[0] in ("params", "rest")}
+    if not tree:
+        raise TransferError(f"{src_ckpts}: step {step} holds no model parameters")
+    out = Checkpointer(dst_ckpts, keep=1)
+    try:
+        out.save(tree, step=step, meta=dict(side.get("meta") or {}, released_from=str(src_ckpts)), force=True)
+        out.wait()
+    finally:
+        out.close()
+    return step
+
+
+def read_release(path) -> dict:
+    """The manifest of a release (:func:`release_run`), checked: an ordinary export or a foreign file is a
+    :class:`TransferError` naming it."""
+    man = read_manifest(path)
+    ra = man.get("run_all")
+    if not isinstance(ra, dict) or not isinstance(ra.get("config"), str) or not isinstance(ra.get("sets"), list):
+        raise TransferError(f"{path}: not a release of trained policies (no run_all config); make one with "
+                            "`python -m eventvla_jax.pipeline.transfer release`")
+    return man
+
+
+def release_run(run_dir, out_dir, name: str, *, config: str, sets=(), note: str = "") -> dict:
+    """Pack the *trained policies* of a finished ``run_all`` folder for others to evaluate: every stage's record
+    (so the stages count as done), each ``train_*`` stage's metrics and its final checkpoint re-saved with the
+    parameters only (a few MB for the tiny policy), no demos, no stage-1/2 checkpoints and no evaluation
+    (``eval``, ``latency`` and ``results`` are redone by whoever evaluates it).  The manifest records the
+    ``run_all`` config and ``--set`` overrides the run was made with, so ``run_all --from MANIFEST`` rebuilds the
+    same stage settings.  Returns the manifest."""
+    import shutil
+    import tempfile
+
+    root = Path(run_dir)
+    if not root.is_dir():
+        raise TransferError(f"{root}: no run folder to release")
+    trained = sorted(d.name for d in root.iterdir() if d.is_dir() and d.name.startswith("train_"))
+    undone = [t for t in trained if not (root / t / "done.json").is_file()]
+    if not trained or undone:
+        raise TransferError(f"{root}: a release needs finished train_* stages (unfinished: {undone or 'none found'})")
+    with tempfile.TemporaryDirectory() as tmp:
+        stage = Path(tmp) / name
+        for rel in run_files(root):
+            top = rel.parts[0]
+            if top in RELEASE_DROP or len(rel.parts) < 2:
+                continue
+            keep = rel.name in STAGE_RECORDS or (top in trained and len(rel.parts) == 2)
+            if keep:
+                (stage / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(root / rel, stage / rel)
+        for t in trained:
+            _params_only_checkpoint(root / t / "checkpoints", stage / t / "checkpoints")
+        man = export_run(stage, out_dir, name)
+    man["run_all"] = {"config": config, "sets": list(sets)}
+    man["released_stages"] = trained
+    man["note"] = note
+    write_json_atomic(os.path.join(out_dir, f"{name}.manifest.json"), man)
+    return man
+
+
+__all__ = ["export_run", "import_run", "read_manifest", "read_release", "release_run", "run_files", "TransferError", "PART_BYTES",
+           "MAX_PARTS"]
 
 
 def main(argv=None) -> int:
     """``python -m eventvla_jax.pipeline.transfer export RUN_DIR OUT_DIR [NAME]`` |
-    ``... import MANIFEST RUN_DIR``."""
+    ``... import MANIFEST RUN_DIR`` | ``... release RUN_DIR OUT_DIR NAME --config C [--set ...]``."""
     import argparse
     import sys
 
@@ -176,9 +252,20 @@ def main(argv=None) -> int:
     i = sub.add_parser("import", help="unpack MANIFEST into RUN_DIR")
     i.add_argument("manifest")
     i.add_argument("run_dir")
+    r = sub.add_parser("release", help="pack RUN_DIR's trained policies (params only) for run_all --from")
+    r.add_argument("run_dir")
+    r.add_argument("out_dir")
+    r.add_argument("name")
+    r.add_argument("--config", required=True, help="the run_all --config the run was made with")
+    r.add_argument("--set", action="append", default=[], dest="sets", help="a --set override it was made with")
+    r.add_argument("--note", default="", help="provenance: card, date, commit, command")
     a = ap.parse_args(argv)
     try:
-        if a.cmd == "export":
+        if a.cmd == "release":
+            man = release_run(a.run_dir, a.out_dir, a.name, config=a.config, sets=a.sets, note=a.note)
+            print(f"released {', '.join(man['released_stages'])} of {a.run_dir}: {len(man['files'])} files, "
+                  f"{man['total_bytes'] / 2 ** 20:.1f} MiB in {a.out_dir}")
+        elif a.cmd == "export":
             man = export_run(a.run_dir, a.out_dir, a.name)
             print(f"exported {len(man['files'])} files of {a.run_dir} into {len(man['parts'])} part(s) "
                   f"({man['total_bytes'] / 2 ** 20:.1f} MiB) in {a.out_dir}")

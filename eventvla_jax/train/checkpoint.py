@@ -361,18 +361,9 @@ def read_meta(directory: str | os.PathLike, step: Optional[int] = None) -> dict:
         reader.close()
 
 
-def load_params(directory: str | os.PathLike, model: Any, filter: Any = None, step: Optional[int] = None) -> dict:
-    """Load the model variables selected by ``filter`` (default ``nnx.Param``) from a saved
-    train state into ``model`` in place, matching by module path; returns the side car.
-
-    For starting a stage from a previous stage's checkpoint: the previous stage may have
-    split trainable / frozen parameters differently (``params/...`` and ``rest/...`` are
-    both searched) and its optimiser state is ignored.  Every selected variable of ``model``
-    must be in the checkpoint with the same shape and dtype, else :class:`CheckpointError`.
-    """
-    from flax import nnx
-
-    filter = nnx.Param if filter is None else filter
+def read_leaves(directory: str | os.PathLike, step: Optional[int] = None) -> tuple[dict, str, dict]:
+    """``(side car, where, {path: array})`` of ``step`` (default: latest): every saved leaf but the PRNG keys,
+    checked against its checksum (:class:`CheckpointError` naming the directory, step and leaf)."""
     ck = Checkpointer(directory, read_only=True)
     try:
         step = ck._resolve(step)
@@ -394,15 +385,35 @@ def load_params(directory: str | os.PathLike, model: Any, filter: Any = None, st
             raise CheckpointError(f"{where}: state arrays are unreadable ({type(e).__name__}: {e})") from e
         keys = sorted(abstract)
         sums = _checksums([flat[k] for k in keys])
-        by_path = {}
+        leaves = {}
         for k, e, got in zip(keys, manifest, sums):
             if "checksum" in e and int(got) != int(e["checksum"]):
                 raise CheckpointError(f"{where}: array {e['path']} is corrupt (checksum mismatch)")
-            head, _, rest_path = e["path"].partition("/")
-            if head in ("params", "rest") and "key_impl" not in e:
-                by_path[rest_path] = flat[k]
+            if "key_impl" not in e:
+                leaves[e["path"]] = flat[k]
     finally:
         ck.close()
+    return side, where, leaves
+
+
+def load_params(directory: str | os.PathLike, model: Any, filter: Any = None, step: Optional[int] = None) -> dict:
+    """Load the model variables selected by ``filter`` (default ``nnx.Param``) from a saved
+    train state into ``model`` in place, matching by module path; returns the side car.
+
+    For starting a stage from a previous stage's checkpoint: the previous stage may have
+    split trainable / frozen parameters differently (``params/...`` and ``rest/...`` are
+    both searched) and its optimiser state is ignored.  Every selected variable of ``model``
+    must be in the checkpoint with the same shape and dtype, else :class:`CheckpointError`.
+    """
+    from flax import nnx
+
+    filter = nnx.Param if filter is None else filter
+    side, where, leaves = read_leaves(directory, step)
+    by_path = {}
+    for path, x in leaves.items():
+        head, _, rest_path = path.partition("/")
+        if head in ("params", "rest"):
+            by_path[rest_path] = x
     target = nnx.state(model, filter)
     leaves, treedef = jax.tree_util.tree_flatten_with_path(target)
     if not leaves:
