@@ -726,3 +726,25 @@ def test_out_naming_a_file_is_refused_by_the_plan(tmp_path):
     for extra in ((), ("--dry-run",)):
         with pytest.raises(run_all.PlanError, match=r"--out .*afile is a file, not a folder"):
             _main(p, Fakes(), *extra)
+
+
+def test_readme_main_command_plans_to_evaluate_the_shipped_release(tmp_path):
+    """The README's main job, as a dry run: the committed release is intact (every part's size and hash) and its
+    records match this code's stage settings, so only eval, latency and report run."""
+    import re
+    import shlex
+
+    readme = open(os.path.join(os.path.dirname(__file__), "..", "README.md")).read()
+    block = re.search(r"<!-- MAIN-COMMAND -->\s*```\s*(.+?)\s*```", readme, re.S).group(1)
+    args = shlex.split(block.split("python experiments/run_all.py", 1)[1])
+    buf = io.StringIO()
+    cwd = os.getcwd()
+    os.chdir(os.path.join(os.path.dirname(__file__), ".."))
+    try:
+        res = run_all.main(args + ["--out", str(tmp_path / "main"), "--dry-run", "--quiet"], out=buf)
+    finally:
+        os.chdir(cwd)
+    acts = dict(res["plan"])
+    assert [k for k, a in acts.items() if a != "skip"] == ["eval", "latency", "report"], acts
+    assert {"train_eventvla", "train_rgb_only"} <= set(acts)
+    assert not os.path.exists(tmp_path / "main")  # a dry run writes nothing into --out
