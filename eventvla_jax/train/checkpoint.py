@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import errno
 import json
+import logging
 import os
 from typing import Any, Optional
 
@@ -32,6 +33,17 @@ import orbax.checkpoint as ocp
 from .optim import RESUMABLE_FIELDS, TrainConfig
 
 FORMAT = "eventvla_jax.train.checkpoint/1"
+
+
+class _QuietReadOnly(logging.Filter):
+    """Drops orbax's "Given directory is read only" warning: every read of a checkpoint here opens its manager
+    read-only on purpose (restoring never writes), so the warning says nothing to a user."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.getMessage()).startswith("Given directory is read only")
+
+
+logging.getLogger("absl").addFilter(_QuietReadOnly())
 
 
 class CheckpointError(ValueError):
