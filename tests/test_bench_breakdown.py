@@ -1,0 +1,80 @@
+"""experiments/bench_breakdown.py: bad arguments stop before anything compiles; a tiny CPU run
+(spatial, 2 envs x 2 levels, 2 steps, 16 px, tiny policy) prints a table with every component row,
+a positive whole-rollout time and finite, non-negative component times."""
+import importlib.util
+import json
+import math
+import pathlib
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "experiments" / "bench_breakdown.py"
+
+SMALL = ["--config", "tiny", "--suites", "spatial", "--envs", "2", "--levels", "clean", "ll_severe", "--steps", "2",
+         "--image-size", "16", "--repeats", "1"]
+
+
+@pytest.fixture(scope="module")
+def bench():
+    sys.path.insert(0, str(SCRIPT.parent))
+    spec = importlib.util.spec_from_file_location("bench_breakdown", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _swap(args, flag, *values):
+    i = args.index(flag)
+    j = i + 1
+    while j < len(args) and not args[j].startswith("--"):
+        j += 1
+    return args[:i] + [flag, *values] + args[j:]
+
+
+@pytest.mark.parametrize("flag,values,match", [
+    ("--suites", ["kitchen"], r"unknown suite.*kitchen.*valid: \['spatial', 'object', 'goal', 'long'\]"),
+    ("--levels", ["clean", "pitch_black"], r"unknown level.*pitch_black.*valid: \['clean'"),
+    ("--envs", ["0"], "--envs must be a positive int"),
+    ("--steps", ["-3"], "--steps must be a positive int"),
+    ("--repeats", ["0"], "--repeats must be a positive int"),
+    ("--steps", ["100000"], "exceeds suite spatial's episode horizon"),
+    ("--image-size", ["8"], "image_size"),
+    ("--levels", ["clean", "clean"], "names one twice"),
+])
+def test_bad_arguments_stop_before_compiling(bench, monkeypatch, flag, values, match):
+    def boom(*a, **k):
+        raise AssertionError("compiled / built an env despite bad arguments")
+
+    monkeypatch.setattr(bench, "breakdown_suite", boom)
+    with pytest.raises(SystemExit, match=match):
+        bench.main(_swap(SMALL, flag, *values))
+
+
+def test_group_index_out_of_range(bench, monkeypatch):
+    monkeypatch.setattr(bench, "breakdown_suite", lambda *a, **k: pytest.fail("ran despite bad arguments"))
+    with pytest.raises(SystemExit, match="suite spatial has 1 scene group"):
+        bench.main(SMALL + ["--group-index", "1"])
+
+
+@pytest.mark.slow
+def test_tiny_cpu_breakdown(bench, tmp_path, capsys):
+    out = bench.main(SMALL + ["--json", str(tmp_path / "bd.json")])
+    text = capsys.readouterr().out
+    for _, label in bench.COMPONENTS + bench.WHOLE:
+        assert f"| {label}" in text, label
+    assert f"| **{bench.SUM_LABEL}** |" in text and f"| {bench.OTHER_LABEL} |" in text
+    assert "| 3. wrist render | — | — | — |" in text  # the tiny policy does not use the wrist
+    assert "B = 2 envs x 2 levels = 4" in text and "spatial — its shared scene" in text
+    rows = {r["component"]: r for r in out["rows"]}
+    assert set(rows) == {k for k, _ in bench.COMPONENTS + bench.WHOLE}
+    assert rows["rollout"]["ms_per_step"] > 0 and rows["rollout"]["calls"] == 1
+    for k, r in rows.items():
+        if k == "wrist":
+            assert r["ms_per_step"] is None
+            continue
+        assert math.isfinite(r["ms_per_step"]) and r["ms_per_step"] >= 0, k
+        assert math.isfinite(r["compile_s"]) and r["compile_s"] > 0, k
+    assert rows["policy"]["ms_per_call"] == pytest.approx(rows["policy"]["ms_per_step"] * 2)
+    assert json.loads((tmp_path / "bd.json").read_text())["rows"] == out["rows"]
