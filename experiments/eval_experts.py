@@ -205,9 +205,7 @@ def main(argv=None) -> int:
     if not 0.0 <= args.min_rate <= 1.0:
         raise ValueError(f"--min-rate must be in [0, 1], got {args.min_rate}")
     suites = list(tasks_lib.SUITE_NAMES) if args.suite == "all" else [args.suite]
-    EnvConfig(layout_shift=args.layout_shift)  # ValueError for a bad value, before any compile
-    if args.layout_shift > 0 and suites != ["object"]:
-        raise ValueError(f"--layout-shift is defined for --suite object only, got --suite {args.suite}")
+    EnvConfig(layout_shift=args.layout_shift)  # ValueError for a bad value; a suite without it: make_suite_env's, before any compile
     selected = {s: select_tasks(s, args.tasks) for s in suites}
     if args.tasks:
         wanted = {x.strip() for x in args.tasks.split(",") if not x.strip().isdigit()}

@@ -1,16 +1,12 @@
 """experiments/bench_breakdown.py: bad arguments stop before anything compiles; a tiny CPU run
 (spatial, 2 envs x 2 levels, 2 steps, 16 px, tiny policy) prints a table with every component row,
 a positive whole-rollout time and finite, non-negative component times."""
-import importlib.util
 import json
 import math
-import pathlib
-import sys
 
 import pytest
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "experiments" / "bench_breakdown.py"
+from tests._scripts import load_script
 
 SMALL = ["--config", "tiny", "--suites", "spatial", "--envs", "2", "--levels", "clean", "ll_severe", "--steps", "2",
          "--image-size", "16", "--repeats", "1"]
@@ -18,11 +14,7 @@ SMALL = ["--config", "tiny", "--suites", "spatial", "--envs", "2", "--levels", "
 
 @pytest.fixture(scope="module")
 def bench():
-    sys.path.insert(0, str(SCRIPT.parent))
-    spec = importlib.util.spec_from_file_location("bench_breakdown", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("bench_breakdown")
 
 
 def _swap(args, flag, *values):

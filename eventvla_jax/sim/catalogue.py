@@ -39,7 +39,7 @@ import numpy as np
 
 from . import predicates as P
 from . import scene as scene_lib
-from .env import TaskSpec
+from .env import MAX_LAYOUT_SHIFT as MAX_SHIFT, TaskSpec
 from .scene import Placement
 
 SUITE_NAMES = ("spatial", "object", "goal", "long")
@@ -48,7 +48,6 @@ WAIT_STEPS = 10
 DROP = 0.003  # m: free objects start this far above their support
 PARK_X = 0.9  # m: parked objects stand on the floor at x >= PARK_X (outside the table and the views)
 HALF_PI = math.pi / 2
-MAX_SHIFT = 0.1  # m: largest layout shift (EnvConfig.layout_shift) a task accepts
 SHIFTABLE_SUITES = ("object",)
 
 

@@ -52,6 +52,9 @@ class TaskSpec:
     success_fn: Callable
 
 
+MAX_LAYOUT_SHIFT = 0.1  # m: the largest EnvConfig.layout_shift (a task's Task.init_fn shift)
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """Static env settings (times in seconds unless noted)."""
@@ -77,8 +80,8 @@ class EnvConfig:
 
     def __post_init__(self):
         v = self.layout_shift
-        if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v <= 0.1):
-            raise ValueError(f"EnvConfig.layout_shift must be a number of metres in [0, 0.1], got {v!r}")
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v <= MAX_LAYOUT_SHIFT):
+            raise ValueError(f"EnvConfig.layout_shift must be a number of metres in [0, {MAX_LAYOUT_SHIFT}], got {v!r}")
         if self.low_light is not None and self.low_light not in degrade.LEVEL_NAMES:
             raise ValueError(f"low_light must be None or one of {list(degrade.LEVEL_NAMES)}, got {self.low_light!r}")
         if not isinstance(self.low_light_events, bool):

@@ -2,25 +2,16 @@
 device) are kept and not rerun, other settings / a corrupt file / ``--resume`` without ``--json``
 stop before anything compiles.  (The sweep itself is the rollout + ``sweep.run_suite``, tested in
 test_rollout.py / test_precompile.py; here nothing is compiled.)"""
-import importlib.util
 import json
-import pathlib
-import sys
 
 import jax
 import pytest
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-SCRIPT = ROOT / "experiments" / "bench_sweep.py"
-
+from tests._scripts import load_script
 
 @pytest.fixture(scope="module")
 def bench():
-    sys.path.insert(0, str(SCRIPT.parent))
-    spec = importlib.util.spec_from_file_location("bench_sweep", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("bench_sweep")
 
 
 ARGS = ["--config", "tiny", "--levels", "clean", "ll_dark", "--trials", "2", "--max-steps", "12"]
