@@ -15,7 +15,8 @@ warmed up once before the timed calls (median of ``--repeats``):
    shift (frames: the env's reset render with a +-5 % flicker, so the emulator sees changes);
 5. degradation: ``degrade.apply`` of each env's agentview image at its level, once per replan
    (the rollout degrades the image the policy sees), as eval/rollout.py vmaps it;
-6. policy: the ``--config`` policy (random weights, ``use_events=True``) on a ``B``-row
+6. policy: the ``--config`` experiment preset's policy (``configs.get``; random weights,
+   ``use_events=True``) on a ``B``-row
    ``synthetic_batch``, once per replan (every ``chunk_len`` = K control steps);
 7. the whole env step (``Env.step`` vmapped, zero actions);
 8. the whole rollout (``eval.rollout.make_rollout`` + ``eval.sweep.precompile``, called as
@@ -30,12 +31,15 @@ part runs in its own fusion, and the physics solver's iterations depend on the a
 here, the random policy's in the rollout).  Only the first scene group of
 each suite (``tasks.scene_groups``; long has three) is measured unless ``--group-index`` says
 otherwise; the output says which.  Image size: the policy config's unless ``--image-size``.
+``--set policy.FIELD=VALUE`` (repeatable) changes a field of the preset's policy, as in run_all.py
+(``--image-size`` applies on top).
 
     python experiments/bench_breakdown.py --config small --suites spatial object goal long \\
         --envs 500 --steps 20 --json results/breakdown_<card>.json                 # GPU, sweep sizes
     XLA_FLAGS=--xla_cpu_use_fusion_emitters=false python experiments/bench_breakdown.py \\
         --config tiny --suites spatial --envs 2 --levels clean ll_severe --steps 2 --image-size 16 \\
         --repeats 1                                                                 # CPU smoke run
+    python experiments/bench_breakdown.py --config small --set policy.use_wrist=true --suites goal  # GPU, + wrist
 
 PREDICTIONS (not measurements; no GPU figure exists yet) for ``--config small`` (128 px, no
 wrist, K = 8, 8-frame PREI history, 10 physics sub-steps and 5 agentview frames per control
@@ -70,24 +74,23 @@ import argparse
 import statistics
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+from mujoco import mjx
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-from flax import nnx  # noqa: E402
-from mujoco import mjx  # noqa: E402
-
-from eventvla_jax import degrade  # noqa: E402
-from eventvla_jax.eval import rollout as rollout_lib  # noqa: E402
-from eventvla_jax.eval.sweep import precompile, sweep_episodes  # noqa: E402
-from eventvla_jax.model import EventVLAPolicy, WordTokenizer, get_config  # noqa: E402
-from eventvla_jax.model.policy import synthetic_batch  # noqa: E402
-from eventvla_jax.pipeline.jsonio import write_json_atomic  # noqa: E402
-from eventvla_jax.sim import tasks as tasks_lib  # noqa: E402
-from eventvla_jax.sim.env import ACTION_DIM, EnvConfig  # noqa: E402
+import configs
+from eventvla_jax import degrade
+from eventvla_jax.eval import rollout as rollout_lib
+from eventvla_jax.eval.sweep import precompile, sweep_episodes
+from eventvla_jax.model import EventVLAPolicy, WordTokenizer
+from eventvla_jax.model.policy import synthetic_batch
+from eventvla_jax.pipeline.jsonio import write_json_atomic
+from eventvla_jax.pipeline.overrides import add_set_argument, apply_experiment_overrides
+from eventvla_jax.sim import tasks as tasks_lib
+from eventvla_jax.sim.env import ACTION_DIM, EnvConfig
 
 SUITES = ("spatial", "object", "goal", "long")
 # (key, label) of every table row, in order; the sum and "other" rows are derived
@@ -339,7 +342,8 @@ def format_table(rows: list) -> str:
 def parse_args(argv=None) -> argparse.Namespace:
     """Parse and validate every argument (SystemExit with the valid choices) before anything compiles."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", default="small", help="policy size (tiny / small / base), random weights")
+    ap.add_argument("--config", default="small",
+                    help=f"experiment preset whose policy runs with random weights, one of {list(configs.names())}")
     ap.add_argument("--suites", nargs="+", default=list(SUITES))
     ap.add_argument("--levels", nargs="+", default=list(degrade.LEVEL_NAMES))
     ap.add_argument("--envs", type=int, default=500, help="envs per level (default 500 = 10 tasks x 50 trials)")
@@ -350,6 +354,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="which of each suite's scene groups (tasks.scene_groups) to measure (default: the first)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="rows, rewritten after every suite")
+    add_set_argument(ap, help="override a field of the --config preset's policy: policy.FIELD=VALUE, VALUE read "
+                              "as JSON or else a string; repeatable (--image-size applies on top)")
     a = ap.parse_args(argv)
     bad = [s for s in a.suites if s not in SUITES]
     if bad:
@@ -366,11 +372,12 @@ def parse_args(argv=None) -> argparse.Namespace:
         if getattr(a, name) < 1:
             raise SystemExit(f"--{name} must be a positive int, got {getattr(a, name)}")
     try:
-        over = {} if a.image_size is None else {"image_size": a.image_size}
-        pcfg = get_config(a.config, **over)
+        pcfg = apply_experiment_overrides(configs.get(a.config), a.sets).policy
+        if a.image_size is not None:
+            pcfg = pcfg.replace(image_size=a.image_size)
         EnvConfig(image_size=pcfg.image_size, history=pcfg.history_len)
     except ValueError as e:
-        raise SystemExit(f"--config / --image-size: {e}")
+        raise SystemExit(f"--config / --image-size / --set: {e}")
     a.policy_cfg = pcfg
     a.groups = {}
     for s in a.suites:
@@ -394,8 +401,11 @@ def main(argv=None) -> dict:
     settings = {"device": dev, "jax": jax.__version__, "config": a.config, "image_size": pcfg.image_size,
                 "use_wrist": pcfg.use_wrist, "envs": a.envs, "levels": list(a.levels), "B": b, "steps": a.steps,
                 "repeats": a.repeats, "group_index": a.group_index, "seed": a.seed}
+    if a.sets:
+        settings["sets"] = list(a.sets)
     header = (f"## Rollout step breakdown — {dev}, jax {jax.__version__}, B = {a.envs} envs x {len(a.levels)} levels "
-              f"= {b:,}, {a.steps} control steps, config {a.config} ({pcfg.image_size} px, K = {pcfg.chunk_len}, "
+              f"= {b:,}, {a.steps} control steps, config {a.config}{''.join(' --set ' + x for x in a.sets)} "
+              f"({pcfg.image_size} px, K = {pcfg.chunk_len}, "
               f"{'wrist' if pcfg.use_wrist else 'no wrist'}, random weights), median of {a.repeats}")
     rows, tables = [], []
     for suite in a.suites:

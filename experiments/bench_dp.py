@@ -1,9 +1,10 @@
 """Data-parallel scaling of the Event-VLA train step: 1, 2, 4, 8 devices, same global batch.
 
 For every device count n in ``--devices`` (those above the visible count are skipped, with a
-note), the ``--config`` policy (stage ``train_eventvla``: LoRA + new modules trainable, fusion
-routed) is initialised from the same key, and ``--steps`` train steps run on the same sequence of
-synthetic batches of ``--global-batch`` samples, split over an n-device ``("data",)`` mesh
+note), the ``--config`` experiment preset's policy (``configs.get``; ``--set policy.FIELD=VALUE``
+changes a field of it, fusion and ``--dtype`` apply on top; stage ``train_eventvla``: LoRA + new
+modules trainable, fusion routed) is initialised from the same key, and ``--steps`` train steps
+run on the same sequence of synthetic batches of ``--global-batch`` samples, split over an n-device ``("data",)`` mesh
 (``train.step.make_mesh`` / ``shard_batch``; parameters replicated).  Printed per n: the
 per-device batch, the median step time over the steps after the first ``--warmup`` (the first
 step compiles), samples/s, the scaling efficiency ``samples/s(n) / (n * samples/s(1))`` (against
@@ -14,8 +15,9 @@ agree to rounding; bf16 rounds more than float32).
     python experiments/bench_dp.py --config small --global-batch 64 --steps 30            # GPUs
     XLA_FLAGS=--xla_force_host_platform_device_count=8 JAX_PLATFORMS=cpu \\
         python experiments/bench_dp.py --config tiny --global-batch 8 --steps 4 --warmup 1 # CPU check
+    python experiments/bench_dp.py --config small --set policy.lora_rank=8     # a field of the preset's policy
 
-Bad input (a global batch not divisible by a device count, steps <= warmup, an unknown size)
+Bad input (a global batch not divisible by a device count, steps <= warmup, an unknown preset or field)
 raises before anything compiles.
 """
 from __future__ import annotations
@@ -27,22 +29,31 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import jax
+import numpy as np
+from flax import nnx
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-from flax import nnx  # noqa: E402
-
-from eventvla_jax.model import EventVLAPolicy, get_config, synthetic_batch, trainable_filter  # noqa: E402
-from eventvla_jax.model.config import SIZES  # noqa: E402
-from eventvla_jax.train.losses import compute_loss  # noqa: E402
-from eventvla_jax.train.optim import TrainConfig, make_optimizer  # noqa: E402
-from eventvla_jax.train.step import init_train_state, make_mesh, make_train_step, shard_batch  # noqa: E402
+import configs
+from eventvla_jax.model import EventVLAPolicy, PolicyConfig, synthetic_batch, trainable_filter
+from eventvla_jax.pipeline.overrides import add_set_argument, apply_experiment_overrides
+from eventvla_jax.train.losses import compute_loss
+from eventvla_jax.train.optim import TrainConfig, make_optimizer
+from eventvla_jax.train.step import init_train_state, make_mesh, make_train_step, shard_batch
 
 
-def run_on(n: int, size: str, global_batch: int, steps: int, warmup: int, dtype: str, seed: int = 0) -> dict:
-    """``steps`` train steps on the first ``n`` devices; returns losses (per step), step times (s)."""
-    cfg = get_config(size, fusion="routed", dtype=dtype)
+def policy_config(args) -> PolicyConfig:
+    """The ``--config`` preset's policy with the ``--set`` items applied (ValueError for a bad one), before this
+    script's own fusion and dtype."""
+    if args.config not in configs.names():
+        raise ValueError(f"unknown --config {args.config!r}; expected one of {list(configs.names())}")
+    return apply_experiment_overrides(configs.get(args.config), args.sets).policy
+
+
+def run_on(n: int, policy: PolicyConfig, global_batch: int, steps: int, warmup: int, dtype: str,
+           seed: int = 0) -> dict:
+    """``steps`` train steps of ``policy`` (fusion routed, ``dtype``) on the first ``n`` devices; returns losses
+    (per step), step times (s)."""
+    cfg = policy.replace(fusion="routed", dtype=dtype)
     model = EventVLAPolicy(cfg, rngs=nnx.Rngs(seed))
     tx = make_optimizer(TrainConfig(batch_size=global_batch))
     filt = trainable_filter("train_eventvla")
@@ -86,16 +97,18 @@ def compare(rows: list) -> list:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", default="small", help=f"policy size, one of {list(SIZES)}")
+    ap.add_argument("--config", default="small",
+                    help=f"experiment preset whose policy is trained, one of {list(configs.names())}")
     ap.add_argument("--devices", type=int, nargs="+", default=[1, 2, 4, 8])
     ap.add_argument("--global-batch", type=int, default=64)
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--warmup", type=int, default=3, help="steps (compile included) left out of the timing")
     ap.add_argument("--dtype", default="bfloat16", choices=["float32", "bfloat16"])
     ap.add_argument("--json", type=Path, default=None)
+    add_set_argument(ap, help="override a field of the --config preset's policy: policy.FIELD=VALUE, VALUE read "
+                              "as JSON or else a string; repeatable (fusion and dtype are this script's)")
     a = ap.parse_args(argv)
-    if a.config not in SIZES:
-        raise ValueError(f"unknown --config {a.config!r}; expected one of {list(SIZES)}")
+    policy = policy_config(a)
     if a.warmup < 1 or a.steps <= a.warmup:
         raise ValueError(f"need --steps > --warmup >= 1 (the first step compiles), got {a.steps}, {a.warmup}")
     if any(n < 1 for n in a.devices):
@@ -110,13 +123,14 @@ def main(argv=None) -> dict:
         raise ValueError(f"--global-batch {a.global_batch} is not divisible by device count(s) {bad}")
     rows = []
     for n in counts:
-        rows.append(run_on(n, a.config, a.global_batch, a.steps, a.warmup, a.dtype))
+        rows.append(run_on(n, policy, a.global_batch, a.steps, a.warmup, a.dtype))
         r = rows[-1]
         print(f"  {n} device(s): {r['step_ms']:.2f} ms/step, {r['samples_s']:,.0f} samples/s "
               f"(first step {r['compile_s']:.1f} s)", file=sys.stderr, flush=True)
     compare(rows)
     dev = jax.devices()[0].device_kind
-    print(f"\n## Data-parallel train step — {avail} x {dev}, jax {jax.__version__}, size {a.config}, {a.dtype}, "
+    print(f"\n## Data-parallel train step — {avail} x {dev}, jax {jax.__version__}, size {a.config}"
+          + "".join(f" --set {x}" for x in a.sets) + f", {a.dtype}, "
           f"global batch {a.global_batch}, {a.steps} steps (median of the last {a.steps - a.warmup})\n")
     if skipped:
         print(f"skipped (not visible): {skipped} devices\n")
@@ -127,6 +141,8 @@ def main(argv=None) -> dict:
               f"{r['efficiency'] * 100:.1f} % | {r['max_abs_loss_diff']:.2e}, {r['max_rel_loss_diff']:.2e} |")
     out = {"device": dev, "visible": avail, "config": a.config, "dtype": a.dtype, "global_batch": a.global_batch,
            "steps": a.steps, "warmup": a.warmup, "skipped": skipped, "rows": rows}
+    if a.sets:
+        out["sets"] = list(a.sets)
     if a.json:
         a.json.write_text(json.dumps(out, indent=1))
     return out

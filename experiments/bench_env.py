@@ -10,10 +10,13 @@ actions, vmapped over ``--envs`` environments; compile time is reported separate
 
     python experiments/bench_env.py --envs 256 1024 4096              # GPU
     python experiments/bench_env.py --envs 4 --size 32 --steps 5      # CPU smoke run
+    python experiments/bench_env.py --envs 1024 --suite goal --set dvs.threshold_on=0.3 --set shadows=true
 
 Scene: a suite's shared scene when ``--suite`` is given and the task registry exists,
 otherwise a small tabletop (gripper, table, bowl, plate, cube, cookie box) with a
-lift-the-cube task.
+lift-the-cube task.  ``--set FIELD=VALUE`` (repeatable; ``SECTION.FIELD=VALUE`` for a nested config such as
+``dvs``) overrides a field of the env config (``sim.env.EnvConfig``) that ``--size`` builds, for every
+pipeline ((b) then runs it with events off, (c) and (d) with events on).
 """
 from __future__ import annotations
 
@@ -24,15 +27,14 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import jax
+import jax.numpy as jnp
+from mujoco import mjx
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-from mujoco import mjx  # noqa: E402
-
-from eventvla_jax import degrade  # noqa: E402
-from eventvla_jax.sim import env as env_lib  # noqa: E402
-from eventvla_jax.sim import scene  # noqa: E402
+from eventvla_jax import degrade
+from eventvla_jax.pipeline.overrides import add_set_argument, apply_sets
+from eventvla_jax.sim import env as env_lib
+from eventvla_jax.sim import scene
 
 
 def scene_size(m) -> dict:
@@ -69,6 +71,13 @@ def make_env(suite, cfg, coarse=False, task_subset=None):
     if coarse or task_subset:
         raise ValueError("--coarse and --tasks need --suite (both are derived from a suite's tasks)")
     return default_env(cfg)
+
+
+def env_configs(size: int, sets=()) -> dict:
+    """``{"b": events off, "c": events on}``: the ``size`` px env config (agentview and wrist) with the ``--set``
+    items ``sets`` applied, then the pipeline's event switch (ValueError for a bad value or an unknown field)."""
+    base = apply_sets(env_lib.EnvConfig(image_size=size, render_wrist=True, events=False), sets)
+    return {"b": dataclasses.replace(base, events=False), "c": dataclasses.replace(base, events=True)}
 
 
 def _task_arg(s: str):
@@ -147,10 +156,13 @@ def main(argv=None):
     ap.add_argument("--tasks", nargs="+", type=_task_arg, default=None,
                     help="with --suite: the scene of these tasks only (names or indices; tasks.task_groups)")
     ap.add_argument("--json", type=Path, default=None)
+    add_set_argument(ap, help="override a field of the env config (EnvConfig) after --size: FIELD=VALUE or "
+                              "SECTION.FIELD=VALUE (e.g. dvs.threshold_on=0.3), VALUE read as JSON or else a string; "
+                              "repeatable")
     a = ap.parse_args(argv)
-    base = env_lib.EnvConfig(image_size=a.size, render_wrist=True, events=False)
-    envs = {"b": make_env(a.suite, base, a.coarse, a.tasks),
-            "c": make_env(a.suite, dataclasses.replace(base, events=True), a.coarse, a.tasks)}
+    cfgs = env_configs(a.size, a.sets)  # ValueError for a bad --size or --set, before any scene is built
+    envs = {"b": make_env(a.suite, cfgs["b"], a.coarse, a.tasks),
+            "c": make_env(a.suite, cfgs["c"], a.coarse, a.tasks)}
     envs["a"], envs["d"] = envs["b"], envs["c"]
     levels = degrade.stack_levels()
     names = {"a": "physics only", "b": "+ RGB agentview & wrist", "c": "+ event camera & PREI",
@@ -175,14 +187,16 @@ def main(argv=None):
     print(f"\nscene: {a.suite or 'default tabletop'}{sub}{' (coarse collisions)' if a.coarse else ''}: {size['ngeom']} geoms, nv {size['nv']}, {size['ncon']} contact "
           f"slots, {size['nefc']} constraint rows per physics step (MJX evaluates every slot every step)")
     print(f"\n## Env control steps/s — {dev}, jax {jax.__version__}, {a.size}x{a.size}, "
-          f"{n_sub} physics sub-steps / control step, {envs['c'].cfg.frames_per_step} event frames / step\n")
+          f"{n_sub} physics sub-steps / control step, {envs['c'].cfg.frames_per_step} event frames / step"
+          + "".join(f", --set {x}" for x in a.sets) + "\n")
     print("| envs | pipeline | control steps/s | physics steps/s | compile (s) |")
     print("|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['envs']} | ({r['pipeline']}) {r['name']} | {r['steps_per_s']:,.0f} | "
               f"{r['steps_per_s'] * n_sub:,.0f} | {r['compile_s']:.1f} |")
     if a.json:
-        a.json.write_text(json.dumps({"device": dev, "size": a.size, "scene": size, "rows": rows}, indent=1))
+        sets = {"sets": list(a.sets)} if a.sets else {}
+        a.json.write_text(json.dumps({"device": dev, "size": a.size, "scene": size, "rows": rows, **sets}, indent=1))
 
 
 if __name__ == "__main__":

@@ -28,14 +28,12 @@ import sys
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-
-from eventvla_jax.events import EventStream, PREIConfig, TimeSurfaceConfig, prei, time_surface  # noqa: E402
+from eventvla_jax.events import EventStream, PREIConfig, TimeSurfaceConfig, prei, time_surface
+from eventvla_jax.events.scenes import list_capacity, moving_scene_frames
 
 RESOLUTIONS = {"128x128": (128, 128), "346x260": (260, 346), "640x480": (480, 640)}
 # Peak HBM bandwidth in bytes/s by device kind (vendor figures).
@@ -155,20 +153,10 @@ def bench_representations(event_counts, resolutions, repeats, with_numpy=True):
     return rows, kind, peak, on_gpu
 
 
-def list_capacity(frames, ts, keys) -> int:
-    """The event-list capacity that holds every event of ``frames`` for each of ``keys`` (one vmapped
-    emulation at the default capacity: kept events + those it dropped for capacity, the fullest video)."""
-    from eventvla_jax.events import DVSConfig, dvs
-
-    t = jnp.asarray(ts)
-    ev, _, st = jax.jit(jax.vmap(lambda k: dvs(jnp.asarray(frames), t, DVSConfig(), key=k)))(keys)
-    return max(1, int(jnp.max(ev.num_valid() + st.n_overflow)))
-
-
 def bench_dvs(resolutions, n_frames, repeats, batches=(1, 64)):
     """Frames/s of the emulator on one sweeping-bar video, and on a vmapped
     batch of videos (what a batched env feeds it); frames/s counts every video.
-    The event list holds every event (:func:`list_capacity`; checked before timing)."""
+    The event list holds every event (:func:`eventvla_jax.events.scenes.list_capacity`; checked before timing)."""
     from eventvla_jax.events import DVSConfig, dvs, dvs_prei
 
     rows = []
@@ -193,18 +181,6 @@ def bench_dvs(resolutions, n_frames, repeats, batches=(1, 64)):
             rows.append(row)
             print(f"  done dvs {res} batch {b}", file=sys.stderr, flush=True)
     return rows
-
-
-def moving_scene_frames(n, h, w, dt_us=1000):
-    """A bright bar sweeping over a striped background, (n, h, w, 1) float32."""
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    bg = 0.3 + 0.1 * np.sin(xx / 3.0) * np.cos(yy / 5.0)
-    frames = []
-    for k in range(n):
-        cx = (0.2 + 0.6 * k / max(n - 1, 1)) * w
-        bar = np.exp(-(((xx - cx) / (0.04 * w)) ** 2))
-        frames.append(np.clip(bg + 0.6 * bar, 0, 1))
-    return np.stack(frames)[..., None].astype(np.float32), (np.arange(n) * dt_us).astype(np.int32)
 
 
 def fmt(v, unit=1e6):

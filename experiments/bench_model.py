@@ -2,7 +2,8 @@
 
 (a) Train step (the library's jitted, donated ``make_train_step``, stage
     ``train_eventvla``: LoRA + new modules trainable) at batch ``--batch`` for the
-    given sizes, bf16 compute with f32 master weights: samples/s, and model
+    policies of the ``--sizes`` experiment presets (``configs.get``; ``paper`` is the
+    base model), bf16 compute with f32 master weights: samples/s, and model
     FLOP utilisation = XLA's FLOP count of the compiled step / time / the bf16
     matmul ceiling measured in the same run (an 8192^3 matmul), also against
     the vendor peak when the card is known.
@@ -11,9 +12,13 @@
     median of ``--calls`` jitted calls after warm-up, printed as the paper's
     Table 3 with dLat relative to ``none``.
 
-    python experiments/bench_model.py                       # small + base (GPU)
+``--set policy.FIELD=VALUE`` (repeatable) changes a field of every preset's policy, as in run_all.py;
+the variants above (fusion, queries, dtype, attention core, event head) apply on top.
+
+    python experiments/bench_model.py                       # small + paper (the base model; GPU)
     python experiments/bench_model.py --sizes tiny --calls 20 --steps 3   # CPU smoke run
-    python experiments/bench_model.py --breakdown --sizes small base    # where the step time goes
+    python experiments/bench_model.py --breakdown --sizes small paper   # where the step time goes
+    python experiments/bench_model.py --sizes small --set policy.image_size=64 --no-latency  # another policy
 
 FLOPs: model FLOPs from the analytic count of :mod:`eventvla_jax.model.flops` (every matmul,
 attention product and convolution; 3 x forward for a train step, the usual MFU convention;
@@ -30,18 +35,18 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import jax
+import jax.numpy as jnp
+from flax import nnx
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-from flax import nnx  # noqa: E402
-
-from eventvla_jax.model import EventVLAPolicy, get_config, synthetic_batch, trainable_filter  # noqa: E402
-from eventvla_jax.model.config import ATTENTION_IMPLS  # noqa: E402
-from eventvla_jax.model.flops import forward_flops, train_flops  # noqa: E402
-from eventvla_jax.train.losses import compute_loss  # noqa: E402
-from eventvla_jax.train.optim import TrainConfig, make_optimizer  # noqa: E402
-from eventvla_jax.train.step import init_train_state, make_mesh, make_train_step, shard_batch  # noqa: E402
+import configs
+from eventvla_jax.model import EventVLAPolicy, synthetic_batch, trainable_filter
+from eventvla_jax.model.config import ATTENTION_IMPLS
+from eventvla_jax.model.flops import forward_flops, train_flops
+from eventvla_jax.pipeline.overrides import add_set_argument, apply_experiment_overrides
+from eventvla_jax.train.losses import compute_loss
+from eventvla_jax.train.optim import TrainConfig, make_optimizer
+from eventvla_jax.train.step import init_train_state, make_mesh, make_train_step, shard_batch
 
 VENDOR_BF16_DENSE = {"H100": 989e12, "H200": 989e12}  # SXM dense bf16, FLOP/s
 
@@ -82,8 +87,14 @@ def time_call(fn, args, repeats, donate_first=False):
     return statistics.median(ts), args
 
 
-def bench_train(size, batch_size, steps, dtype, **overrides):
-    cfg = get_config(size, **{"fusion": "routed", "dtype": dtype, **overrides})
+def policy_configs(names, sets=()) -> dict:
+    """``{name: the experiment preset's policy with the --set items applied}`` (ValueError for a bad name or item)."""
+    return {n: apply_experiment_overrides(configs.get(n), sets).policy for n in dict.fromkeys(names)}
+
+
+def bench_train(size, policy, batch_size, steps, dtype, **overrides):
+    """Train-step row of ``policy`` (preset ``size``) with fusion routed, ``dtype`` and ``overrides`` on top."""
+    cfg = policy.replace(**{"fusion": "routed", "dtype": dtype, **overrides})
     model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
     tcfg = TrainConfig(batch_size=batch_size)
     tx = make_optimizer(tcfg)
@@ -117,18 +128,18 @@ def bench_train(size, batch_size, steps, dtype, **overrides):
             "loss": float(m["loss"]), "first_loss": first_loss, "finite": bool(m["finite"])}
 
 
-def bench_breakdown(size, batch_size, repeats, dtype):
+def bench_breakdown(size, policy, batch_size, repeats, dtype):
     """Where the train step's time goes: whole steps of three variants (the size's default, the
     ConvTranspose event head, no event head), then the event head alone (forward + backward) with
     each upsampler."""
     rows = []
     variants = [dict(), dict(event_head_upsample="deconv", event_head_final_scale=1), dict(aux="none")]
     for ov in variants:
-        r = bench_train(size, batch_size, repeats, dtype, **ov)
+        r = bench_train(size, policy, batch_size, repeats, dtype, **ov)
         rows.append({"what": "train step " + r["variant"], "ms": r["step_ms"], "flops": r["flops_step"]})
         print(f"  {size} {rows[-1]['what']}: {r['step_ms']:.2f} ms", flush=True)
     for up, fs in (("deconv", 1), ("subpixel", 1), ("subpixel", 4)):
-        cfg = get_config(size, fusion="routed", dtype=dtype, event_head_upsample=up, event_head_final_scale=fs)
+        cfg = policy.replace(fusion="routed", dtype=dtype, event_head_upsample=up, event_head_final_scale=fs)
         model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
         graphdef, params = nnx.split(model)
         batch = jax.jit(synthetic_batch, static_argnums=(0, 2))(cfg, jax.random.key(1), batch_size)
@@ -151,12 +162,21 @@ def bench_breakdown(size, batch_size, repeats, dtype):
     return rows
 
 
-def bench_latency(size, calls, dtype):
+LATENCY_VARIANTS = (("none", "full"), ("routed", "full"), ("unified", "full"), ("adapter", "full"),
+                    ("routed", "no_common"), ("routed", "no_event"))
+
+
+def latency_config(policy, fusion, queries, dtype):
+    """``policy`` as one interface of the latency table: ``fusion``, ``queries`` and ``dtype`` on top (fusion
+    ``none``, RGB only, has no event head: aux ``none``)."""
+    no_aux = {"aux": "none"} if fusion == "none" else {}
+    return policy.replace(fusion=fusion, queries=queries, dtype=dtype, **no_aux)
+
+
+def bench_latency(policy, calls, dtype):
     rows = []
-    variants = [("none", "full"), ("routed", "full"), ("unified", "full"), ("adapter", "full"),
-                ("routed", "no_common"), ("routed", "no_event")]
-    for fusion, queries in variants:
-        cfg = get_config(size, fusion=fusion, queries=queries, dtype=dtype)
+    for fusion, queries in LATENCY_VARIANTS:
+        cfg = latency_config(policy, fusion, queries, dtype)
         model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
         graphdef, params = nnx.split(model)
         batch = jax.jit(synthetic_batch, static_argnums=(0, 2), static_argnames=("with_targets",))(
@@ -184,8 +204,10 @@ def bench_latency(size, calls, dtype):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sizes", nargs="+", default=["small", "base"])
-    ap.add_argument("--latency-size", default=None, help="size for the Table 3 latency rows (default: last of --sizes)")
+    ap.add_argument("--sizes", nargs="+", default=["small", "paper"],
+                    help=f"experiment presets whose policies are timed, of {list(configs.names())}")
+    ap.add_argument("--latency-size", default=None,
+                    help="preset for the Table 3 latency rows (default: last of --sizes)")
     ap.add_argument("--batch", type=int, nargs="+", default=[64], help="train-step batch size(s)")
     ap.add_argument("--attention", nargs="+", default=["einsum"], choices=list(ATTENTION_IMPLS),
                     help="attention core(s) of the train-step rows (cudnn: fused kernel, GPU + bf16 only)")
@@ -195,7 +217,15 @@ def main(argv=None):
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--no-latency", action="store_true", help="train-step table only")
     ap.add_argument("--breakdown", action="store_true", help="time variants and pieces of the step instead")
+    add_set_argument(ap, help="override a field of every preset's policy: policy.FIELD=VALUE, VALUE read as JSON "
+                              "or else a string; repeatable (the timed variants apply on top)")
     a = ap.parse_args(argv)
+    try:
+        policies = policy_configs(a.sizes + [a.latency_size or a.sizes[-1]], a.sets)
+    except ValueError as e:
+        ap.error(str(e))
+    note = "".join(f", --set {x}" for x in a.sets)  # in the headers and (as "sets") the JSON, when given
+    sets = {"sets": list(a.sets)} if a.sets else {}
     dev = jax.devices()[0]
     kind = dev.device_kind
     ceiling = matmul_ceiling()
@@ -203,9 +233,9 @@ def main(argv=None):
     if a.breakdown:
         out = {}
         for size in a.sizes:
-            rows = bench_breakdown(size, a.batch[0], a.steps, a.dtype)
+            rows = bench_breakdown(size, policies[size], a.batch[0], a.steps, a.dtype)
             out[size] = rows
-            print(f"\n## Train-step breakdown — {kind}, size {size}, batch {a.batch[0]}, {a.dtype}\n")
+            print(f"\n## Train-step breakdown — {kind}, size {size}{note}, batch {a.batch[0]}, {a.dtype}\n")
             print(f"bf16 matmul ceiling measured here: {ceiling / 1e12:.0f} TFLOP/s\n")
             print("| what | ms | GFLOP (lowered HLO) | TFLOP/s | % of ceiling |")
             print("|---|---|---|---|---|")
@@ -215,7 +245,7 @@ def main(argv=None):
                       f"{100 * f / (r['ms'] / 1e3) / ceiling:.1f} % |")
             sys.stdout.flush()
         if a.json:
-            a.json.write_text(json.dumps({"device": kind, "ceiling": ceiling, "breakdown": out}, indent=1))
+            a.json.write_text(json.dumps({"device": kind, "ceiling": ceiling, "breakdown": out, **sets}, indent=1))
         return
     train_rows = []
     for s in a.sizes:
@@ -223,14 +253,14 @@ def main(argv=None):
             for impl in a.attention:
                 ov = {} if impl == "einsum" else {"attention_impl": impl}
                 try:
-                    train_rows.append(bench_train(s, b, a.steps, a.dtype, **ov))
+                    train_rows.append(bench_train(s, policies[s], b, a.steps, a.dtype, **ov))
                 except Exception as e:  # one variant the card cannot run must not cost the others' rows
                     print(f"  {s} batch {b} attention {impl}: failed: {type(e).__name__}: {e}"[:600], flush=True)
                     continue
                 r = train_rows[-1]
                 print(f"  {s} batch {b} attention {impl}: {r['step_ms']:.2f} ms, first-step loss {r['first_loss']:.5f}, last {r['loss']:.5f}", flush=True)
 
-    print(f"\n## Train step — {kind}, jax {jax.__version__}, {a.dtype} compute / f32 master weights, stage train_eventvla\n")
+    print(f"\n## Train step — {kind}, jax {jax.__version__}, {a.dtype} compute / f32 master weights, stage train_eventvla{note}\n")
     print(f"bf16 matmul ceiling measured here: {ceiling / 1e12:.0f} TFLOP/s" + (f" (vendor dense peak {vendor / 1e12:.0f})" if vendor else ""))
     print("\n| size | params | batch | variant | step (ms) | samples/s | GFLOP/step (model) | MFU vs measured | MFU vs vendor | "
           "first-step loss | compile (s) |")
@@ -245,17 +275,17 @@ def main(argv=None):
     sys.stdout.flush()
     if a.no_latency:
         if a.json:
-            a.json.write_text(json.dumps({"device": kind, "ceiling": ceiling, "train": train_rows}, indent=1))
+            a.json.write_text(json.dumps({"device": kind, "ceiling": ceiling, "train": train_rows, **sets}, indent=1))
         return
     size = a.latency_size or a.sizes[-1]
-    lat_rows = bench_latency(size, a.calls, a.dtype)
-    print(f"\n## Inference latency (Table 3 analogue) — size {size}, batch 1, median of {a.calls} jitted calls\n")
+    lat_rows = bench_latency(policies[size], a.calls, a.dtype)
+    print(f"\n## Inference latency (Table 3 analogue) — size {size}{note}, batch 1, median of {a.calls} jitted calls\n")
     print("| fusion | queries | latency (ms) | p90 (ms) | dLat vs none |")
     print("|---|---|---|---|---|")
     for r in lat_rows:
         print(f"| {r['fusion']} | {r['queries']} | {r['latency_ms']:.3f} | {r['p90_ms']:.3f} | {r['dlat_pct']:+.1f} % |")
     if a.json:
-        a.json.write_text(json.dumps({"device": kind, "ceiling": ceiling, "train": train_rows, "latency": lat_rows}, indent=1))
+        a.json.write_text(json.dumps({"device": kind, "ceiling": ceiling, "train": train_rows, "latency": lat_rows, **sets}, indent=1))
 
 
 if __name__ == "__main__":

@@ -11,6 +11,10 @@ runs the passes of the slowest one) and the mean of the per-env counts.
     python experiments/bench_render.py --suite goal --size 128 --envs 64          # CPU
     python experiments/bench_render.py --suite all --size 64 128 --envs 1024      # GPU
     python experiments/bench_render.py --suite long --shadows --cameras wrist --json out.json
+    python experiments/bench_render.py --suite goal --methods tiled --set tile=16 --set heavy_frac=0.25
+
+The tiled method's settings (``render.Tiling``) come from ``--tile`` / ``--k-first`` / ``--k-more`` /
+``--heavy-frac``; ``--set FIELD=VALUE`` (repeatable) overrides a field of that config after them.
 """
 from __future__ import annotations
 
@@ -21,15 +25,13 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import jax
+import jax.numpy as jnp
+import mujoco
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import mujoco  # noqa: E402
-
-from eventvla_jax.sim import render, scene, tasks  # noqa: E402
+from eventvla_jax.pipeline.overrides import add_set_argument, apply_sets
+from eventvla_jax.sim import render, scene, tasks
 
 FIELDS = ("geom_xpos", "geom_xmat", "cam_xpos", "cam_xmat", "qpos")
 
@@ -57,6 +59,12 @@ def sample_states(suite: str, n: int, seed: int = 0):
         out["cam_xmat"].append(d.cam_xmat.reshape(-1, 3, 3).copy())
         out["qpos"].append(d.qpos.copy())
     return m, {f: jnp.asarray(np.stack(v), jnp.float32) for f, v in out.items()}
+
+
+def tiling_config(args) -> render.Tiling:
+    """The tiled method's settings: ``--tile`` / ``--k-first`` / ``--k-more`` / ``--heavy-frac``, then the ``--set``
+    items (ValueError for a bad value or an unknown field, listing the valid ones)."""
+    return apply_sets(render.Tiling(args.tile, args.k_first, args.k_more, args.heavy_frac), args.sets)
 
 
 def batched(rm, camera, size, shadows, method, tiling):
@@ -93,6 +101,8 @@ def main(argv=None):
     ap.add_argument("--k-more", type=int, default=render.Tiling.k_more)
     ap.add_argument("--heavy-frac", type=float, default=render.Tiling.heavy_frac)
     ap.add_argument("--json", type=Path, default=None)
+    add_set_argument(ap, help="override a field of the tiling config (render.Tiling) after its flags: FIELD=VALUE, "
+                              "VALUE read as JSON or else a string; repeatable")
     a = ap.parse_args(argv)
     suites = list(tasks.SUITE_NAMES) if a.suite == ["all"] else a.suite
     for s in suites:
@@ -100,7 +110,7 @@ def main(argv=None):
             ap.error(f"unknown suite {s!r}; choose from {tasks.SUITE_NAMES} or 'all'")
     if a.envs < 1 or a.repeats < 1:
         ap.error("--envs and --repeats must be >= 1")
-    tiling = render.Tiling(a.tile, a.k_first, a.k_more, a.heavy_frac)
+    tiling = tiling_config(a)  # ValueError for a bad value or --set field, before any scene is built
     rows = []
     for suite in suites:
         m, data = sample_states(suite, a.envs, a.seed)

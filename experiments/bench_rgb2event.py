@@ -26,15 +26,13 @@ import json
 import statistics
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from train_rgb2event import registry  # noqa: F401  (puts the repository root on sys.path)
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-
-from eventvla_jax.rgb2event import load_simulator, make_event_source, new_simulator  # noqa: E402
-from eventvla_jax.synthetic import render_video  # noqa: E402
+import configs
+from eventvla_jax.rgb2event import load_simulator, make_event_source, new_simulator
+from eventvla_jax.synthetic import render_video
 
 
 def _timeit(fn, repeats):
@@ -76,7 +74,7 @@ def bench(cfg, batch: int, repeats: int, frames_list=(5, 25), model=None) -> lis
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="small", help=f"simulator config (resolution, U-Net): {list(registry.names())}")
+    ap.add_argument("--config", default="small", help=f"simulator config (resolution, U-Net): {list(configs.names('rgb2event'))}")
     ap.add_argument("--run-dir", default=None, help="optional trained run to load the weights from")
     ap.add_argument("--batch", type=int, default=16, help="environments per call")
     ap.add_argument("--repeats", type=int, default=10)
@@ -84,7 +82,7 @@ def main(argv=None):
                     help="DVS frames per 50 ms control step for the emulator rows (5 = 100 Hz, 25 = 500 Hz)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
-    cfg = registry.get(a.config)
+    cfg = configs.get(a.config, "rgb2event")
     model = load_simulator(a.run_dir, cfg)[0] if a.run_dir else None
     if a.batch < 1 or a.repeats < 1 or any(f < 1 for f in a.frames):
         ap.error("--batch, --repeats and --frames must be positive")

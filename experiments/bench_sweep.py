@@ -7,7 +7,8 @@ levels) and ``eval.sweep.run_suite``, and prints per suite: episodes, compile ti
 episodes/s and control steps/s.  Default: 4 suites x 10 tasks x 50 rollouts x 4 levels = 8,000
 episodes.
 
-The policy is the ``--config`` size with random weights unless ``--checkpoint`` is given.
+The policy is the ``--config`` experiment preset's (``configs.get``; ``--set policy.FIELD=VALUE`` changes a
+field of it, as in run_all.py) with random weights unless ``--checkpoint`` is given.
 An untrained policy succeeds at nothing, so every episode runs to the suite's horizon (and
 ``skip_done`` never shortens a batch): the figure is the sweep's worst case.  Long runs on its
 task-group scenes by default (``--split``, ``tasks.task_groups``; ``--no-split``: the shared
@@ -18,29 +19,35 @@ scene, 85 instead of 43 dofs), as eval_cross does.
         --json sweep.json --resume                # the same in time-limited pieces, one row per level
     python experiments/bench_sweep.py --config tiny --suites object --trials 1 \\
         --levels clean ll_severe --max-steps 12 --batch 10                   # CPU smoke run
+    python experiments/bench_sweep.py --config small --set policy.image_size=64   # another policy of the preset
 """
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import jax
+from flax import nnx
 
-import jax  # noqa: E402
-from flax import nnx  # noqa: E402
-
-from eventvla_jax import degrade  # noqa: E402
-from eventvla_jax.eval import rollout as rollout_lib  # noqa: E402
-from eventvla_jax.eval.sweep import precompile_many, run_suite  # noqa: E402
-from eventvla_jax.model import EventVLAPolicy, WordTokenizer, get_config  # noqa: E402
-from eventvla_jax.sim import tasks as tasks_lib  # noqa: E402
-from eventvla_jax.sim.env import EnvConfig  # noqa: E402
-from eventvla_jax.pipeline.jsonio import write_json_atomic  # noqa: E402
+import configs
+from eventvla_jax import degrade
+from eventvla_jax.eval import rollout as rollout_lib
+from eventvla_jax.eval.sweep import precompile_many, run_suite
+from eventvla_jax.model import EventVLAPolicy, WordTokenizer
+from eventvla_jax.pipeline.jsonio import write_json_atomic
+from eventvla_jax.pipeline.overrides import add_set_argument, apply_experiment_overrides
+from eventvla_jax.sim import tasks as tasks_lib
+from eventvla_jax.sim.env import EnvConfig
 
 SUITES = ("spatial", "object", "goal", "long")
+OPTIONAL_SETTINGS = ("sets",)  # settings written only when given (absent: none), compared on --resume either way
+
+
+def policy_config(args):
+    """The ``--config`` preset's policy with the ``--set`` items applied (ValueError for a bad one)."""
+    return apply_experiment_overrides(configs.get(args.config), args.sets).policy
 
 
 def _resumed_rows(path: str, settings: dict) -> list:
@@ -54,7 +61,8 @@ def _resumed_rows(path: str, settings: dict) -> list:
         rows, prev = old["rows"], old["settings"]
     except (json.JSONDecodeError, KeyError, TypeError) as e:
         raise SystemExit(f"--resume: {path} is not a bench_sweep result file ({e}); move it away or drop --resume")
-    diff = {k: (prev.get(k), v) for k, v in settings.items() if prev.get(k) != v}
+    keys = list(settings) + [k for k in OPTIONAL_SETTINGS if k not in settings]
+    diff = {k: (prev.get(k), settings.get(k)) for k in keys if prev.get(k) != settings.get(k)}
     if diff:
         raise SystemExit(f"--resume: {path} was measured with other settings {diff} (earlier, now); "
                          "use another --json file")
@@ -100,7 +108,8 @@ def _todo_units(suites: list, levels: list, per_call: int, done_rows: list, grou
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", default="small", help="policy size (tiny / small / base) for random weights")
+    ap.add_argument("--config", default="small",
+                    help=f"experiment preset whose policy runs with random weights, one of {list(configs.names())}")
     ap.add_argument("--checkpoint", default=None, help="evaluate this checkpoint instead of random weights")
     ap.add_argument("--suites", nargs="+", default=list(SUITES))
     ap.add_argument("--levels", nargs="+", default=list(degrade.LEVEL_NAMES))
@@ -122,6 +131,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", default=None, help="results, rewritten after every suite (or level group)")
     ap.add_argument("--resume", action="store_true",
                     help="keep the suites / levels already in --json (same settings and device) and run only the others")
+    add_set_argument(ap, help="override a field of the --config preset's policy (not with --checkpoint): "
+                              "policy.FIELD=VALUE, VALUE read as JSON or else a string; repeatable")
     a = ap.parse_args(argv)
     # ------------------------------------------------------------ validation before anything runs
     rollout_lib.check_suites(a.suites)
@@ -133,6 +144,12 @@ def main(argv=None) -> dict:
         raise SystemExit("--resume needs --json (the file whose finished suites are kept)")
     if len(set(a.levels)) != len(a.levels):
         raise SystemExit(f"--levels names a level twice: {a.levels}")
+    if a.checkpoint and a.sets:
+        raise SystemExit("--set changes the --config preset's policy; with --checkpoint the policy is the checkpoint's")
+    try:
+        cfg = None if a.checkpoint else policy_config(a)
+    except ValueError as e:
+        raise SystemExit(f"--config / --set: {e}")
     per_call = len(a.levels) if a.levels_per_call is None else a.levels_per_call
     if not 1 <= per_call <= len(a.levels):
         raise SystemExit(f"--levels-per-call must be in [1, {len(a.levels)}] (the number of --levels), got {per_call}")
@@ -143,6 +160,8 @@ def main(argv=None) -> dict:
     settings = {"device": dev, "jax": jax.__version__, "config": None if a.checkpoint else a.config,
                 "checkpoint": a.checkpoint, "levels": list(a.levels), "trials": a.trials, "batch": a.batch,
                 "max_steps": a.max_steps, "seed": a.seed, "coarse": a.coarse, "split": a.split}
+    if a.sets:
+        settings["sets"] = list(a.sets)
     done_rows = _resumed_rows(a.json, settings) if a.resume else []
     groups = {s: tasks_lib.scene_groups(s) for s in a.suites} if a.split else None
     units = _todo_units(a.suites, a.levels, per_call, done_rows, groups)
@@ -150,7 +169,6 @@ def main(argv=None) -> dict:
         model, side = rollout_lib.load_policy(a.checkpoint)
         tok_json = (side.get("meta") or {}).get("tokenizer")
     else:
-        cfg = get_config(a.config)
         model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
         tok_json = None
     pcfg = model.cfg
@@ -200,7 +218,8 @@ def main(argv=None) -> dict:
                   f"{episodes / run_s:,.1f} episodes/s, {steps / run_s:,.0f} control steps/s", flush=True)
     total = time.perf_counter() - t_all
     print(f"\n## Evaluation sweep — {dev}, jax {jax.__version__}, policy {pcfg.image_size}px "
-          f"{'checkpoint ' + a.checkpoint if a.checkpoint else a.config + ' (random weights)'}\n")
+          f"{'checkpoint ' + a.checkpoint if a.checkpoint else a.config + ' (random weights)'}"
+          + "".join(f" --set {x}" for x in a.sets) + "\n")
     print("| suite | episodes | envs / call | compile (s) | run (s) | episodes / s | control steps / s |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:

@@ -6,26 +6,32 @@ afterwards the physics differs only through the solver, whose line search is sha
 of an env.  This script rolls the scripted expert over the same ``--seeds`` episodes of one task
 in both scenes (one jitted ``lax.scan`` each) and prints, at a few control steps, the largest
 distance between the two runs' TCPs and between the positions of the task's posed objects (mm),
-and whether each run has succeeded by then.
+and whether each run has succeeded by then.  Both runs render 16 px agentview only, no events;
+``--set FIELD=VALUE`` (repeatable; ``SECTION.FIELD=VALUE`` for a nested config) overrides a field of that
+env config (``sim.env.EnvConfig``), checked before anything compiles.
 
     XLA_FLAGS=--xla_cpu_use_fusion_emitters=false python experiments/check_split_scene.py \\
         --suite long --task white_mug_plate_pudding_right --seeds 2 --steps 300      # CPU, ~3 min
+    python experiments/check_split_scene.py --suite long --task 6 --set physics_dt=0.0025   # finer physics steps
 """
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 
 import jax
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from eventvla_jax.eval.sweep import trial_keys
+from eventvla_jax.pipeline.overrides import add_set_argument, apply_sets
+from eventvla_jax.sim import expert as expert_lib
+from eventvla_jax.sim import tasks as tasks_lib
+from eventvla_jax.sim.env import EnvConfig
 
-from eventvla_jax.eval.sweep import trial_keys  # noqa: E402
-from eventvla_jax.sim import expert as expert_lib  # noqa: E402
-from eventvla_jax.sim import tasks as tasks_lib  # noqa: E402
-from eventvla_jax.sim.env import EnvConfig  # noqa: E402
+
+def env_config(sets=()) -> EnvConfig:
+    """Both runs' env config: 16 px agentview only, no events, then the ``--set`` items ``sets`` (ValueError for a
+    bad value or an unknown field, listing the valid ones)."""
+    return apply_sets(EnvConfig(image_size=16, render_wrist=False, events=False), sets)
 
 
 def trajectories(env, ex, task: int, keys, steps: int):
@@ -53,6 +59,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--steps", type=int, default=300, help="control steps per episode")
     ap.add_argument("--seed", type=int, default=0)
+    add_set_argument(ap, help="override a field of the env config (EnvConfig): FIELD=VALUE or SECTION.FIELD=VALUE, "
+                              "VALUE read as JSON or else a string; repeatable")
     a = ap.parse_args(argv)
     task = tasks_lib.task_indices_of(a.suite, [int(a.task) if a.task.isdigit() else a.task])[0]
     if a.seeds < 1 or a.steps < 1:
@@ -60,7 +68,10 @@ def main(argv=None) -> dict:
     group = next(g for g in tasks_lib.task_groups(a.suite) if task in g)
     if len(group) == len(tasks_lib.get_suite(a.suite)):
         raise SystemExit(f"suite {a.suite!r} is one task group: its split run is the shared scene")
-    cfg = EnvConfig(image_size=16, render_wrist=False, events=False)
+    try:
+        cfg = env_config(a.sets)
+    except ValueError as e:
+        raise SystemExit(str(e))
     full = tasks_lib.make_suite_env(a.suite, cfg)
     sub = tasks_lib.make_suite_env(a.suite, cfg, tasks=group)
     _, keys = trial_keys(a.seed, [task], a.seeds)  # the sweep's / eval_experts' keys, suite-level task index

@@ -9,8 +9,8 @@ validation metrics (MSE_patch, R@1 both ways, Patch Acc@5, CKA) go to metrics.js
 
 from __future__ import annotations
 
-from _stage_cli import configs, default_dir, locked, parser, summary
-
+import configs
+from eventvla_jax.train.cli import default_dir, locked, parser, summary
 from eventvla_jax.train.stages import distill_events
 
 

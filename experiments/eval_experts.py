@@ -3,13 +3,16 @@
     python experiments/eval_experts.py --suite all --seeds 50 --json expert_rates.json   # GPU
     python experiments/eval_experts.py --suite goal --seeds 4 --tasks 0,wine_on_cabinet  # CPU check
     python experiments/eval_experts.py --suite long --seeds 50 --batch 128                # chunked
+    python experiments/eval_experts.py --suite object --seeds 50 --set layout_shift=0.05  # an EnvConfig field
 
 Each suite is ONE jitted, vmapped rollout (``expert.make_rollout``: env + expert, ``lax.scan`` over
 the suite's horizon); all ``tasks x seeds`` episodes of a suite go through it, in chunks of
 ``--batch`` episodes when given (the last chunk is padded, so one compile serves all chunks).
 Episode (task i, seed j) starts from ``fold_in(fold_in(PRNGKey(--seed), i), j)``: a subset of tasks
 or a different chunking replays the same episodes.  Rendering is 16 px agentview only, no events
-(the expert is privileged: it reads the MJX state).
+(the expert is privileged: it reads the MJX state).  ``--set FIELD=VALUE`` (repeatable;
+``SECTION.FIELD=VALUE`` for a nested config) overrides a field of that env config (``sim.env.EnvConfig``)
+after the flags; it is checked before anything compiles.
 
 The table gives per task: successes / N, the rate, its Wilson 95 % interval, the median / max
 control step at which the solved episodes succeeded (the margin to the suite's horizon) and, for
@@ -23,20 +26,18 @@ import argparse
 import collections
 import json
 import os
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-
-from eventvla_jax.eval.stats import wilson  # noqa: E402
-from eventvla_jax.eval.sweep import trial_keys  # noqa: E402
-from eventvla_jax.sim import expert as expert_lib  # noqa: E402
-from eventvla_jax.sim import tasks as tasks_lib  # noqa: E402
-from eventvla_jax.sim.env import EnvConfig  # noqa: E402
+from eventvla_jax.eval.stats import wilson
+from eventvla_jax.eval.sweep import trial_keys
+from eventvla_jax.pipeline.overrides import add_set_argument, apply_sets
+from eventvla_jax.sim import expert as expert_lib
+from eventvla_jax.sim import tasks as tasks_lib
+from eventvla_jax.sim.env import EnvConfig
 
 
 def select_tasks(suite: str, spec: str) -> list:
@@ -66,12 +67,20 @@ def episode_keys(seed: int, task_ids, seeds: int) -> tuple:
     return keys, tasks
 
 
+def env_config(image_size: int = 16, layout_shift: float = 0.0, sets=()) -> EnvConfig:
+    """The experts' env config: ``image_size`` px agentview only, no events, ``layout_shift``, then the ``--set``
+    items ``sets`` (ValueError for a bad value or an unknown field, listing the valid ones)."""
+    cfg = EnvConfig(image_size=image_size, render_wrist=False, events=False, layout_shift=float(layout_shift))
+    return apply_sets(cfg, sets)
+
+
 def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int = 0, seed: int = 0,
-              coarse: bool = False, split: bool = False, layout_shift: float = 0.0) -> dict:
+              coarse: bool = False, split: bool = False, layout_shift: float = 0.0, env_sets=()) -> dict:
     """Roll the suite's expert over ``seeds`` episodes of each task in ``task_ids``.
 
     split: one env per group of :func:`tasks.task_groups` (each group's scene without the other
     groups' parked objects; same episode keys, so the same starts); default: the shared scene.
+    env_sets: ``--set`` items applied to the env config (:func:`env_config`).
     Returns {'ok': (E,) bool, 'tasks': (E,) int32 suite task indices, 'phase': (E,) int32 final
     segment index, 'steps': (E,) int32 control steps taken (a solved episode stops at its success
     step), 'horizon': control steps per episode, 'labels': {task index: labels}, 'names': task
@@ -86,7 +95,7 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
     t0 = time.time()
     first_total = 0.0
     reported = set()
-    cfg = EnvConfig(image_size=image_size, render_wrist=False, events=False, layout_shift=float(layout_shift))
+    cfg = env_config(image_size, layout_shift, env_sets)
     for gi, g in enumerate(groups):
         env = tasks_lib.make_suite_env(suite, cfg, coarse=coarse, tasks=g)
         ex = expert_lib.make_expert(env, suite, tasks=g)
@@ -195,6 +204,9 @@ def main(argv=None) -> int:
                          "default, validated at 50 seeds on the GPU); --no-split: the shared scene")
     ap.add_argument("--layout-shift", type=float, default=0.0,
                     help="m: each episode moves the task's layout by one random offset in ±this (object suite only)")
+    add_set_argument(ap, help="override a field of the env config (EnvConfig) after the flags: FIELD=VALUE or "
+                              "SECTION.FIELD=VALUE (e.g. layout_shift=0.05), VALUE read as JSON or else a string; "
+                              "repeatable")
     args = ap.parse_args(argv)
     if args.suite != "all" and args.suite not in tasks_lib.SUITE_NAMES:
         raise ValueError(f"--suite must be one of {list(tasks_lib.SUITE_NAMES)} or 'all', got {args.suite!r}")
@@ -205,7 +217,9 @@ def main(argv=None) -> int:
     if not 0.0 <= args.min_rate <= 1.0:
         raise ValueError(f"--min-rate must be in [0, 1], got {args.min_rate}")
     suites = list(tasks_lib.SUITE_NAMES) if args.suite == "all" else [args.suite]
-    EnvConfig(layout_shift=args.layout_shift)  # ValueError for a bad value; a suite without it: make_suite_env's, before any compile
+    # ValueError for a bad flag value or --set field; a suite that cannot take a layout shift: make_suite_env's,
+    # before any compile
+    env_config(args.image_size, args.layout_shift, args.sets)
     selected = {s: select_tasks(s, args.tasks) for s in suites}
     if args.tasks:
         wanted = {x.strip() for x in args.tasks.split(",") if not x.strip().isdigit()}
@@ -220,7 +234,7 @@ def main(argv=None) -> int:
         if not selected[s]:
             continue
         res = run_suite(s, selected[s], args.seeds, args.image_size, args.batch, args.seed, coarse=args.coarse,
-                        split=args.split, layout_shift=args.layout_shift)
+                        split=args.split, layout_shift=args.layout_shift, env_sets=args.sets)
         rows = summarize(res, selected[s])
         print_table(s, rows, res["seconds"], res["compile_seconds"])
         report["suites"][s] = {"seconds": res["seconds"], "compile_seconds": res["compile_seconds"], "tasks": rows}

@@ -13,15 +13,14 @@ from __future__ import annotations
 import json
 import os
 
+import jax
 import numpy as np
 
-from train_rgb2event import (ROOT, SOURCE_FILE, default_dir, make_env_source, parser,  # noqa: F401  (ROOT on sys.path)
-                             registry)
-
-import jax  # noqa: E402
-
-from eventvla_jax.rgb2event import (all_samples, build_dataset, evaluate_simulator, load_simulator,  # noqa: E402
-                                    ms_ssim_scales, predict, split_ids)
+import configs
+from eventvla_jax.rgb2event import (all_samples, build_dataset, evaluate_simulator, load_simulator, ms_ssim_scales,
+                                    predict, split_ids)
+from eventvla_jax.rgb2event.cli import default_dir, parser
+from eventvla_jax.rgb2event.sources import trained_source
 
 COLUMNS = ("input RGB", "emulator PREI", "predicted PREI", "emulator TS", "predicted TS")
 
@@ -62,27 +61,6 @@ def write_png(path: str, rgb, prei_t, prei_p, ts_t, ts_p, scale: int = 4) -> Non
     canvas.save(path)
 
 
-def trained_source(run_dir: str, cfg, env_factory=None):
-    """The video source a simulator run was trained on, from its ``video_source.json``: None for the
-    synthetic scenes (and for runs older than the file), the env source rebuilt from its settings for
-    ``--source env``.  A run trained on a caller-supplied source cannot be rebuilt: ValueError."""
-    path = os.path.join(run_dir, SOURCE_FILE)
-    if not os.path.exists(path):
-        return None
-    try:
-        with open(path) as f:
-            settings = json.load(f)
-        kind = settings["source"]
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{path} is not a readable video-source record ({type(e).__name__}: {e})") from e
-    if kind == "synthetic":
-        return None
-    if kind == "env":
-        return make_env_source(settings, cfg, env_factory)
-    raise ValueError(f"{run_dir} was trained on a caller-supplied video source ({settings}); pass the same source "
-                     "to eval_rgb2event.main(source=...)")
-
-
 def main(argv=None, source=None, env_factory=None):
     """CLI entry; ``source`` is an optional video source (default: the one the simulator was trained on,
     from the run's ``video_source.json``); ``env_factory`` as in ``train_rgb2event.main``."""
@@ -93,7 +71,7 @@ def main(argv=None, source=None, env_factory=None):
     ap.add_argument("--batch", type=int, default=64, help="evaluation batch size")
     a = ap.parse_args(argv)
     run_dir = a.run_dir or default_dir(a.config)
-    model, cfg, side = load_simulator(run_dir, registry.get(a.config))
+    model, cfg, side = load_simulator(run_dir, configs.get(a.config, "rgb2event"))
     _, held = split_ids(cfg.data)
     if source is None:
         source = trained_source(run_dir, cfg, env_factory)

@@ -3,6 +3,7 @@
     python experiments/make_demos.py --suite all --demos-per-task 50 --out data/demos
     python experiments/make_demos.py --suite object --tasks pick_ketchup_place_basket --demos-per-task 2 \\
         --image-size 16 --batch 2 --out /tmp/demos
+    python experiments/make_demos.py --suite object --set layout_shift=0.05 --set dvs.threshold_on=0.3 --out data/x
 
 Runs :func:`eventvla_jax.data.generate.generate_demos` per suite (the scripted expert vmapped over
 ``--batch`` episodes in one jit; only successful episodes, truncated at success, no-op steps
@@ -13,21 +14,20 @@ error <= 1/510) or ``float16`` (the older, larger format).  Each task runs in it
 scenes without the other groups' parked objects, the same starts; ``--no-split``: the shared scene).  Prints demos/s and, at the end, the
 dataset size (bytes per control step measured on disk and expected from the layout, total) and the
 estimated size of a full suite (all its tasks x ``--demos-per-task`` demos, at the measured mean
-steps per demo) for both event dtypes.  All arguments are checked before anything runs.
+steps per demo) for both event dtypes.  ``--set FIELD=VALUE`` (repeatable; ``SECTION.FIELD=VALUE`` for a
+nested config such as ``dvs``) overrides a field of the env config (``sim.env.EnvConfig``) the flags
+build.  All arguments are checked before anything runs.
 """
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 from pathlib import Path
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-
-from eventvla_jax.data import find_shards, open_shard  # noqa: E402
-from eventvla_jax.data.generate import generate_demos  # noqa: E402
-from eventvla_jax.sim import tasks as tasks_lib  # noqa: E402
-from eventvla_jax.sim.env import EnvConfig  # noqa: E402
+from eventvla_jax.data import find_shards, open_shard
+from eventvla_jax.data.generate import generate_demos
+from eventvla_jax.pipeline.overrides import add_set_argument, apply_sets
+from eventvla_jax.sim import tasks as tasks_lib
+from eventvla_jax.sim.env import EnvConfig
 
 
 def _folder_bytes(path: Path) -> int:
@@ -35,6 +35,8 @@ def _folder_bytes(path: Path) -> int:
 
 
 EVENT_ITEMSIZE = {"uint8": 1, "float16": 2}
+ENV_SET_HELP = ("override a field of the env config (EnvConfig) after the flags: FIELD=VALUE or SECTION.FIELD=VALUE "
+                "(e.g. layout_shift=0.05, dvs.threshold_on=0.3), VALUE read as JSON or else a string; repeatable")
 
 
 def _fmt_bytes(n: float) -> str:
@@ -109,6 +111,7 @@ def parse(argv=None):
     ap.add_argument("--split", action=argparse.BooleanOptionalAction, default=True,
                     help="run each task in the scene of its tasks.task_groups group (long: 3 scenes without the "
                          "other groups' parked objects, 5x cheaper physics; default); --no-split: the shared scene")
+    add_set_argument(ap, help=ENV_SET_HELP)
     args = ap.parse_args(argv)
     for name in ("demos_per_task", "batch", "max_attempts"):
         if getattr(args, name) < 1:
@@ -116,7 +119,7 @@ def parse(argv=None):
     if args.seed < 0:
         ap.error(f"--seed must be >= 0, got {args.seed}")
     try:
-        cfg = EnvConfig(image_size=args.image_size, render_wrist=not args.no_wrist, events=True)
+        cfg = apply_sets(EnvConfig(image_size=args.image_size, render_wrist=not args.no_wrist, events=True), args.sets)
     except ValueError as e:
         ap.error(str(e))
     out = Path(args.out)

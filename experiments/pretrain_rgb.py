@@ -8,8 +8,8 @@ exists; see ``eventvla_jax.train.stages``.
 
 from __future__ import annotations
 
-from _stage_cli import configs, default_dir, locked, parser, summary
-
+import configs
+from eventvla_jax.train.cli import default_dir, locked, parser, summary
 from eventvla_jax.train.stages import pretrain_rgb
 
 

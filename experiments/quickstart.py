@@ -9,26 +9,31 @@
    one PNG panel: RGB | LL-Mild | LL-Dark | LL-Severe | PREI ins | sal | per.
 
     python experiments/quickstart.py [--size 96 128] [--duration-ms 200] [--out out/quickstart.png]
+    python experiments/quickstart.py --set threshold_on=0.3 --set noise=false   # another DVS emulator config
 
-Runs on a 2-core CPU in well under 2 minutes.
+``--set FIELD=VALUE`` (repeatable, VALUE read as JSON or else a string) overrides a field of the DVS
+emulator's config (``events.DVSConfig``, capacity 200,000 here).  Runs on a 2-core CPU in well under 2 minutes.
 """
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from eventvla_jax import degrade
+from eventvla_jax.events import DVSConfig, dvs, event_count, prei, time_surface
+from eventvla_jax.pipeline.overrides import add_set_argument, apply_sets
+from eventvla_jax.synthetic import render_video
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 
-from eventvla_jax import degrade  # noqa: E402
-from eventvla_jax.events import DVSConfig, dvs, event_count, prei, time_surface  # noqa: E402
-from eventvla_jax.synthetic import render_video  # noqa: E402
+def dvs_config(sets=()) -> DVSConfig:
+    """The emulator's config: capacity 200,000, then the ``--set`` items ``sets`` (ValueError for a bad value or
+    an unknown field, listing the valid ones)."""
+    return apply_sets(DVSConfig(capacity=200_000), sets)
 
 
 def panel(tiles, labels, scale=2):
@@ -53,7 +58,13 @@ def main(argv=None):
     ap.add_argument("--rate-hz", type=int, default=1000, help="frame rate fed to the DVS emulator")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("out/quickstart.png"))
+    add_set_argument(ap, help="override a field of the DVS emulator config (DVSConfig): FIELD=VALUE, VALUE read as "
+                              "JSON or else a string; repeatable")
     a = ap.parse_args(argv)
+    try:
+        cfg = dvs_config(a.sets)
+    except ValueError as e:
+        ap.error(str(e))
     t_start = time.perf_counter()
     h, w = a.size
     n = a.duration_ms * a.rate_hz // 1000 + 1
@@ -61,7 +72,6 @@ def main(argv=None):
     frames = render_video(ts_us / 1e6, h, w)
     key_dvs, key_deg = jax.random.split(jax.random.PRNGKey(a.seed))
 
-    cfg = DVSConfig(capacity=200_000)
     stream, n_dropped, _ = dvs(frames, jnp.asarray(ts_us), cfg, key=key_dvs)
     t_end = int(ts_us[-1])
     e_prei = np.asarray(prei(stream, t_end))

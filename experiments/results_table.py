@@ -13,15 +13,12 @@ import argparse
 import glob
 import json
 import os
-import sys
+
+from eventvla_jax.eval import report as report_lib
+from eventvla_jax.eval.stats import Z95, pool, wilson
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
-
-from eventvla_jax.eval import report as report_lib  # noqa: E402
-from eventvla_jax.eval.stats import Z95, pool, wilson  # noqa: E402
 
 HEAD = """# Results
 

@@ -27,18 +27,14 @@ from __future__ import annotations
 
 import argparse
 import functools
-import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 
+from eventvla_jax.events import CountConfig, EventStream, PREIConfig, event_count, load_events, prei
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import jax  # noqa: E402
-
-from eventvla_jax.events import CountConfig, EventStream, PREIConfig, event_count, load_events, prei  # noqa: E402
-
 SAMPLE = ROOT / "tests" / "data" / "samples" / "nmnist.bin"
 NMNIST_SIZE = (34, 34, 2)  # Tonic's order: width, height, polarities
 

@@ -10,8 +10,8 @@ trains on synthetic batches until the demo dataset exists.
 
 from __future__ import annotations
 
-from _stage_cli import configs, default_dir, locked, parser, summary
-
+import configs
+from eventvla_jax.train.cli import default_dir, locked, parser, summary
 from eventvla_jax.train.stages import train_eventvla
 
 

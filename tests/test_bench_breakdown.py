@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from eventvla_jax.model import get_config
 from tests._scripts import load_script
 
 SMALL = ["--config", "tiny", "--suites", "spatial", "--envs", "2", "--levels", "clean", "ll_severe", "--steps", "2",
@@ -48,6 +49,20 @@ def test_group_index_out_of_range(bench, monkeypatch):
     monkeypatch.setattr(bench, "breakdown_suite", lambda *a, **k: pytest.fail("ran despite bad arguments"))
     with pytest.raises(SystemExit, match="suite spatial has 1 scene group"):
         bench.main(SMALL + ["--group-index", "1"])
+
+
+def test_config_is_an_experiment_preset_and_set_reaches_its_policy(bench, monkeypatch):
+    monkeypatch.setattr(bench, "breakdown_suite", lambda *a, **k: pytest.fail("ran despite bad arguments"))
+    assert bench.parse_args(_swap(SMALL, "--config", "paper")).policy_cfg == get_config("base", image_size=16)
+    a = bench.parse_args(SMALL + ["--set", "policy.use_wrist=true", "--set", "policy.image_size=64"])
+    assert a.policy_cfg == get_config("tiny", use_wrist=True, image_size=16)  # --image-size applies on top
+    for args, match in [(_swap(SMALL, "--config", "base"), r"unknown experiment config 'base'; valid experiment "
+                                                           r"configs are \['paper', 'small', 'tiny'\]"),
+                        (SMALL + ["--set", "policy.bogus=1"],
+                         r"--set: unknown PolicyConfig fields \['bogus'\]; valid fields are \['action_dim'"),
+                        (SMALL + ["--set", "train.lr"], "expected SECTION.FIELD=VALUE")]:
+        with pytest.raises(SystemExit, match=match):
+            bench.main(args)
 
 
 @pytest.mark.slow

@@ -130,3 +130,22 @@ def test_event_source_names_have_one_definition(name):
             if name in defined:
                 where.append(mod)
     assert where == ["eventvla_jax.events.source"]
+
+
+def test_scripts_and_tests_import_the_package_not_scripts():
+    """No script imports another script or edits sys.path; no test puts experiments/ on sys.path (tests of a
+    script's command line load it with tests/_scripts.load_script)."""
+    scripts = {p.stem for p in (ROOT / "experiments").glob("*.py")}
+    bad = []
+    for p in sorted((ROOT / "experiments").glob("*.py")) + sorted((ROOT / "tests").rglob("*.py")):
+        tree = ast.parse(p.read_text(), str(p))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                bad += [f"{p.relative_to(ROOT)} imports {a.name}" for a in node.names if a.name in scripts]
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module in scripts:
+                bad.append(f"{p.relative_to(ROOT)} imports from {node.module}")
+            elif (isinstance(node, ast.Attribute) and node.attr in ("insert", "append")
+                  and isinstance(node.value, ast.Attribute) and node.value.attr == "path"
+                  and isinstance(node.value.value, ast.Name) and node.value.value.id == "sys"):
+                bad.append(f"{p.relative_to(ROOT)} edits sys.path")
+    assert not bad, bad

@@ -1,12 +1,11 @@
 """experiments/results_table.py: RESULTS.md from committed run reports."""
 import json
-import os
-import sys
 
 import pytest
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments"))
-import results_table  # noqa: E402
+from tests._scripts import load_script
+
+results_table = load_script("results_table")
 
 DOC = {
     "run_config": {"name": "tiny", "suites": ["object"], "tasks": {"object": ["a", "b"]}, "demos_per_task": 10,

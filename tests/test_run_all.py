@@ -1,4 +1,5 @@
-"""experiments/run_all.py (stage orchestration, resume / skip / force, bad input), configs/_runs.py and
+"""eventvla_jax.pipeline.main_job (experiments/run_all.py: stage orchestration, resume / skip / force, bad input), the run
+presets (configs/runs.py, eventvla_jax.pipeline.runs) and
 experiments/bench_latency.py.
 
 The orchestration tests replace the heavy functions (demo generation, the three training
@@ -21,27 +22,21 @@ import numpy as np
 import pytest
 from flax import nnx
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-EXP_DIR = os.path.join(ROOT, "experiments")
-if EXP_DIR not in sys.path:
-    sys.path.insert(0, EXP_DIR)
-
-import bench_latency  # noqa: E402
-import run_all  # noqa: E402
-from configs import _runs  # noqa: E402
-from configs._runs import RunConfig  # noqa: E402
-from eventvla_jax.model import EventVLAPolicy, abstract_policy, get_config  # noqa: E402
-from eventvla_jax.train.checkpoint import Checkpointer, load_params, read_meta  # noqa: E402
-from eventvla_jax.train.loop import existing_steps  # noqa: E402
-from eventvla_jax.train.optim import TrainConfig  # noqa: E402
-from eventvla_jax.train.stages import ExperimentConfig  # noqa: E402
+import configs
+from eventvla_jax.pipeline import main_job as run_all
+from eventvla_jax.pipeline.runs import RunConfig, eval_label
+from eventvla_jax.model import EventVLAPolicy, abstract_policy, get_config
+from eventvla_jax.train.checkpoint import Checkpointer, load_params, read_meta
+from eventvla_jax.train.loop import existing_steps
+from eventvla_jax.train.optim import TrainConfig
+from eventvla_jax.train.stages import ExperimentConfig
 
 TASK = "pick_alphabet_soup_place_basket"
 PCFG = get_config("tiny", image_size=16, patch_size=8, history_len=2, chunk_len=4)
 _TC = TrainConfig(lr=1e-3, decay_step=0, batch_size=2, num_steps=2, save_every=1, keep=2, log_every=1)
 EXP = ExperimentConfig(name="micro", policy=PCFG, pretrain=_TC, distill=_TC, train=_TC, distill_pairs=4)
 RUN = RunConfig(name="micro", experiment="tiny", suites=("object",), tasks={"object": (TASK,)}, demos_per_task=1,
-                demo_batch=1, image_size=16, methods=("eventvla", "rgb_only", "unified"), trials=1,
+                demo_batch=1, methods=("eventvla", "rgb_only", "unified"), trials=1,
                 levels=("clean", "ll_severe"), eval_batch=1, max_steps=12, wait_steps=2, latency_iters=2,
                 latency_warmup=0)
 
@@ -185,17 +180,17 @@ def _copy(finished, tmp_path):
 
 
 def test_named_run_configs_and_validation():
-    assert set(_runs.names()) == {"tiny", "small", "paper"}
-    tiny, small, paper = (_runs.get_run(n) for n in ("tiny", "small", "paper"))
+    assert set(configs.names("run")) == {"tiny", "small", "paper"}
+    tiny, small, paper = (configs.get(n, "run") for n in ("tiny", "small", "paper"))
     assert tiny.experiment == "tiny" and tiny.suites == ("object",) and len(tiny.tasks["object"]) == 2
-    assert tiny.image_size == 32 and tiny.max_steps is None and tiny.evals[1] == "eventvla:no_events"
-    assert paper.experiment == "base" and paper.tasks is None and paper.trials == 50 and paper.demos_per_task == 50
+    assert configs.get(tiny.experiment).policy.image_size == 32 and tiny.max_steps is None and tiny.evals[1] == "eventvla:no_events"
+    assert paper.experiment == "paper" and paper.tasks is None and paper.trials == 50 and paper.demos_per_task == 50
     assert paper.levels == ("clean", "ll_mild", "ll_dark", "ll_severe") and len(paper.suites) == 4
     assert {"eventvla", "rgb_only", "unified", "adapter"} <= set(small.methods) <= set(paper.methods)
     assert small.evals == ("eventvla", "eventvla:no_events") + small.methods[1:]  # default: + Ours w/o event
     with pytest.raises(ValueError, match=r"unknown run config 'huge'; valid run configs are \['paper', 'small', "):
-        _runs.get_run("huge")
-    base = dict(name="x", experiment="tiny", image_size=32)
+        configs.get("huge", "run")
+    base = dict(name="x", experiment="tiny")
     bad = [
         (dict(methods=("eventvla", "fancy")), r"unknown methods \['fancy'\]; valid methods are \['eventvla'"),
         (dict(levels=("clean", "ll_night")), "unknown low-light level 'll_night'"),
@@ -212,7 +207,7 @@ def test_named_run_configs_and_validation():
     for kw, msg in bad:
         with pytest.raises(ValueError, match=msg):
             RunConfig(**{**base, **kw})
-    assert _runs.eval_label("eventvla:no_events") == "Ours w/o event"
+    assert eval_label("eventvla:no_events") == "Ours w/o event"
     ctl = RunConfig(**{**base, "methods": ("rgb_only", "blind", "events_only"), "layout_shift": 0.05,
                        "suites": ("object",)})
     assert ctl.evals == ("rgb_only", "blind", "events_only") and ctl.layout_shift == 0.05
@@ -243,9 +238,9 @@ def test_layout_shift_and_controls_reach_the_stage_settings(tmp_path):
 
 
 def test_named_run_configs_plan_everything(tmp_path):
-    for name in _runs.names():
+    for name in configs.names("run"):
         res = run_all.main(["--config", name, "--out", str(tmp_path / name), "--dry-run"], out=io.StringIO())
-        run = _runs.get_run(name)
+        run = configs.get(name, "run")
         want = ["demos", "pretrain_rgb", "distill_events"] + [f"train_{m}" for m in run.methods] + \
                ["eval", "latency", "report"]
         assert res["plan"] == [(s, "run") for s in want]
@@ -257,7 +252,6 @@ def test_bad_names_fail_before_anything_runs(tmp_path):
     cases = [
         (RunConfig(**{**RUN.to_dict(), "suites": ("object", "kitchen"), "tasks": None}), "unknown suite 'kitchen'"),
         (RunConfig(**{**RUN.to_dict(), "tasks": {"object": ("lift_the_moon",)}}), "unknown task 'lift_the_moon'"),
-        (RunConfig(**{**RUN.to_dict(), "image_size": 32}), "image_size 32 px but experiment 'micro' has a 16 px"),
     ]
     for run, msg in cases:
         with pytest.raises(ValueError, match=msg):
@@ -431,7 +425,7 @@ def test_import_refuses_truncated_missing_or_foreign_exports(finished, tmp_path)
 
 
 def test_set_overrides_reach_the_configs_and_pick_their_own_folder(tmp_path):
-    from configs import _overrides
+    from eventvla_jax.pipeline import overrides as _overrides
 
     run, exp = _overrides.apply_overrides(RUN, EXP, ["run.trials=3", "train.lr=3e-4", "stages.batch_size=4",
                                                      "pretrain.batch_size=2", "policy.use_wrist=true",
@@ -439,8 +433,8 @@ def test_set_overrides_reach_the_configs_and_pick_their_own_folder(tmp_path):
     assert run.trials == 3 and run.levels == ("clean",) and exp.train.lr == 3e-4
     assert exp.pretrain.batch_size == 2 and exp.distill.batch_size == 4 and exp.train.batch_size == 4
     assert exp.policy.use_wrist and exp.train.low_light_prob == 0.5 and EXP.train.low_light_prob == 0.0
-    run2, exp2 = _overrides.apply_overrides(RUN, EXP, ["policy.image_size=32"])
-    assert run2.image_size == 32 == exp2.policy.image_size
+    run2, exp2 = _overrides.apply_overrides(RUN, EXP, ["policy.image_size=32"])  # the env renders what the policy reads
+    assert run_all.Job(run2, str(tmp_path / "i"), experiment=exp2, progress=None).env_cfg.image_size == 32
     assert _overrides.overrides_tag(["run.trials=1", "train.lr=2"]) == _overrides.overrides_tag(["train.lr=2", "run.trials=1"])
     for bad, msg in [("trials=3", "SECTION.FIELD=VALUE"), ("nope.x=1", "unknown section"),
                      ("run.nope=1", "valid run fields"), ("train.nope=1", "unknown TrainConfig fields"),
@@ -515,7 +509,7 @@ def test_atomic_json(tmp_path):
 
 
 def test_evaluate_library_entry_checks_before_running(tmp_path):
-    import eval_cross
+    from eventvla_jax.eval import cross
     from eventvla_jax.train.checkpoint import CheckpointError
 
     save_ckpt(str(tmp_path / "ours"), PCFG, 2)
@@ -526,15 +520,15 @@ def test_evaluate_library_entry_checks_before_running(tmp_path):
         raise AssertionError("no env may be built for bad input")
 
     kw = dict(out_dir=str(tmp_path / "out"), suites=["tiny"], levels=["clean"], trials=1, env_factory=factory)
-    spec = eval_cross.MethodSpec("Ours", str(tmp_path / "ours"), True, PCFG.replace(fusion="unified"))
+    spec = cross.MethodSpec("Ours", str(tmp_path / "ours"), True, PCFG.replace(fusion="unified"))
     with pytest.raises(ValueError, match=r"another config \(fields \['fusion'\] differ\)"):
-        eval_cross.evaluate([spec], **kw)
+        cross.evaluate([spec], **kw)
     with pytest.raises(ValueError, match=r"tasks are given for suites \['kitchen'\] that are not evaluated"):
-        eval_cross.evaluate([spec._replace(expect=PCFG)], tasks={"kitchen": ["a"]}, **kw)
+        cross.evaluate([spec._replace(expect=PCFG)], tasks={"kitchen": ["a"]}, **kw)
     with pytest.raises(CheckpointError, match="missing"):
-        eval_cross.evaluate([spec._replace(path=str(tmp_path / "nope"), expect=None)], **kw)
+        cross.evaluate([spec._replace(path=str(tmp_path / "nope"), expect=None)], **kw)
     with pytest.raises(ValueError, match="unknown low-light level 'dusk'"):
-        eval_cross.evaluate([spec], **{**kw, "levels": ["dusk"]})
+        cross.evaluate([spec], **{**kw, "levels": ["dusk"]})
     assert built == [] and not (tmp_path / "out").exists()
 
 
@@ -576,7 +570,7 @@ def test_event_source_is_checked_before_anything_runs(tmp_path, sim16):
 
 
 def test_event_source_affects_only_the_eval_stage(finished, tmp_path, sim16):
-    import eval_cross
+    from eventvla_jax.eval import cross
 
     out = _copy(finished, tmp_path)
     settings = json.load(open(out / "eval" / "stage.json"))["settings"]
@@ -588,7 +582,7 @@ def test_event_source_affects_only_the_eval_stage(finished, tmp_path, sim16):
     acts = dict(res["plan"])
     assert acts["eval"] == "force" and acts["report"] == "redo"
     assert all(a == "skip" for s, a in acts.items() if s not in ("eval", "report"))
-    assert f.calls[0] == ("eval_source", eval_cross.EventSourceSpec(sim16, None)) and f.stages_run() == [
+    assert f.calls[0] == ("eval_source", cross.EventSourceSpec(sim16, None)) and f.stages_run() == [
         "eval_source", "eval"]
     done = json.load(open(out / "eval" / "done.json"))
     assert done["settings"]["event_source"] == {"path": sim16, "kind": None, "step": 3}
@@ -608,6 +602,9 @@ def test_event_source_affects_only_the_eval_stage(finished, tmp_path, sim16):
 
 
 def test_bench_latency_smoke_and_errors(tmp_path):
+    from tests._scripts import load_script
+
+    bench_latency = load_script("bench_latency")
     p = tmp_path / "lat.json"
     doc = bench_latency.main(["--config", "tiny", "--iters", "2", "--warmup", "0", "--variants", "none", "routed",
                               "routed_no_events", "--modes", "host", "--json", str(p)])
@@ -619,28 +616,30 @@ def test_bench_latency_smoke_and_errors(tmp_path):
         assert r["dlat_pct"] == pytest.approx(100 * (r["median_ms"] / rows["none"]["median_ms"] - 1))
     with pytest.raises(ValueError, match="unknown variant 'fast'"):
         bench_latency.main(["--config", "tiny", "--variants", "none", "fast"])
-    with pytest.raises(ValueError, match="unknown config 'huge'"):
+    with pytest.raises(ValueError, match="unknown experiment config 'huge'"):
         bench_latency.main(["--config", "huge"])
     with pytest.raises(ValueError, match="--iters must be an int >= 1"):
         bench_latency.main(["--config", "tiny", "--iters", "0", "--variants", "none"])
 
 
 def test_policy_call_is_the_policy_forward():
+    from eventvla_jax.eval import latency
+
     cfg = PCFG
     model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
     graphdef, params = nnx.split(model)
-    b = bench_latency.rollout_batch(cfg, 2, True, seed=3)
+    b = latency.rollout_batch(cfg, 2, True, seed=3)
     assert b.events.shape == (2, 2, 16, 16, 3) and b.rgb.shape == (2, 16, 16, 3) and b.tokens.shape == (2, 16)
-    got = np.asarray(bench_latency.policy_call(graphdef, True)(params, b))
+    got = np.asarray(latency.policy_call(graphdef, True)(params, b))
     want = np.asarray(nnx.jit(lambda m, x: m(x, use_events=True).actions)(model, b), np.float32)
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
     assert got.shape == (2, cfg.chunk_len, 7) and np.all(np.isfinite(got))
-    assert bench_latency.rollout_batch(cfg, 2, False, seed=3).events is None  # the event pathway off: no events
+    assert latency.rollout_batch(cfg, 2, False, seed=3).events is None  # the event pathway off: no events
     with pytest.raises(ValueError, match="batch must be an int >= 1"):
-        bench_latency.rollout_batch(cfg, 0, True)
-    rows = bench_latency.add_deltas([{"name": "none", "median_ms": 2.0}, {"name": "x", "median_ms": 3.0}], "none")
+        latency.rollout_batch(cfg, 0, True)
+    rows = latency.add_deltas([{"name": "none", "median_ms": 2.0}, {"name": "x", "median_ms": 3.0}], "none")
     assert rows[1]["dlat_ms"] == 1.0 and rows[1]["dlat_pct"] == 50.0
-    assert bench_latency.add_deltas([{"name": "x", "median_ms": 3.0}], "none")[0]["dlat_ms"] is None
+    assert latency.add_deltas([{"name": "x", "median_ms": 3.0}], "none")[0]["dlat_ms"] is None
 
 
 # ------------------------------------------------------------------------------------------ real, slow
@@ -711,10 +710,11 @@ def test_a_folder_held_by_a_live_process_is_refused_a_stale_lock_taken_over(fini
     res = _main(out, f, "--force", "eval")
     assert res["text"].count("taking over the stale lock") == 2 and f.stages_run() == ["eval"]
     assert not (out / ".run.lock").exists() and not (out / "eval" / ".run.lock").exists()
-    import pretrain_rgb, distill_events, train_eventvla  # noqa: E401
+    from tests._scripts import load_script
 
-    for script in (pretrain_rgb, distill_events, train_eventvla):
-        d = tmp_path / script.__name__
+    for name in ("pretrain_rgb", "distill_events", "train_eventvla"):
+        script = load_script(name)
+        d = tmp_path / name
         _write_lock(d, os.getppid())
         with pytest.raises(SystemExit, match="in use by process"):
             script.main(["--run-dir", str(d), "--quiet"])

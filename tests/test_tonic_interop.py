@@ -1,20 +1,17 @@
 """experiments/tonic_interop.py: a Tonic-style sample through PREI, with and without Tonic installed."""
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from eventvla_jax.events import PREIConfig, load_events, prei
+from tests._scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("tonic_interop", ROOT / "experiments" / "tonic_interop.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("tonic_interop")
 
 
 def _expected(every_ms):

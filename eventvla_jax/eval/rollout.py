@@ -416,7 +416,8 @@ class Rollout:
 
 def policy_actions(graphdef, params, batch: Batch, use_events: bool) -> jax.Array:
     """The policy call of a rollout's replanning step: ``(B, K, 7)`` float32 actions of the model
-    ``nnx.merge(graphdef, params)`` on ``batch`` (traceable; ``bench_latency.py`` jits exactly this)."""
+    ``nnx.merge(graphdef, params)`` on ``batch`` (traceable; :func:`eventvla_jax.eval.latency.policy_call` jits
+    exactly this)."""
     model = nnx.merge(graphdef, params)
     return jnp.asarray(model(batch, use_events=use_events).actions, jnp.float32)
 

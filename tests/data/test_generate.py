@@ -4,7 +4,6 @@ redo of half-written shards, the uint8 event encoding and provenance (the float1
 same rollouts); the scheduler / budget / resume bookkeeping with a fake device program; argument
 validation and the make_demos CLI."""
 import dataclasses
-import importlib.util
 import io
 import json
 import os
@@ -19,6 +18,7 @@ from eventvla_jax.data import DemoDataset, find_shards, open_shard, shard_dir
 from eventvla_jax.data import generate as G
 from eventvla_jax.sim import tasks as T
 from eventvla_jax.sim.env import EnvConfig
+from tests._scripts import load_script
 
 SUITE = "object"
 TASK = "pick_ketchup_place_basket"  # the expert's quickest object task (~120 steps)
@@ -503,11 +503,27 @@ def test_bad_arguments(tmp_path):
 
 
 def _cli():
-    path = Path(__file__).resolve().parents[2] / "experiments" / "make_demos.py"
-    spec = importlib.util.spec_from_file_location("make_demos", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("make_demos")
+
+
+def test_cli_set_overrides_the_env_config(tmp_path, capsys):
+    """``--set`` reaches the EnvConfig the flags build (nested sections included); a bad field stops with the
+    valid ones listed, before anything runs."""
+    cli = _cli()
+    _, _, cfg = cli.parse(["--suite", "object", "--image-size", "32", "--no-wrist", "--out", str(tmp_path),
+                           "--set", "layout_shift=0.05", "--set", "dvs.threshold_on=0.3", "--set", "prei.window_us=2e4"])
+    assert cfg == dataclasses.replace(EnvConfig(image_size=32, render_wrist=False, events=True), layout_shift=0.05,
+                                      dvs=dataclasses.replace(EnvConfig().dvs, threshold_on=0.3),
+                                      prei=dataclasses.replace(EnvConfig().prei, window_us=2e4))
+    assert cli.parse(["--out", str(tmp_path)])[2] == EnvConfig(image_size=128, render_wrist=True, events=True)
+    valid = sorted(f.name for f in dataclasses.fields(EnvConfig))
+    for item, msg in [("layout_shfit=0.05", f"unknown field 'layout_shfit'; valid EnvConfig fields are {valid}"),
+                      ("dvs.threshold=0.3", "unknown field 'threshold'; valid dvs fields are ["),
+                      ("layout_shift=9", "layout_shift must be a number of metres"), ("events", "expected FIELD=VALUE")]:
+        with pytest.raises(SystemExit):
+            cli.main(["--suite", "object", "--out", str(tmp_path / "x"), "--set", item])
+        assert msg in capsys.readouterr().err, item
+    assert not (tmp_path / "x").exists()
 
 
 def test_cli(tmp_path, monkeypatch, capsys):

@@ -2,12 +2,16 @@
 device) are kept and not rerun, other settings / a corrupt file / ``--resume`` without ``--json``
 stop before anything compiles.  (The sweep itself is the rollout + ``sweep.run_suite``, tested in
 test_rollout.py / test_precompile.py; here nothing is compiled.)"""
+import argparse
 import json
 
 import jax
 import pytest
 
+import configs
+from eventvla_jax.model import get_config
 from tests._scripts import load_script
+
 
 @pytest.fixture(scope="module")
 def bench():
@@ -84,3 +88,31 @@ def test_level_groups_resume_per_level_and_refuse_uneven_splits(bench, tmp_path,
     for bad in (["--levels-per-call", "3"], ["--levels-per-call", "0"], ["--levels", "clean", "clean"]):
         with pytest.raises(SystemExit, match="levels-per-call|twice"):
             bench.main(ARGS + ["--suites", "object"] + bad)
+
+
+def test_config_names_an_experiment_preset_and_set_changes_its_policy(bench, tmp_path):
+    """``--config`` is an experiment preset (``paper``: the base policy); ``--set policy.FIELD=VALUE`` reaches the
+    policy, a bad preset / field stops before anything is built, and a resumed file must have the same items."""
+    ns = lambda config, *sets: argparse.Namespace(config=config, sets=list(sets))  # noqa: E731
+    assert bench.policy_config(ns("tiny")) == get_config("tiny") and bench.policy_config(ns("paper")) == get_config("base")
+    assert bench.policy_config(ns("tiny", "policy.lora_rank=2", "policy.use_wrist=true")) == (
+        configs.get("tiny").policy.replace(lora_rank=2, use_wrist=True))
+    with pytest.raises(SystemExit, match=r"--config / --set: unknown experiment config 'base'; valid experiment "
+                                         r"configs are \['paper', 'small', 'tiny'\]"):
+        bench.main(["--config", "base", "--suites", "object"])
+    with pytest.raises(SystemExit, match=r"unknown PolicyConfig fields \['bogus'\]; valid fields are \['action_dim'"):
+        bench.main(ARGS + ["--suites", "object", "--set", "policy.bogus=1"])
+    with pytest.raises(SystemExit, match=r"unknown section 'run'; valid sections are \['policy'"):
+        bench.main(ARGS + ["--suites", "object", "--set", "run.trials=3"])
+    with pytest.raises(SystemExit, match="with --checkpoint the policy is the checkpoint's"):
+        bench.main(ARGS + ["--suites", "object", "--checkpoint", str(tmp_path), "--set", "policy.lora_rank=2"])
+    # the items are part of the settings: a file measured with them resumes only with them
+    p = tmp_path / "sweep.json"
+    p.write_text(json.dumps({"settings": _settings(sets=["policy.lora_rank=2"]), "rows": [ROW]}))
+    out = bench.main(ARGS + ["--suites", "object", "--json", str(p), "--resume", "--set", "policy.lora_rank=2"])
+    assert out["rows"] == [ROW] and out["settings"]["sets"] == ["policy.lora_rank=2"]
+    with pytest.raises(SystemExit, match=r"other settings.*'sets': \(\['policy.lora_rank=2'\], None\)"):
+        bench.main(ARGS + ["--suites", "object", "--json", str(p), "--resume"])
+    p.write_text(json.dumps({"settings": _settings(), "rows": [ROW]}))
+    with pytest.raises(SystemExit, match=r"other settings.*'sets': \(None, \['policy.lora_rank=4'\]\)"):
+        bench.main(ARGS + ["--suites", "object", "--json", str(p), "--resume", "--set", "policy.lora_rank=4"])

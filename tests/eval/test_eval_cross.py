@@ -1,5 +1,5 @@
-"""experiments/eval_cross.py: bad inputs fail before anything runs; (slow) an end-to-end run on the tiny env."""
-import importlib.util
+"""experiments/eval_cross.py (the command line of eventvla_jax.eval.cross): bad inputs fail before anything
+runs; (slow) an end-to-end run on the tiny env."""
 import json
 import os
 import shutil
@@ -7,18 +7,15 @@ import shutil
 import pytest
 from flax import nnx
 
+from eventvla_jax.eval import cross
 from eventvla_jax.train.checkpoint import Checkpointer, CheckpointError
+from tests._scripts import load_script
 
 from .conftest import LEVELS, PCFG, WAIT
 
-_PATH = os.path.join(os.path.dirname(__file__), "..", "..", "experiments", "eval_cross.py")
-
 
 def _script():
-    spec = importlib.util.spec_from_file_location("eval_cross", _PATH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("eval_cross")
 
 
 @pytest.fixture(scope="module")
@@ -166,14 +163,14 @@ def test_event_source_is_checked_before_running(tmp_path, ckpt, sim16, env_ev):
         m.main(_args(tmp_path, ckpt, "--event-source", str(sim32 / "checkpoints")), env_factory=f)
     assert f.calls == [] and not os.path.exists(tmp_path / "r")  # no env built, nothing written
     # the head follows each policy's event_repr; count maps have no head
-    got = m.load_event_source(sim16, [("P", PCFG, True), ("T", PCFG.replace(event_repr="time_surface"), True),
-                                      ("R", PCFG, False)])
+    got = cross.load_event_source(sim16, [("P", PCFG, True), ("T", PCFG.replace(event_repr="time_surface"), True),
+                                          ("R", PCFG, False)])
     assert got["kinds"] == {"P": "learned_prei", "T": "learned_ts"} and got["step"] == 3
     assert {k: s.channels for k, s in got["sources"].items()} == {"learned_prei": 3, "learned_ts": 2}
     with pytest.raises(ValueError, match="event_repr='count'; the RGB-to-event simulator predicts only"):
-        m.load_event_source(sim16 + ":prei", [("C", PCFG.replace(event_repr="count"), True)])
-    assert m.parse_event_source("a/b:ts") == m.EventSourceSpec("a/b", "learned_ts")
-    assert m.parse_event_source("a:b/c") == m.EventSourceSpec("a:b/c", None)
+        cross.load_event_source(sim16 + ":prei", [("C", PCFG.replace(event_repr="count"), True)])
+    assert cross.parse_event_source("a/b:ts") == cross.EventSourceSpec("a/b", "learned_ts")
+    assert cross.parse_event_source("a:b/c") == cross.EventSourceSpec("a:b/c", None)
 
 
 @pytest.mark.slow
@@ -220,7 +217,7 @@ def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt,
         return sweep.SuiteCounts(levels=list(levels), tasks=t, successes=succ, trials=n, nonfinite=0 * n,
                                  mean_steps=n.astype(float))
 
-    monkeypatch.setattr(m.sweep, "run_suite", fake_run_suite)
+    monkeypatch.setattr(sweep, "run_suite", fake_run_suite)
     factory = lambda suite, ecfg: env_ev if ecfg.events else env_plain  # noqa: E731
     args = _args(tmp_path, ckpt, "--method", f"Ours w/o event={ckpt}:no_events")
     crash = {"on": True}

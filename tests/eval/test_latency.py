@@ -1,8 +1,7 @@
-"""eventvla_jax.eval.inference (fast-dispatch policy call, chained in-scan timer, HLO kernel counter)
-and the three-column latency benchmark of experiments/bench_latency.py, on a tiny CPU policy."""
-import os
+"""eventvla_jax.eval.inference (fast-dispatch policy call, chained in-scan timer, HLO kernel counter),
+the three-column latency measurement of eventvla_jax.eval.latency and experiments/bench_latency.py's
+run(), on a tiny CPU policy."""
 import re
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -11,12 +10,10 @@ import pytest
 from flax import nnx
 
 from eventvla_jax.eval import inference as inf
+from eventvla_jax.eval import latency
 from eventvla_jax.eval.rollout import policy_actions
 from eventvla_jax.model import Batch, EventVLAPolicy, get_config, synthetic_batch
-
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
-                                "experiments"))
-import bench_latency  # noqa: E402
+from tests._scripts import load_script
 
 CFG = {f: get_config("tiny", fusion=f, aux="none", image_size=16, history_len=1, chunk_len=4, num_layers=1)
        for f in ("none", "routed")}  # aux off: the event head is not part of the policy call
@@ -246,35 +243,36 @@ def test_kernel_counts_of_variants(fast, batches):
     assert k["routed"]["total"] >= k["none"]["total"]
 
 
-# ----------------------------------------------------------------------------- bench_latency
+# ----------------------------------------------------------------------------- eval.latency, bench_latency
 
 
 def test_measure_all_modes_and_table(models):
-    r = bench_latency.measure(models["none"], True, batch=1, iters=2, warmup=0, scan_repeats=1)
+    r = latency.measure(models["none"], True, batch=1, iters=2, warmup=0, scan_repeats=1)
     for key in ("median_ms", "p90_ms", "min_ms", "compile_s", "fast_median_ms", "scan_ms", "kernels"):
         assert r[key] > 0, key
     assert r["iters"] == 2 and r["batch"] == 1 and r["use_events"] is True and r["scan_body_kernels"] >= r["kernels"]
     assert r["kernels"] == r["kernels_fusion"] + r["kernels_custom_call"] + r["kernels_other"]
     assert r["leaves"] == len(jax.tree.leaves(nnx.state(models["none"])))
-    rows = bench_latency.add_deltas([{"name": "none", "label": "RGB", **r},
-                                     {"name": "x", "label": "X", **{**r, "scan_ms": 2 * r["scan_ms"]}}], "none")
+    rows = latency.add_deltas([{"name": "none", "label": "RGB", **r},
+                               {"name": "x", "label": "X", **{**r, "scan_ms": 2 * r["scan_ms"]}}], "none")
     assert rows[0]["scan_dlat_ms"] == 0.0 and rows[1]["scan_dlat_pct"] == pytest.approx(100.0)
     assert rows[1]["fast_dlat_ms"] == 0.0 and rows[1]["dlat_pct"] == 0.0
-    md = bench_latency.markdown(rows)
+    md = latency.markdown(rows)
     assert md.count("\n") == 4 and "in-scan (ms/call)" in md and "fast (ms)" in md and "+100.0 %" in md
     # rows with only the host columns (run_all's fakes) still render, without the other columns
-    legacy = bench_latency.add_deltas([{"name": "none", "label": "RGB", "median_ms": 1.0, "p90_ms": 1.2}], "none")
-    assert "fast" not in bench_latency.markdown(legacy) and "1.000" in bench_latency.markdown(legacy)
+    legacy = latency.add_deltas([{"name": "none", "label": "RGB", "median_ms": 1.0, "p90_ms": 1.2}], "none")
+    assert "fast" not in latency.markdown(legacy) and "1.000" in latency.markdown(legacy)
 
 
 def test_measure_and_run_bad_inputs(models):
     m = models["none"]
+    bench_latency = load_script("bench_latency")
     for kw, msg in (({"iters": 0}, "iters must be an int >= 1"), ({"batch": 0}, "batch must be an int >= 1"),
                     ({"scan_repeats": 0}, "scan_repeats must be an int >= 1"),
                     ({"modes": ["host", "gpu"]}, "modes must be"), ({"modes": []}, "modes must be"),
                     ({"modes": ["host", "host"]}, "modes must be")):
         with pytest.raises(ValueError, match=msg):
-            bench_latency.measure(m, True, **kw)
+            latency.measure(m, True, **kw)
     with pytest.raises(ValueError, match="unknown variant 'bogus'"):
         bench_latency.run("tiny", ["none", "bogus"], iters=1)
     with pytest.raises(ValueError, match="--scan-repeats must be an int >= 1"):
@@ -287,8 +285,8 @@ def test_measure_and_run_bad_inputs(models):
 
 
 def test_measure_interleaved_times_every_entry_in_the_same_rounds(models):
-    rows = bench_latency.measure_interleaved([(models["routed"], True), (models["routed"], False),
-                                              (models["none"], True)], batch=1, iters=6, warmup=1)
+    rows = latency.measure_interleaved([(models["routed"], True), (models["routed"], False),
+                                        (models["none"], True)], batch=1, iters=6, warmup=1)
     assert len(rows) == 3 and [r["use_events"] for r in rows] == [True, False, True]
     for r in rows:
         assert r["iters"] == 6 and r["rounds_order"] == "rotating" and r["compile_s"] > 0
@@ -296,15 +294,15 @@ def test_measure_interleaved_times_every_entry_in_the_same_rounds(models):
     # the kernel counts order the work: the event pathway dispatches more than the RGB pathway alone
     assert rows[0]["kernels"] > rows[1]["kernels"] and rows[0]["kernels"] > rows[2]["kernels"]
     with pytest.raises(ValueError, match="at least one"):
-        bench_latency.measure_interleaved([], iters=1)
+        latency.measure_interleaved([], iters=1)
     with pytest.raises(ValueError, match="iters must be an int >= 1"):
-        bench_latency.measure_interleaved([(models["none"], True)], iters=0)
+        latency.measure_interleaved([(models["none"], True)], iters=0)
 
 
 def test_work_order_notes_flag_a_variant_that_does_more_work_yet_times_faster():
     base = {"label": "RGB only", "median_ms": 7.8, "p25_ms": 7.0, "p75_ms": 8.5, "kernels": 100}
     ours = {"label": "Ours", "median_ms": 1.9, "p25_ms": 1.8, "p75_ms": 2.0, "kernels": 160}
-    notes = bench_latency.work_order_notes([ours, base])
+    notes = latency.work_order_notes([ours, base])
     assert len(notes) == 1 and "Ours dispatches more kernels than RGB only" in notes[0]
     assert "beyond the interquartile spread" in notes[0]
-    assert bench_latency.work_order_notes([{**ours, "median_ms": 9.0}, base]) == []
+    assert latency.work_order_notes([{**ours, "median_ms": 9.0}, base]) == []

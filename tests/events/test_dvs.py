@@ -2,7 +2,6 @@
 import dataclasses
 import functools
 import math
-import os
 
 import jax
 import jax.numpy as jnp
@@ -485,15 +484,11 @@ def test_capacity_overflow_is_reported_in_the_state_and_warned():
 
 
 def test_bench_sizes_the_event_list_to_hold_every_event():
-    import sys
+    from eventvla_jax.events.scenes import list_capacity, moving_scene_frames
 
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
-                                    "experiments"))
-    import bench_events
-
-    frames, ts = bench_events.moving_scene_frames(6, 16, 16)
+    frames, ts = moving_scene_frames(6, 16, 16)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    cap = bench_events.list_capacity(frames, ts, keys)
+    cap = list_capacity(frames, ts, keys)
     cfg = DVSConfig(capacity=cap)
     f, t = jnp.asarray(frames), jnp.asarray(ts)
     counts = [int(dvs(f, t, cfg, key=k)[0].num_valid()) for k in keys]

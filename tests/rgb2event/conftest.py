@@ -1,22 +1,14 @@
 """Shared tiny fixtures (32x32, a small U-Net), built once per test session."""
 from __future__ import annotations
 
-import os
-import sys
-
 import pytest
-
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-for p in (ROOT, os.path.join(ROOT, "experiments")):
-    if p not in sys.path:
-        sys.path.insert(0, p)
 
 
 @pytest.fixture(scope="session")
 def tiny_cfg():
-    from configs import _rgb2event
+    import configs
 
-    return _rgb2event.get("tiny")
+    return configs.get("tiny", "rgb2event")
 
 
 @pytest.fixture(scope="session")

@@ -1,27 +1,31 @@
-"""experiments/train_rgb2event.py --source env: the switches and their defaults, the checks made before any
-episode is simulated, and a 2-step run on env-rendered episodes of a one-cube scene (32 px, random actions)."""
+"""experiments/train_rgb2event.py --source env (settings and sources: eventvla_jax.rgb2event.sources): the
+switches and their defaults, the checks made before any episode is simulated, and a 2-step run on
+env-rendered episodes of a one-cube scene (32 px, random actions)."""
 from __future__ import annotations
 
 import json
 
 import pytest
 
-import train_rgb2event as script
+from eventvla_jax.rgb2event import sources
 from eventvla_jax.train.checkpoint import CheckpointError
+from tests._scripts import load_script
+
+script = load_script("train_rgb2event")
 
 TINY_ENV = ["--config", "tiny", "--source", "env"]
 
 
 def _settings(*argv):
     a = script.build_parser().parse_args(list(argv))
-    from configs import _rgb2event
+    import configs
 
-    return script.env_settings(a, _rgb2event.get(a.config))
+    return sources.env_settings(a, configs.get(a.config, "rgb2event"))
 
 
 def test_env_source_switches_and_defaults():
     tiny = _settings(*TINY_ENV)
-    assert tiny == {"source": "env", "suites": ["object"], "tasks": list(script.TINY_TASKS), "policy": "expert",
+    assert tiny == {"source": "env", "suites": ["object"], "tasks": list(sources.TINY_TASKS), "policy": "expert",
                     "seed": 0, "start_steps": [10, 40], "batch": 5, "image_size": 32, "steps": 10,
                     "control_hz": 20.0}
     small = _settings("--config", "small", "--source", "env", "--video-policy", "mixed", "--video-seed", "3")
@@ -80,17 +84,17 @@ def test_env_source_wiring(cube_factory, tiny_cfg):
 
     a = script.build_parser().parse_args(TINY_ENV + ["--tasks", "lift_cube", "--video-policy", "random", "--start-steps",
                                                      "1", "3", "--env-batch", "3", "--video-seed", "4"])
-    settings = script.env_settings(a, tiny_cfg, check_registry=False)
+    settings = sources.env_settings(a, tiny_cfg, check_registry=False)
     n0 = len(cube_factory.calls)
-    src = script.make_env_source(settings, tiny_cfg, cube_factory)
+    src = sources.make_env_source(settings, tiny_cfg, cube_factory)
     assert isinstance(src, EnvVideoSource) and len(cube_factory.calls) == n0 + 1
     assert (list(src.task_ids), src.policy, src.steps, src.seed, tuple(src.start_steps), src.batch) == (
         [0], "random", 10, 4, (1, 3), 3)
     (suite, ecfg) = cube_factory.calls[-1]
     assert suite == "object" and ecfg.image_size == 32 and not ecfg.events and not ecfg.render_wrist
     assert ecfg.control_dt == pytest.approx(1 / tiny_cfg.data.control_hz)
-    two = script.make_env_source({**settings, "suites": ["object", "goal"]}, tiny_cfg, cube_factory)
-    assert isinstance(two, script.MultiSuiteSource) and [s.seed for s in two.sources] == [4, 5]
+    two = sources.make_env_source({**settings, "suites": ["object", "goal"]}, tiny_cfg, cube_factory)
+    assert isinstance(two, sources.MultiSuiteSource) and [s.seed for s in two.sources] == [4, 5]
 
 
 def test_multi_suite_source_routes_ids():
@@ -105,13 +109,13 @@ def test_multi_suite_source_routes_ids():
             return (self.k, i, len(ts))
 
     a, b, c = Rec("a"), Rec("b"), Rec("c")
-    src = script.MultiSuiteSource([a, b, c])
+    src = sources.MultiSuiteSource([a, b, c])
     assert [src(i, [0.0, 1.0]) for i in range(5)] == [("a", 0, 2), ("b", 0, 2), ("c", 0, 2), ("a", 1, 2),
                                                        ("b", 1, 2)]
     src.prefetch(range(5))
     assert (a.fetched, b.fetched, c.fetched) == ([[0, 1]], [[0, 1]], [[0]])
     with pytest.raises(ValueError, match="at least one source"):
-        script.MultiSuiteSource([])
+        sources.MultiSuiteSource([])
 
 
 def test_resume_needs_the_same_source(tmp_path, tiny_cfg, cube_factory):
@@ -127,7 +131,7 @@ def test_resume_needs_the_same_source(tmp_path, tiny_cfg, cube_factory):
     ck.close()
     argv = TINY_ENV + ["--run-dir", str(run), "--tasks", "lift_cube", "--video-policy", "random", "--quiet"]
     a = script.build_parser().parse_args(argv)
-    (run / script.SOURCE_FILE).write_text(json.dumps(script.env_settings(a, tiny_cfg, check_registry=False)))
+    (run / sources.SOURCE_FILE).write_text(json.dumps(sources.env_settings(a, tiny_cfg, check_registry=False)))
     n0 = len(cube_factory.calls)
     with pytest.raises(ValueError, match=r"trained on another video source \(differing: \['seed'\]\)"):
         script.main(argv + ["--resume", "--video-seed", "1"], env_factory=cube_factory)
@@ -158,8 +162,7 @@ def test_two_steps_on_env_episodes(tmp_path, cube_factory, tiny_cfg):
     # the simulator trained on the env frames: the source's episodes made events
     assert all(r["loss"] > 0 for r in res.history)
     # eval_rgb2event scores it on held-out episodes of the same (rebuilt) env source
-    import eval_rgb2event
-
+    eval_rgb2event = load_script("eval_rgb2event")
     n0 = len(cube_factory.calls)
     eval_rgb2event.main(["--config", "tiny", "--run-dir", str(run), "--png", str(tmp_path / "viz.png"),
                          "--examples", "1"], env_factory=cube_factory)
@@ -167,16 +170,14 @@ def test_two_steps_on_env_episodes(tmp_path, cube_factory, tiny_cfg):
 
 
 def test_eval_reads_the_trained_video_source(tmp_path, tiny_cfg):
-    import eval_rgb2event
-
-    assert eval_rgb2event.trained_source(str(tmp_path), tiny_cfg) is None  # runs older than video_source.json
+    assert sources.trained_source(str(tmp_path), tiny_cfg) is None  # runs older than video_source.json
     f = tmp_path / "video_source.json"
     f.write_text(json.dumps({"source": "synthetic", "seed": 0}))
-    assert eval_rgb2event.trained_source(str(tmp_path), tiny_cfg) is None
+    assert sources.trained_source(str(tmp_path), tiny_cfg) is None
     f.write_text(json.dumps({"source": "custom", "type": "MySource"}))
     with pytest.raises(ValueError, match="caller-supplied video source"):
-        eval_rgb2event.trained_source(str(tmp_path), tiny_cfg)
+        sources.trained_source(str(tmp_path), tiny_cfg)
     f.write_text("{not json")
     with pytest.raises(ValueError, match="not a readable video-source record"):
-        eval_rgb2event.trained_source(str(tmp_path), tiny_cfg)
+        sources.trained_source(str(tmp_path), tiny_cfg)
 

@@ -11,12 +11,12 @@ from flax import nnx
 
 from eventvla_jax.rgb2event import RGB2EventConfig, load_simulator, new_simulator, train_rgb2event
 from eventvla_jax.train.checkpoint import CheckpointError
+from tests._scripts import load_script
 
 
 @pytest.fixture(scope="module")
 def trained_run(tmp_path_factory, tiny_cfg):
-    import train_rgb2event as script
-
+    script = load_script("train_rgb2event")
     run = tmp_path_factory.mktemp("r2e") / "run"
     res = script.main(["--config", "tiny", "--run-dir", str(run), "--steps", "8", "--quiet"])
     return run, res
@@ -50,8 +50,7 @@ def test_train_script_and_restore(trained_run, tiny_cfg, capsys):
 
 
 def test_eval_script_prints_table(trained_run, tmp_path, capsys):
-    import eval_rgb2event as script
-
+    script = load_script("eval_rgb2event")
     run, _ = trained_run
     png, js = tmp_path / "viz.png", tmp_path / "m.json"
     res = script.main(["--config", "tiny", "--run-dir", str(run), "--png", str(png), "--json", str(js),
@@ -83,8 +82,7 @@ def test_train_refuses_heldout_data(tiny_cfg, tmp_path):
 
 @pytest.mark.slow  # a whole script run (~10 s on 2 CPU cores)
 def test_bench_script_runs_tiny(capsys):
-    import bench_rgb2event as script
-
+    script = load_script("bench_rgb2event")
     rows = script.main(["--config", "tiny", "--batch", "1", "--repeats", "1", "--frames", "5"])
     out = capsys.readouterr().out
     assert [r["path"] for r in rows] == ["dvs_prei @ 5 frames/step", "learned_prei", "learned_ts"]

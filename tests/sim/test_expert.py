@@ -3,6 +3,9 @@
 the suites' primitives: a carton into the basket, the black bowl onto the plate (wall grasp), the
 stove knob turned on, the cabinet's middle drawer hooked open (past the top drawer's bar), the
 open bottom drawer pushed shut."""
+import dataclasses
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,6 +17,7 @@ from eventvla_jax.sim import predicates as P
 from eventvla_jax.sim import scene
 from eventvla_jax.sim import tasks as T
 from eventvla_jax.sim.scene import Placement
+from tests._scripts import load_script
 
 STEPS = 190
 OBJS = ("flat_stove", "wooden_cabinet", "basket", "butter", "black_bowl", "plate")
@@ -180,14 +184,7 @@ def test_expert_validation(mini):
 
 
 def _eval_script():
-    import importlib.util
-    import pathlib
-
-    path = pathlib.Path(__file__).resolve().parents[2] / "experiments" / "eval_experts.py"
-    spec = importlib.util.spec_from_file_location("eval_experts", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("eval_experts")
 
 
 def test_eval_experts_helpers():
@@ -226,6 +223,37 @@ def test_eval_experts_helpers():
                         (["--min-rate", "1.5"], "--min-rate"), (["--suite", "goal", "--tasks", "unicorn"], "unknown task")]:
         with pytest.raises(ValueError, match=match):
             ev.main(argv)
+
+
+def test_eval_experts_set_reaches_the_env_config(monkeypatch):
+    """``--set FIELD=VALUE`` of eval_experts: applied to the experts' env config after the flags, passed on to every
+    suite's run; a bad field or value stops with the valid fields listed before anything compiles."""
+    ev = _eval_script()
+    cfg = ev.env_config(32, 0.02, ["dvs.threshold_on=0.3", "horizon=200"])
+    assert (cfg.image_size, cfg.layout_shift, cfg.dvs.threshold_on, cfg.horizon) == (32, 0.02, 0.3, 200)
+    assert not cfg.render_wrist and not cfg.events
+    assert ev.env_config() == env_lib.EnvConfig(image_size=16, render_wrist=False, events=False)
+    calls = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_run_suite(*a, **kw):
+        calls.append(kw)
+        raise Stop  # main stops here: the call is what is checked
+
+    monkeypatch.setattr(ev, "run_suite", fake_run_suite)
+    with pytest.raises(Stop):
+        ev.main(["--suite", "object", "--seeds", "1", "--set", "layout_shift=0.05", "--set", "dvs.noise=false"])
+    assert calls[0]["env_sets"] == ["layout_shift=0.05", "dvs.noise=false"]
+    calls.clear()
+    valid = sorted(f.name for f in dataclasses.fields(env_lib.EnvConfig))
+    for item, match in [("layout_shfit=0.05", re.escape(f"unknown field 'layout_shfit'; valid EnvConfig fields are {valid}")),
+                        ("dvs.bogus=1", r"valid dvs fields are \["), ("image_size=8", "image_size must be an int"),
+                        ("events", "expected FIELD=VALUE")]:
+        with pytest.raises(ValueError, match=match):
+            ev.main(["--suite", "object", "--seeds", "1", "--set", item])
+    assert calls == []
 
 
 def _wilson_ref(s, n):

@@ -12,6 +12,8 @@ from mujoco import mjx
 from eventvla_jax.sim import expert as expert_lib
 from eventvla_jax.sim import scene
 from eventvla_jax.sim import tasks as T
+from eventvla_jax.sim.env import EnvConfig
+from tests._scripts import load_script
 
 
 def _free(names):
@@ -141,17 +143,34 @@ def test_first_observation_is_the_shared_scenes():
 def test_group_scene_episode_stays_within_a_millimetre_of_the_shared_one(capsys):
     """experiments/check_split_scene.py: the expert's episode of a long task drifts < 1 mm (TCP and
     posed objects) from the shared scene's over its first 120 control steps (grasp included)."""
-    import importlib.util
-    import pathlib
-    import sys
-
-    path = pathlib.Path(__file__).resolve().parents[2] / "experiments" / "check_split_scene.py"
-    sys.path.insert(0, str(path.parent))
-    spec = importlib.util.spec_from_file_location("check_split_scene", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("check_split_scene")
     out = mod.main(["--suite", "long", "--task", "6", "--seeds", "1", "--steps", "120"])
     assert out["tcp_mm"].max() < 1.0 and out["objects_mm"].max() < 1.0
     assert "| 100 |" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="one task group"):
         mod.main(["--suite", "goal", "--task", "0", "--steps", "2"])
+
+
+def test_check_split_scene_set_reaches_the_env_config(monkeypatch):
+    """experiments/check_split_scene.py's ``--set``: applied to both runs' env config; a bad field stops with the
+    valid fields listed before any scene is built."""
+    mod = load_script("check_split_scene")
+    assert mod.env_config() == EnvConfig(image_size=16, render_wrist=False, events=False)
+    cfg = mod.env_config(["physics_dt=0.0025", "dvs.threshold_on=0.3"])
+    assert cfg.n_substeps == 20 and cfg.dvs.threshold_on == 0.3 and cfg.image_size == 16 and not cfg.events
+    built = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_env(suite, cfg, **kw):
+        built.append(cfg)
+        raise Stop
+
+    monkeypatch.setattr(mod.tasks_lib, "make_suite_env", fake_env)
+    with pytest.raises(Stop):
+        mod.main(["--suite", "long", "--task", "6", "--set", "horizon=120"])
+    assert built == [EnvConfig(image_size=16, render_wrist=False, events=False, horizon=120)]
+    with pytest.raises(SystemExit, match=r"unknown field 'horizn'; valid EnvConfig fields are \['control_dt'"):
+        mod.main(["--suite", "long", "--task", "6", "--set", "horizn=120"])
+    assert len(built) == 1

@@ -2,7 +2,7 @@
 
 The happy path needs several devices, so it runs in a subprocess with 8 fake CPU devices
 (``XLA_FLAGS`` must be set before jax is imported)."""
-import importlib.util
+import argparse
 import json
 import os
 import pathlib
@@ -11,15 +11,15 @@ import sys
 
 import pytest
 
+from eventvla_jax.model import get_config
+from tests._scripts import load_script
+
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "experiments" / "bench_dp.py"
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("bench_dp", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("bench_dp")
 
 
 def _run(args, timeout=600):
@@ -38,6 +38,19 @@ def test_bad_arguments_fail_before_compiling():
     proc = _run(["--config", "tiny", "--global-batch", "6", "--devices", "1", "4", "--steps", "2", "--warmup", "1"],
                 timeout=120)
     assert proc.returncode != 0 and "not divisible by device count(s) [4]" in proc.stderr
+
+
+def test_config_is_an_experiment_preset_and_set_reaches_its_policy(monkeypatch):
+    mod = _module()
+    ns = lambda config, *sets: argparse.Namespace(config=config, sets=list(sets))  # noqa: E731
+    assert mod.policy_config(ns("small")) == get_config("small") and mod.policy_config(ns("paper")) == get_config("base")
+    assert mod.policy_config(ns("tiny", "policy.lora_rank=2")) == get_config("tiny", lora_rank=2)
+    monkeypatch.setattr(mod, "run_on", lambda *a, **k: pytest.fail("ran despite bad arguments"))
+    for argv, match in [(["--config", "base"], r"unknown --config 'base'; expected one of \['paper', 'small', 'tiny'\]"),
+                        (["--set", "policy.bogus=1"], r"unknown PolicyConfig fields \['bogus'\]; valid fields are"),
+                        (["--set", "run.trials=1"], r"unknown section 'run'; valid sections are \['policy'")]:
+        with pytest.raises(ValueError, match=match):
+            mod.main(argv)
 
 
 def test_compare_against_a_numpy_reference():

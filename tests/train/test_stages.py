@@ -12,7 +12,7 @@ import pytest
 from flax import nnx
 
 import configs
-from eventvla_jax.model import trainable_filter
+from eventvla_jax.model import get_config, trainable_filter
 from eventvla_jax.train.checkpoint import CheckpointError, load_params
 from eventvla_jax.train.loop import read_metrics
 from eventvla_jax.train.stages import ExperimentConfig, distill_events, pretrain_rgb, train_eventvla
@@ -21,16 +21,23 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 
 def test_config_registry():
-    assert {"tiny", "small", "base"} <= set(configs.names())
-    for name in ("tiny", "small", "base"):
+    assert set(configs.names()) == {"tiny", "small", "paper"}
+    for name in ("tiny", "small", "paper"):
         exp = configs.get(name)
         assert isinstance(exp, ExperimentConfig) and exp.name == name
         assert exp.train.lr == (1e-3 if name == "tiny" else 5e-5)
-    assert configs.get("small").policy.lora_rank == 32 and configs.get("base").policy.lora_rank == 32
+    assert configs.get("small").policy.lora_rank == 32 and configs.get("paper").policy.lora_rank == 32
     assert configs.get("small").train.decay_step == 50_000 and configs.get("small").train.batch_size == 64
     assert configs.get("small").distill.batch_size == 32
-    with pytest.raises(ValueError, match=r"unknown config 'huge'; valid configs are \[.*'tiny'"):
+    assert configs.get("paper").policy == get_config("base")  # the paper's protocol on the base model size
+    with pytest.raises(ValueError, match=r"unknown experiment config 'huge'; valid experiment configs are \[.*'tiny'"):
         configs.get("huge")
+    with pytest.raises(ValueError, match=r"unknown config kind 'runs'; valid kinds are \['experiment', 'run', "):
+        configs.get("tiny", "runs")
+    for kind in configs.KINDS:  # one naming scheme: every kind has tiny and small
+        assert {"tiny", "small"} <= set(configs.names(kind)), kind
+        assert all(configs.get(n, kind).name == n for n in configs.names(kind))
+    assert configs.names("run") == configs.names("rgb2event") == ("paper", "small", "tiny")
     with pytest.raises(ValueError, match="unknown stage"):
         configs.get("tiny").stage("stage4")
 

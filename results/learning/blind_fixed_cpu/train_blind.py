@@ -2,14 +2,13 @@
 stage 3 from the probe's stage-1 checkpoint (its export imported into /tmp/probe_imp/faithful) on the first 10 demos per
 task (runs/cpu1/demos: demo seed 0, the same episodes as the probe's first 10)."""
 import dataclasses, os, sys, time
-sys.path.insert(0, "/work/main/experiments"); sys.path.insert(0, "/work/main")
 import configs
-from configs import _overrides, _runs
-import run_all
+from eventvla_jax.pipeline import overrides as _overrides
+from eventvla_jax.pipeline import main_job as run_all
 from eventvla_jax.train import stages
 sets = ["stages.batch_size=64", "stages.save_every=1000", "stages.log_every=500", "train.num_steps=3000",
         "train.decay_step=2400"]
-run, exp = _overrides.apply_overrides(_runs.get_run("tiny"), configs.get("tiny"), sets)
+run, exp = _overrides.apply_overrides(configs.get("tiny", "run"), configs.get("tiny"), sets)
 pol = run_all.method_policy(exp, "blind")
 exp_m = dataclasses.replace(exp, policy=pol)
 out = "/tmp/blindcpu/train_blind"

@@ -1,13 +1,10 @@
-"""Named configs of the RGB-to-event simulator (App. C): ``configs._rgb2event.get("tiny")`` ->
+"""RGB-to-event simulator presets (App. C): ``configs.get("tiny", "rgb2event")`` ->
 :class:`~eventvla_jax.rgb2event.RGB2EventConfig`.
-
-A separate registry (the main one, ``configs.get``, holds the policy experiments): the
-leading underscore keeps this module out of ``configs.names()``.
 
 * ``tiny``  -- CPU, 32x32, a small U-Net, a few dozen steps (tests and smoke runs).
 * ``small`` -- one GPU, 128x128 (the policy's image size), 48 training / 8 held-out
   synthetic trajectories of 2 s (40 control steps, DVS at 500 Hz).
-* ``base``  -- as ``small`` with a wider U-Net, more trajectories and steps.
+* ``paper`` -- as ``small`` with a wider U-Net, more trajectories and steps.
 """
 from __future__ import annotations
 
@@ -15,7 +12,7 @@ from eventvla_jax.events import DVSConfig
 from eventvla_jax.rgb2event import DataConfig, RGB2EventConfig, UNetConfig
 from eventvla_jax.train.optim import TrainConfig
 
-_CONFIGS = {
+PRESETS = {
     "tiny": RGB2EventConfig(
         name="tiny",
         data=DataConfig(height=32, width=32, history=4, steps=10, n_train=3, n_heldout=2,
@@ -32,8 +29,8 @@ _CONFIGS = {
         train=TrainConfig(lr=1e-3, weight_decay=1e-4, warmup_steps=500, decay_step=16_000, batch_size=32,
                           num_steps=20_000, save_every=2_000, keep=3, log_every=100),
     ),
-    "base": RGB2EventConfig(
-        name="base",
+    "paper": RGB2EventConfig(
+        name="paper",
         data=DataConfig(height=128, width=128, history=4, steps=40, n_train=96, n_heldout=16,
                         dvs=DVSConfig(capacity=131_072)),
         model=UNetConfig(history=4, features=48, levels=4, groups=8),
@@ -41,14 +38,3 @@ _CONFIGS = {
                           num_steps=50_000, save_every=5_000, keep=3, log_every=100),
     ),
 }
-
-
-def names() -> tuple[str, ...]:
-    return tuple(sorted(_CONFIGS))
-
-
-def get(name: str) -> RGB2EventConfig:
-    """The named simulator config; unknown names raise ``ValueError`` listing the valid ones."""
-    if not isinstance(name, str) or name not in _CONFIGS:
-        raise ValueError(f"unknown rgb2event config {name!r}; valid configs are {list(names())}")
-    return _CONFIGS[name]

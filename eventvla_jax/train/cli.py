@@ -1,18 +1,17 @@
-"""Shared argparse front end of the three stage scripts (pretrain_rgb, distill_events, train_eventvla)."""
+"""Shared argparse front end of the three stage scripts (``experiments/pretrain_rgb.py``,
+``distill_events.py``, ``train_eventvla.py``): the common switches, the default run dir, the summary
+line and the run-dir lock."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
 import os
-import sys
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
+import configs
 
-import configs  # noqa: E402
-from eventvla_jax.pipeline.lock import LockError, acquire, release  # noqa: E402
+from ..pipeline.lock import LockError, acquire, release
+from ..pipeline.paths import ROOT
 
 
 def default_dir(config: str, stage: str) -> str:

@@ -1,20 +1,12 @@
-"""Named run configs of the main job (``experiments/run_all.py --config <name>``): ``get_run("tiny")``.
+"""What the main job does with an experiment: :class:`RunConfig` and the fine-tuned methods (:data:`METHODS`).
 
-A :class:`RunConfig` names an experiment config (``configs.get``: policy + the three stages'
-training settings) and says what the end-to-end job does with it: which suites / tasks get
-demos and evaluation, how many demos per task, which methods (policy variants) are fine-tuned,
-which of them are evaluated with the event pathway on and off, how many rollouts per task under
-which low-light levels, and the batch sizes.  The leading underscore keeps this module out of
-``configs.names()`` (that registry holds the experiment configs).
-
-* ``tiny``  -- CPU: the ``tiny`` experiment (32x32 images), 2 object tasks, 10 demos per task,
-  Event-VLA and the RGB-only baseline, 10 rollouts per task at the suite horizon (the episodes can
-  succeed: the experts need 118-188 of the 290 steps) under Clean and LL-Severe.
-* ``small`` -- one GPU: the ``small`` experiment (~25 M parameters, 128x128), all 40 tasks,
-  50 demos and 50 rollouts per task, the four levels, the Table 3 interface rows.
-* ``paper`` -- the ``base`` experiment (~100 M parameters), all 40 tasks, 50 demos and
-  50 rollouts per task, the four levels, every Table 3 row that this code base can train
-  (the time-surface row needs its own dataset: demo shards store PREI maps).
+The named run presets (``tiny``, ``small``, ``paper``) are in ``configs/runs.py``:
+``configs.get("tiny", "run")``.  A :class:`RunConfig` names an experiment config
+(``configs.get(name)``: policy + the three stages' training settings) and says what the
+end-to-end job does with it: which suites / tasks get demos and evaluation, how many demos per
+task, which methods (policy variants) are fine-tuned, which of them are evaluated with the event
+pathway on and off, how many rollouts per task under which low-light levels, and the batch sizes.
+The env's image size is the policy's (``PolicyConfig.image_size``).
 
 Methods (:data:`METHODS`): each is the experiment's policy config with a few fields replaced
 (one Table 3 / Table 10 row).  ``eventvla`` is the experiment's own policy (query routing);
@@ -91,10 +83,10 @@ def _positive(owner: str, name: str, v, lo: int = 1, allow_none: bool = False) -
 class RunConfig:
     """What ``run_all`` does (see the module docstring).
 
-    experiment: name of an experiment config (``configs.get``); suites: suite names;
+    experiment: name of an experiment config (``configs.get(name)``); suites: suite names;
     tasks: None (every task of every suite) or ``{suite: (task names,)}`` (suites missing from
     the mapping get every task); demos_per_task, demo_seed, demo_batch: demo generation;
-    image_size: env image size in px (must equal the policy's); methods: names of
+    methods: names of
     :data:`METHODS` to fine-tune (``eventvla`` first is customary); evals: evaluation entries
     (``method`` or ``method:no_events``; default: every method, with ``eventvla:no_events``
     right after ``eventvla`` when it is trained); trials: rollouts per task and level; levels: low-light level names
@@ -116,7 +108,6 @@ class RunConfig:
     demos_per_task: int = 50
     demo_seed: int = 0
     demo_batch: int = 64
-    image_size: int = 128
     methods: tuple = ("eventvla", "rgb_only")
     evals: Optional[tuple] = None
     trials: int = 50
@@ -182,7 +173,6 @@ class RunConfig:
         for f in ("demo_seed", "seed", "wait_steps", "latency_warmup"):
             _positive(own, f, getattr(self, f), lo=0)
         _positive(own, "max_steps", self.max_steps, allow_none=True)
-        _positive(own, "image_size", self.image_size, lo=16)
         if self.max_steps is not None and self.max_steps <= self.wait_steps:
             raise ValueError(f"{own}.max_steps={self.max_steps} must exceed wait_steps={self.wait_steps}")
         if isinstance(self.event_fps, bool) or not isinstance(self.event_fps, (int, float)) or self.event_fps <= 0:
@@ -204,36 +194,3 @@ class RunConfig:
         d = dataclasses.asdict(self)
         d["tasks"] = None if self.tasks is None else {s: list(v) for s, v in self.tasks.items()}
         return d
-
-
-_TABLE3 = ("eventvla", "rgb_only", "unified", "adapter", "no_common", "no_event_queries", "reg_none", "reg_no_mask")
-
-_RUNS = {
-    "tiny": RunConfig(
-        name="tiny", experiment="tiny", suites=("object",),
-        tasks={"object": ("pick_alphabet_soup_place_basket", "pick_cream_cheese_place_basket")},
-        demos_per_task=10, demo_batch=20, image_size=32, methods=("eventvla", "rgb_only"),
-        evals=("eventvla", "eventvla:no_events", "rgb_only"), trials=10, levels=("clean", "ll_severe"),
-        eval_batch=20, max_steps=None, latency_iters=100, latency_warmup=10,
-    ),
-    "small": RunConfig(
-        name="small", experiment="small", demos_per_task=50, demo_batch=64, image_size=128,
-        methods=("eventvla", "rgb_only", "unified", "adapter"), trials=50, eval_batch=50, videos=True,
-    ),
-    "paper": RunConfig(
-        name="paper", experiment="base", demos_per_task=50, demo_batch=64, image_size=128, methods=_TABLE3,
-        trials=50, eval_batch=50, videos=True,
-    ),
-}
-
-
-def names() -> tuple[str, ...]:
-    """Names of the run configs (sorted)."""
-    return tuple(sorted(_RUNS))
-
-
-def get_run(name: str) -> RunConfig:
-    """The named run config; unknown names raise ``ValueError`` listing the valid ones."""
-    if not isinstance(name, str) or name not in _RUNS:
-        raise ValueError(f"unknown run config {name!r}; valid run configs are {list(names())}")
-    return _RUNS[name]
