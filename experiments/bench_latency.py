@@ -28,6 +28,7 @@ from flax import nnx
 import configs
 from eventvla_jax.eval.latency import MODE_KEYS, MODES, add_deltas, check_modes, markdown, measure
 from eventvla_jax.model import EventVLAPolicy, PolicyConfig, merge_lora
+from eventvla_jax.pipeline.overrides import add_set_argument, apply_experiment_overrides
 
 # name: (PolicyConfig overrides, use_events, Table 3 label)
 VARIANTS = {
@@ -58,13 +59,13 @@ LORA_MODES = ("adapters", "merged")
 
 def run(config: str, variants: Sequence[str], *, batch: int = 1, iters: int = 50, warmup: int = 5,
         dtype: Optional[str] = None, modes: Sequence[str] = MODES, scan_repeats: int = 5,
-        lora: Sequence[str] = ("adapters",), progress=sys.stderr) -> dict:
+        lora: Sequence[str] = ("adapters",), sets: Sequence[str] = (), progress=sys.stderr) -> dict:
     """Time every variant of experiment config ``config`` in ``modes``; returns the JSON document
     (see ``--json``).  ``lora``: ``adapters`` times the model as trained (LoRA branches computed
     every call), ``merged`` the copy of :func:`eventvla_jax.model.merge_lora` (adapters folded into
     the kernels, as deployed); both give two groups of rows, each with its ΔLat against its own
-    RGB-only row."""
-    exp = configs.get(config)  # unknown -> ValueError listing the names
+    RGB-only row.  ``sets``: ``--set`` items on the experiment (``policy.FIELD=VALUE``, ...)."""
+    exp = apply_experiment_overrides(configs.get(config), sets)  # unknown name / field -> ValueError listing them
     base = exp.policy if dtype is None else exp.policy.replace(dtype=dtype)  # bad dtype -> ValueError
     variants = list(variants)
     if not variants or len(set(variants)) != len(variants):
@@ -117,9 +118,10 @@ def main(argv=None) -> dict:
                     help=f"subset of {list(LORA_MODES)}: the LoRA branches computed every call (as trained) "
                          "and/or folded into the kernels (model.merge_lora, as deployed); each its own ΔLat")
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    add_set_argument(ap, help="override a field of the experiment's policy before the variants: policy.FIELD=VALUE (JSON or a string); repeatable")
     a = ap.parse_args(argv)
     doc = run(a.config, a.variants, batch=a.batch, iters=a.iters, warmup=a.warmup, dtype=a.dtype, modes=a.modes,
-              scan_repeats=a.scan_repeats, lora=a.lora)
+              scan_repeats=a.scan_repeats, lora=a.lora, sets=a.sets)
     print(f"\n## Policy-call latency (Table 3 ΔLat) — config {a.config}, {doc['device']} ({doc['platform']}), "
           f"jax {doc['jax']}, {doc['dtype']}, batch {a.batch}; host / fast: median of {a.iters} calls, "
           f"in-scan: median of {a.scan_repeats} scans of {a.iters} chained calls\n")

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import configs
+from eventvla_jax.pipeline.overrides import add_set_argument, apply_sets
 from eventvla_jax.rgb2event import load_simulator, make_event_source, new_simulator
 from eventvla_jax.synthetic import render_video
 
@@ -81,8 +82,12 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, nargs="+", default=[5, 25],
                     help="DVS frames per 50 ms control step for the emulator rows (5 = 100 Hz, 25 = 500 Hz)")
     ap.add_argument("--json", default=None)
+    add_set_argument(ap, help="override a field of the simulator config: data.FIELD / model.FIELD / train.FIELD = VALUE; repeatable")
     a = ap.parse_args(argv)
-    cfg = configs.get(a.config, "rgb2event")
+    try:
+        cfg = apply_sets(configs.get(a.config, "rgb2event"), a.sets)
+    except ValueError as e:
+        ap.error(str(e))
     model = load_simulator(a.run_dir, cfg)[0] if a.run_dir else None
     if a.batch < 1 or a.repeats < 1 or any(f < 1 for f in a.frames):
         ap.error("--batch, --repeats and --frames must be positive")

@@ -9,8 +9,7 @@ validation metrics (MSE_patch, R@1 both ways, Patch Acc@5, CKA) go to metrics.js
 
 from __future__ import annotations
 
-import configs
-from eventvla_jax.train.cli import default_dir, locked, parser, summary
+from eventvla_jax.train.cli import default_dir, experiment, locked, parser, summary
 from eventvla_jax.train.stages import distill_events
 
 
@@ -18,7 +17,7 @@ def main(argv=None):
     ap = parser(__doc__.splitlines()[0])
     ap.add_argument("--pretrain-dir", default=None, help="stage-1 run dir (default: runs/<config>/pretrain_rgb)")
     a = ap.parse_args(argv)
-    exp = configs.get(a.config)
+    exp = experiment(a)
     run_dir = a.run_dir or default_dir(a.config, "distill_events")
     pre = a.pretrain_dir or default_dir(a.config, "pretrain_rgb")
     with locked(run_dir):

@@ -16,10 +16,9 @@ import os
 import jax
 import numpy as np
 
-import configs
 from eventvla_jax.rgb2event import (all_samples, build_dataset, evaluate_simulator, load_simulator, ms_ssim_scales,
                                     predict, split_ids)
-from eventvla_jax.rgb2event.cli import default_dir, parser
+from eventvla_jax.rgb2event.cli import default_dir, parser, simulator_config
 from eventvla_jax.rgb2event.sources import trained_source
 
 COLUMNS = ("input RGB", "emulator PREI", "predicted PREI", "emulator TS", "predicted TS")
@@ -71,7 +70,7 @@ def main(argv=None, source=None, env_factory=None):
     ap.add_argument("--batch", type=int, default=64, help="evaluation batch size")
     a = ap.parse_args(argv)
     run_dir = a.run_dir or default_dir(a.config)
-    model, cfg, side = load_simulator(run_dir, configs.get(a.config, "rgb2event"))
+    model, cfg, side = load_simulator(run_dir, simulator_config(a))
     _, held = split_ids(cfg.data)
     if source is None:
         source = trained_source(run_dir, cfg, env_factory)

@@ -8,14 +8,13 @@ exists; see ``eventvla_jax.train.stages``.
 
 from __future__ import annotations
 
-import configs
-from eventvla_jax.train.cli import default_dir, locked, parser, summary
+from eventvla_jax.train.cli import default_dir, experiment, locked, parser, summary
 from eventvla_jax.train.stages import pretrain_rgb
 
 
 def main(argv=None):
     a = parser(__doc__.splitlines()[0]).parse_args(argv)
-    exp = configs.get(a.config)
+    exp = experiment(a)
     run_dir = a.run_dir or default_dir(a.config, "pretrain_rgb")
     with locked(run_dir):
         res = pretrain_rgb(exp, run_dir, resume=a.resume, steps=a.steps, progress=not a.quiet, data_dir=a.data)

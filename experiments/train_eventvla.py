@@ -10,8 +10,7 @@ trains on synthetic batches until the demo dataset exists.
 
 from __future__ import annotations
 
-import configs
-from eventvla_jax.train.cli import default_dir, locked, parser, summary
+from eventvla_jax.train.cli import default_dir, experiment, locked, parser, summary
 from eventvla_jax.train.stages import train_eventvla
 
 
@@ -21,7 +20,7 @@ def main(argv=None):
     ap.add_argument("--distill-dir", default=None, help="stage-2 run dir (default: runs/<config>/distill_events)")
     ap.add_argument("--no-distill", action="store_true", help="keep the randomly initialised event encoder")
     a = ap.parse_args(argv)
-    exp = configs.get(a.config)
+    exp = experiment(a)
     run_dir = a.run_dir or default_dir(a.config, "train_eventvla")
     pre = a.pretrain_dir or default_dir(a.config, "pretrain_rgb")
     dist = None if a.no_distill else (a.distill_dir or default_dir(a.config, "distill_events"))

@@ -31,9 +31,8 @@ import json
 import os
 from typing import Callable, Optional
 
-import configs
 from eventvla_jax.rgb2event import train_rgb2event
-from eventvla_jax.rgb2event.cli import add_source_args, default_dir, parser
+from eventvla_jax.rgb2event.cli import add_source_args, default_dir, parser, simulator_config
 from eventvla_jax.rgb2event.sources import SOURCE_FILE, _check_run_dir, env_settings, make_env_source
 
 
@@ -50,7 +49,7 @@ def main(argv=None, source=None, env_factory: Optional[Callable] = None):
     """CLI entry; ``source`` is an optional video source (see ``eventvla_jax.rgb2event.data``) that replaces
     ``--source``; ``env_factory(suite, EnvConfig) -> Env`` replaces the suite registry of ``--source env``."""
     a = build_parser().parse_args(argv)
-    cfg = configs.get(a.config, "rgb2event")
+    cfg = simulator_config(a)
     run_dir = a.run_dir or default_dir(a.config)
     if source is not None:
         settings = {"source": "custom", "type": type(source).__name__}

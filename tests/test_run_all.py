@@ -620,6 +620,10 @@ def test_bench_latency_smoke_and_errors(tmp_path):
         bench_latency.main(["--config", "huge"])
     with pytest.raises(ValueError, match="--iters must be an int >= 1"):
         bench_latency.main(["--config", "tiny", "--iters", "0", "--variants", "none"])
+    with pytest.raises(ValueError, match="unknown PolicyConfig fields"):
+        bench_latency.main(["--config", "tiny", "--variants", "none", "--set", "policy.nope=1"])
+    with pytest.raises(ValueError, match="unknown section 'run'"):
+        bench_latency.main(["--config", "tiny", "--variants", "none", "--set", "run.trials=1"])
 
 
 def test_policy_call_is_the_policy_forward():

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import os
 import shutil
 import sys
@@ -52,6 +53,7 @@ from eventvla_jax import degrade
 from eventvla_jax.pipeline.engine import DONE, Stage, StageJob, fmt_s, has_checkpoint, read_record
 from eventvla_jax.pipeline.jsonio import normal as _normal
 from eventvla_jax.pipeline.jsonio import write_json_atomic as _write_json
+from eventvla_jax.pipeline.overrides import add_set_argument, apply_sets
 from eventvla_jax.pipeline.paths import ROOT
 
 METHODS = {  # method -> (table label, event_repr, demo field, simulator source kind)
@@ -396,8 +398,17 @@ def main(argv=None) -> dict:
     ap.add_argument("--stages", default=None, help=f"comma-separated subset of {list(STAGES)} (default: all)")
     ap.add_argument("--force", default="", help="comma-separated stages to redo from scratch")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_set_argument(ap, help="override a field of the Table 8 preset (Table8Config), e.g. trials=4 or "
+                              "'sim_train={\"num_steps\": 100}'; VALUE is JSON or a string; repeatable; the run "
+                              "is then named <config>-<hash of the sets>")
     a = ap.parse_args(argv)
-    cfg = configs.get(a.config, "table8")
+    try:
+        cfg = apply_sets(configs.get(a.config, "table8"), a.sets)
+    except ValueError as e:
+        ap.error(str(e))
+    if a.sets:  # an overridden preset is another config: its own name, so its own default folder and report files
+        tag = hashlib.sha1("\n".join(sorted(a.sets)).encode()).hexdigest()[:8]
+        cfg = dataclasses.replace(cfg, name=f"{cfg.name}-{tag}")
     out = a.out or os.path.join(ROOT, "runs", f"table8_{cfg.name}")
     job = Table8(cfg, out, a.results, progress=None if a.quiet else sys.stderr)
     stages = [s for s in a.stages.split(",") if s] if a.stages else None

@@ -8,6 +8,7 @@ import os
 
 import configs
 
+from ..pipeline.overrides import add_set_argument, apply_sets
 from ..pipeline.paths import ROOT
 from .sources import SOURCES, VIDEO_POLICIES
 
@@ -20,7 +21,17 @@ def parser(description: str) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--config", default="tiny", help=f"named simulator config, one of {list(configs.names('rgb2event'))}")
     ap.add_argument("--run-dir", default=None, help="output directory (default: runs/<config>/rgb2event)")
+    add_set_argument(ap, help="override a field of the simulator config: data.FIELD / model.FIELD / train.FIELD "
+                              "(any depth, e.g. data.dvs.capacity) = VALUE (JSON or a string); repeatable")
     return ap
+
+
+def simulator_config(a: argparse.Namespace):
+    """The simulator preset ``a.config`` with the ``--set`` items applied (bad name / field: exit status 2)."""
+    try:
+        return apply_sets(configs.get(a.config, "rgb2event"), getattr(a, "sets", ()))
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from e
 
 
 def add_source_args(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:

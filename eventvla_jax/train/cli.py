@@ -11,6 +11,7 @@ import os
 import configs
 
 from ..pipeline.lock import LockError, acquire, release
+from ..pipeline.overrides import add_set_argument, apply_experiment_overrides
 from ..pipeline.paths import ROOT
 
 
@@ -26,7 +27,17 @@ def parser(description: str) -> argparse.ArgumentParser:
     ap.add_argument("--steps", type=int, default=None, help="override the config's num_steps")
     ap.add_argument("--data", default=None, help="demo dataset folder (default: synthetic batches)")
     ap.add_argument("--quiet", action="store_true", help="no progress line")
+    add_set_argument(ap, help="override a field of the experiment: policy.FIELD / pretrain. / distill. / train. / "
+                                   "stages.FIELD (all three) / exp.FIELD = VALUE (JSON or a string); repeatable")
     return ap
+
+
+def experiment(a: argparse.Namespace):
+    """The experiment preset ``a.config`` with the ``--set`` items applied (bad name / field: exit status 2)."""
+    try:
+        return apply_experiment_overrides(configs.get(a.config), a.sets)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from e
 
 
 def summary(stage: str, res) -> str:

@@ -33,3 +33,17 @@ def test_bad_configs_fail_before_anything_runs(tmp_path):
                progress=None)
     with pytest.raises(ValueError, match="unknown rgb2event config 'huge'"):
         Table8(dataclasses.replace(cfg, simulator="huge"), str(tmp_path), str(tmp_path), progress=None)
+
+
+def test_set_overrides_rename_the_run_and_bad_fields_exit(tmp_path, capsys):
+    from eventvla_jax.pipeline import table8
+
+    with pytest.raises(SystemExit):
+        table8.main(["--set", "nope=1", "--out", str(tmp_path / "o")])
+    assert "unknown field 'nope'; valid Table8Config fields are" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        table8.main(["--set", "trials=0", "--out", str(tmp_path / "o")])
+    assert "Table8Config.trials must be an int >= 1" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="unknown --stages stage"):  # a valid --set reaches the job (then the plan fails)
+        table8.main(["--set", "trials=3", "--stages", "nope", "--out", str(tmp_path / "o")])
+    assert not (tmp_path / "o").exists()

@@ -7,6 +7,7 @@ import json
 
 import pytest
 
+import configs
 from eventvla_jax.rgb2event import sources
 from eventvla_jax.train.checkpoint import CheckpointError
 from tests._scripts import load_script
@@ -18,8 +19,6 @@ TINY_ENV = ["--config", "tiny", "--source", "env"]
 
 def _settings(*argv):
     a = script.build_parser().parse_args(list(argv))
-    import configs
-
     return sources.env_settings(a, configs.get(a.config, "rgb2event"))
 
 
@@ -181,3 +180,13 @@ def test_eval_reads_the_trained_video_source(tmp_path, tiny_cfg):
     with pytest.raises(ValueError, match="not a readable video-source record"):
         sources.trained_source(str(tmp_path), tiny_cfg)
 
+
+
+def test_set_reaches_the_simulator_config():
+    from eventvla_jax.rgb2event import cli
+
+    a = cli.parser("x").parse_args(["--set", "data.dvs.capacity=1234", "--set", "train.num_steps=7"])
+    cfg = cli.simulator_config(a)
+    assert cfg.data.dvs.capacity == 1234 and cfg.train.num_steps == 7 and cfg.model == configs.get("tiny", "rgb2event").model
+    with pytest.raises(SystemExit, match=r"--set data.nope: unknown field 'nope'; valid data fields are \["):
+        cli.simulator_config(cli.parser("x").parse_args(["--set", "data.nope=1"]))
