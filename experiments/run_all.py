@@ -11,13 +11,7 @@
 The command-line front end of :mod:`eventvla_jax.pipeline.main_job` (the stages, resuming, the
 checks; also ``python -m eventvla_jax.pipeline.main_job``).
 """
-import sys
-
-from eventvla_jax.pipeline.main_job import PlanError, main
+from eventvla_jax.pipeline.main_job import cli
 
 if __name__ == "__main__":
-    try:
-        main()
-    except PlanError as err:
-        print(f"run_all.py: error: {err}", file=sys.stderr)
-        sys.exit(2)
+    cli()

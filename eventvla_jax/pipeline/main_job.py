@@ -65,7 +65,7 @@ from typing import Callable, Optional, Sequence, TextIO
 import configs
 from eventvla_jax.pipeline import lock as run_lock
 from eventvla_jax.pipeline import overrides as _overrides
-from eventvla_jax.pipeline.engine import (DONE, START, Stage, StageJob, check_out_dir, has_checkpoint,  # noqa: F401
+from eventvla_jax.pipeline.engine import (DONE, START, Stage, StageJob, check_out_dir, has_checkpoint,
                                           read_record)
 from eventvla_jax.pipeline.jsonio import write_json_atomic
 from eventvla_jax.pipeline.paths import ROOT
@@ -677,9 +677,14 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
     return result
 
 
-if __name__ == "__main__":
+def cli(argv=None, prog: str = "run_all.py") -> None:
+    """:func:`main` as a command: bad input (a :class:`PlanError`) is printed and exits with status 2."""
     try:
-        main()
+        main(argv)
     except PlanError as err:
-        print(f"run_all.py: error: {err}", file=sys.stderr)
+        print(f"{prog}: error: {err}", file=sys.stderr)
         sys.exit(2)
+
+
+if __name__ == "__main__":
+    cli()
