@@ -76,11 +76,22 @@ def _stage_changes(exp, by: dict) -> dict:
         raise ValueError(f"--set exp.{bad}: use the {bad} section instead" if bad != "name"
                          else "--set exp.name: the experiment name cannot be changed")
     if by.get("policy"):
-        exp_changes["policy"] = exp.policy.replace(**by["policy"])
+        policy = dict(by["policy"])
+        if policy.get("fusion") == "none" and "aux" not in policy:  # get_config's rule: RGB only has no event head
+            policy["aux"] = "none"
+        exp_changes["policy"] = _section_replace(exp.policy, "policy", policy)
     for s in STAGE_SECTIONS:
         if by[s]:
-            exp_changes[s] = getattr(exp, s).replace(**by[s])
+            exp_changes[s] = _section_replace(getattr(exp, s), s, by[s])
     return exp_changes
+
+
+def _section_replace(cfg, section: str, changes: dict):
+    """``cfg.replace(**changes)`` with the ``--set`` section named in the error of a bad field or value."""
+    try:
+        return cfg.replace(**changes)
+    except ValueError as e:
+        raise ValueError(f"--set {section}.{{{','.join(sorted(changes))}}}: {e}") from None
 
 
 def apply_overrides(run, exp, items: Sequence[str]):

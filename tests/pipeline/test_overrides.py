@@ -87,8 +87,22 @@ def test_apply_experiment_overrides_sections():
     assert (out.pretrain.batch_size, out.distill.batch_size, out.train.batch_size) == (8, 8, 8)
     assert out.train.lr == 1e-4 and out.pretrain.lr == exp.pretrain.lr and out.distill_pairs == 40
     assert exp.policy.lora_rank != 2  # the preset itself is untouched
-    with pytest.raises(ValueError, match=r"unknown PolicyConfig fields \['lora'\]; valid fields are \['action_dim'"):
+    with pytest.raises(ValueError, match=r"--set policy.\{lora\}: unknown PolicyConfig fields \['lora'\]; valid fields "
+                                         r"are \['action_dim'"):
         apply_experiment_overrides(exp, ["policy.lora=2"])
+    with pytest.raises(ValueError, match=r"--set train.\{lr\}: "):
+        apply_experiment_overrides(exp, ["train.lr=-1"])
+
+
+def test_policy_fusion_none_implies_aux_none():
+    """As get_config does: the RGB-only model has no event head, so --set policy.fusion=none alone is valid."""
+    exp = configs.get("tiny")
+    out = apply_experiment_overrides(exp, ["policy.fusion=none"])
+    assert (out.policy.fusion, out.policy.aux) == ("none", "none")
+    out = apply_experiment_overrides(exp, ["policy.fusion=none", "policy.aux=none"])
+    assert (out.policy.fusion, out.policy.aux) == ("none", "none")
+    with pytest.raises(ValueError, match=r"--set policy.\{aux,fusion\}: fusion='none'.*aux must be 'none'"):
+        apply_experiment_overrides(exp, ["policy.fusion=none", "policy.aux=full"])  # an explicit aux is kept
 
 
 def test_apply_experiment_overrides_rejects_run_items():
