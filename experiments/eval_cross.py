@@ -21,6 +21,7 @@ from typing import Callable, Optional
 from eventvla_jax import degrade
 from eventvla_jax.eval import report, rollout
 from eventvla_jax.eval.cross import DEFAULT_SUITES, MethodSpec, evaluate, parse_event_source, parse_method
+from eventvla_jax.pipeline import compile_cache
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="run every unit again, even one an interrupted earlier run into the same folder finished")
     ap.add_argument("--out", default="results")
     ap.add_argument("--quiet", action="store_true")
+    compile_cache.add_argument(ap)
     return ap
 
 
@@ -63,6 +65,7 @@ def main(argv=None, env_factory: Optional[Callable] = None) -> dict:
     if env_factory is None:
         rollout.check_suites(a.suites)
     methods = [MethodSpec(*parse_method(m)) for m in a.method]
+    compile_cache.enable(a.compile_cache)
     paths = evaluate(methods, out_dir=os.path.join(a.out, a.run), suites=a.suites, levels=a.levels, trials=a.trials,
                      seed=a.seed, batch=a.batch, tasks=a.tasks, replan=a.replan, wait_steps=a.wait_steps,
                      max_steps=a.max_steps, videos=a.videos, video_every=a.video_every, env_factory=env_factory,

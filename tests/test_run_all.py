@@ -260,6 +260,9 @@ def test_bad_names_fail_before_anything_runs(tmp_path):
         _main(tmp_path / "o", f, "--stages", "demos,pretrain")
     with pytest.raises(ValueError, match=r"stage eval needs train_eventvla \(new\)"):
         _main(tmp_path / "o", f, "--stages", "eval")
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(ValueError, match="--compile-cache .*afile: exists and is not a folder"):
+        _main(tmp_path / "o", f, "--compile-cache", str(tmp_path / "afile"))
     with pytest.raises(ValueError, match="fusion='none'"):
         run_all.main(["--out", str(tmp_path / "o")], run_config=RUN, backend=f.backend(), out=io.StringIO(),
                      experiment=ExperimentConfig(name="rgb", policy=PCFG.replace(fusion="none", aux="none"),

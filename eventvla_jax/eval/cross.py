@@ -31,6 +31,7 @@ from __future__ import annotations
 import os
 import re
 import sys
+import time
 from typing import Callable, Mapping, NamedTuple, Optional, Sequence, TextIO, Union
 
 from .. import degrade
@@ -268,6 +269,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                     compiled[key] = rollout.make_rollout(env, model, rc, tokenizer=tok, event_source=src)  # compat
                 rollouts[(suite, name)].append((compiled[key], task_idx, g, tok.to_json()))
     # ---------------------------------------------------------------- run
+    import jax
     from flax import nnx
 
     from . import units
@@ -278,6 +280,9 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     counts = {name: {lv: {} for lv in levels} for name in names}
     per_task = {name: {lv: {} for lv in levels} for name in names}  # method -> level -> suite -> task -> [k, n]
     video_paths = []
+    # seconds compiling the rollouts (0 for those read from the persistent compilation cache but the lookup) and
+    # running the episodes of the units run here (not those reused from an earlier run)
+    timing = {"compile_s": 0.0, "compiles": 0, "run_s": 0.0, "episodes": 0}
     for suite in suites:
         for name in names:
             model, side, use_events, ckpt = policies[name]
@@ -296,8 +301,22 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                         "event_source": None if kind is None else [kind, learned["run_dir"], learned["step"]]}
                 rec = store.get(unit)
                 if rec is None:
-                    res = sweep.run_suite(ro, nnx.state(model), levels, trials=trials, seed=seed, batch_envs=batch,
+                    params = nnx.state(model)
+                    if not isinstance(ro.fn, jax.stages.Compiled):  # compile apart, so its time is reported apart
+                        if progress is not None:
+                            progress.write(f"{label}: compiling the rollout ({len(levels)} levels x {batch} envs x "
+                                           f"{ro.steps} steps) ...")
+                            progress.flush()
+                        secs = sweep.precompile(ro, params, levels, batch)
+                        timing["compile_s"] += secs
+                        timing["compiles"] += 1
+                        if progress is not None:
+                            progress.write(f" {secs:.1f} s\n")
+                    t_run = time.perf_counter()
+                    res = sweep.run_suite(ro, params, levels, trials=trials, seed=seed, batch_envs=batch,
                                           tasks=task_idx, key_ids=g, name=label, progress=progress)
+                    timing["run_s"] += time.perf_counter() - t_run
+                    timing["episodes"] += int(res.trials.sum())
                     rec = {"totals": {lv: list(c) for lv, c in res.totals().items()},
                            "per_task": {lv: {env_names[t]: [int(res.successes[i, j]), int(res.trials[i, j])]
                                              for j, t in enumerate(res.tasks)} for i, lv in enumerate(res.levels)}}
@@ -321,7 +340,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         "seed": seed, "trials_per_task": trials, "batch": batch, "suites": suites, "levels": levels,
         "tasks": tasks if not isinstance(tasks, Mapping) else {s: list(v) for s, v in tasks.items()},
         "replan": replan, "wait_steps": wait_steps, "max_steps": max_steps, "split": bool(split), "event_fps": event_fps,
-        "layout_shift": float(layout_shift), "units_reused": store.reused,
+        "layout_shift": float(layout_shift), "units_reused": store.reused, "timing": timing,
         "methods": {n: {"checkpoint": d, "step": int(side["step"]), "use_events": ue,
                         "policy_config": m.cfg.to_dict(), "tokenizer_from_checkpoint": bool(
                             (side.get("meta") or {}).get("tokenizer"))}

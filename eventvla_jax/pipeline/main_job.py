@@ -63,6 +63,7 @@ import time
 from typing import Callable, Optional, Sequence, TextIO
 
 import configs
+from eventvla_jax.pipeline import compile_cache
 from eventvla_jax.pipeline import lock as run_lock
 from eventvla_jax.pipeline import overrides as _overrides
 from eventvla_jax.pipeline.engine import (DONE, START, Stage, StageJob, check_out_dir, has_checkpoint,
@@ -417,6 +418,11 @@ class Job(StageJob):
         n = sum(c[1] for c in counts[best][hard].values())
         out = {"line": f"best at {hard}: {best} {k}/{n}", "counts": counts, "per_task": paths.get("per_task"),
                "files": {k2: paths.get(k2) for k2 in ("markdown", "json", "plot")}, "videos": paths.get("videos", [])}
+        timing = (paths.get("meta") or {}).get("timing")
+        if timing:  # compile and run apart (the stage's wall time holds both)
+            out["timing"] = timing
+            out["line"] += (f"; {timing['compiles']} rollout compile(s) {timing['compile_s']:.1f} s, "
+                            f"{timing['episodes']} episodes in {timing['run_s']:.1f} s")
         if self.event_source is not None:
             out["event_source"] = dict(self.event_source)
             out["line"] += f" (learned event camera {self.event_source['path']})"
@@ -594,6 +600,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "instead of the DVS emulator; KIND (learned_prei | learned_ts) pins the head, default: the "
                          "one of each policy's event_repr. Checked before anything runs; part of the eval "
                          "settings (on an evaluated run add --force eval). Demos, training and latency unchanged")
+    compile_cache.add_argument(ap)
     return ap
 
 
@@ -650,6 +657,7 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
         stages = None if a.stages is None else a.stages.split(",")
         force = [x for f in a.force for x in f.split(",")]
         plan = job.plan(stages, force)
+        compile_cache.resolve(a.compile_cache)  # a bad --compile-cache fails here, before anything runs
     except ValueError as e:
         raise PlanError(str(e)) from e
     job.say(f"[run_all] run {run.name!r} (experiment {job.exp.name!r}) in {job.out_dir}")
@@ -659,6 +667,8 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
     result = {"plan": [(s.name, act) for s, act in plan], "summaries": {}, "out_dir": job.out_dir}
     if a.dry_run:
         return result
+    cache = compile_cache.enable(a.compile_cache)
+    job.say(f"[run_all] compilation cache: {cache or 'off'}")
     try:
         result["summaries"] = job.execute(plan)
     except run_lock.LockError as e:  # raised before anything runs

@@ -103,6 +103,9 @@ def test_end_to_end_on_the_tiny_env(tmp_path, ckpt, env_ev, env_plain):
     # per-task counts beside the pooled ones: "timed" always succeeds, "never" never does
     per = doc["meta"]["per_task"]["Ours"][LEVELS[0]]["tiny"]
     assert sorted(per.values()) == [[0, 1], [1, 1]] and per == paths["per_task"]["Ours"][LEVELS[0]]["tiny"]
+    # compile and run timed apart: one rollout per env (events / no events), 2 levels x 2 tasks x 1 trial each
+    timing = doc["meta"]["timing"]
+    assert timing["compiles"] == 2 and timing["episodes"] == 8 and timing["compile_s"] > 0 and timing["run_s"] > 0
     again = m.main(_args(tmp_path / "b", ckpt, "--method", f"Ours w/o event={ckpt}:no_events"), env_factory=factory)
     assert json.load(open(again["json"]))["rows"] == doc["rows"]  # reproducible (videos off: same episodes)
 
@@ -218,6 +221,7 @@ def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt,
                                  mean_steps=n.astype(float))
 
     monkeypatch.setattr(sweep, "run_suite", fake_run_suite)
+    monkeypatch.setattr(sweep, "precompile", lambda *a, **k: 0.0)  # nothing is rolled out: nothing to compile
     factory = lambda suite, ecfg: env_ev if ecfg.events else env_plain  # noqa: E731
     args = _args(tmp_path, ckpt, "--method", f"Ours w/o event={ckpt}:no_events")
     crash = {"on": True}
