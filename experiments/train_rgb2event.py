@@ -33,7 +33,7 @@ from typing import Callable, Optional
 
 from eventvla_jax.rgb2event import train_rgb2event
 from eventvla_jax.rgb2event.cli import add_source_args, default_dir, parser, simulator_config
-from eventvla_jax.rgb2event.sources import SOURCE_FILE, _check_run_dir, env_settings, make_env_source
+from eventvla_jax.rgb2event.sources import SOURCE_FILE, check_run_dir, env_settings, make_env_source
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,7 +61,7 @@ def main(argv=None, source=None, env_factory: Optional[Callable] = None):
         if env_only:
             raise ValueError(f"{env_only} apply to --source env only (got --source {a.source})")
         settings = {"source": "synthetic", "seed": cfg.data.seed}
-    _check_run_dir(run_dir, a.resume, settings)
+    check_run_dir(run_dir, a.resume, settings)
     if settings["source"] == "env":
         from eventvla_jax.rgb2event import split_ids
 

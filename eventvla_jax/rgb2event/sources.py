@@ -4,7 +4,7 @@
 from the parsed switches (:func:`eventvla_jax.rgb2event.cli.add_source_args`) and :data:`ENV_DEFAULTS`
 (:func:`env_settings`), the source they describe (:func:`make_env_source`; several suites as one
 :class:`MultiSuiteSource`), and the run's record of its source (:data:`SOURCE_FILE`,
-``video_source.json``): checked when a run resumes (:func:`_check_run_dir`) and rebuilt to evaluate the
+``video_source.json``): checked when a run resumes (:func:`check_run_dir`) and rebuilt to evaluate the
 run on held-out trajectories of the same source (:func:`trained_source`).
 """
 from __future__ import annotations
@@ -106,7 +106,7 @@ def make_env_source(settings: dict, cfg, env_factory: Optional[Callable] = None)
     return srcs[0] if len(srcs) == 1 else MultiSuiteSource(srcs)
 
 
-def _check_run_dir(run_dir: str, resume: bool, settings: dict) -> None:
+def check_run_dir(run_dir: str, resume: bool, settings: dict) -> None:
     """Resume needs a checkpoint made from the same video source; a fresh run needs an empty run dir."""
     from ..train.checkpoint import CheckpointError
     from ..train.loop import existing_steps
