@@ -1,0 +1,58 @@
+"""experiments/check_vision_use.py: the open-loop action error of a trained policy with one input swapped."""
+import numpy as np
+import pytest
+
+import configs
+from eventvla_jax.train.stages import pretrain_rgb
+from tests._scripts import load_script
+from tests.train.test_stages import _tiny_dataset
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("vision")
+    exp = configs.get("tiny")
+    _tiny_dataset(root / "demos", exp.policy.image_size)
+    pretrain_rgb(exp, root / "s1", steps=2, progress=False, data_dir=root / "demos")
+    return root
+
+
+def test_rows_and_swaps(trained, tmp_path):
+    m = load_script("check_vision_use")
+    res = m.main(["--run", str(trained / "s1"), "--demos", str(trained / "demos"), "--batches", "2",
+                  "--batch-size", "4", "--json", str(tmp_path / "v.json")])
+    names = [r["input"] for r in res["rows"]]
+    assert names == ["as recorded", "image from another", "image grey", "image LL-Severe", "proprio from another"]
+    assert all(np.isfinite(r["l1"]) and r["l1"] > 0 for r in res["rows"]) and res["use_events"] is False
+    again = m.main(["--run", str(trained / "s1" / "checkpoints"), "--demos", str(trained / "demos"), "--batches",
+                    "2", "--batch-size", "4"])
+    assert again["rows"] == res["rows"]  # a pure function of checkpoint, demos and seed
+
+
+def test_variants_swap_one_input_only(trained):
+    from eventvla_jax.data import DemoDataset
+
+    m = load_script("check_vision_use")
+    cfg = configs.get("tiny").policy
+    ds = DemoDataset(trained / "demos", history=cfg.history_len, chunk=cfg.chunk_len, max_text_len=cfg.max_text_len)
+    b = ds.get(np.arange(4))
+    v = m.variants(b, cfg, use_events=True, key_seed=0)
+    assert set(v) == {"as recorded", "image from another", "image grey", "image LL-Severe", "proprio from another",
+                      "events from another"}
+    sw = v["image from another"]
+    assert np.array_equal(np.asarray(sw.rgb)[1], np.asarray(b.rgb)[0]) and np.array_equal(sw.proprio, b.proprio)
+    assert np.array_equal(np.asarray(v["proprio from another"].proprio)[0], np.asarray(b.proprio)[-1])
+    assert np.array_equal(v["proprio from another"].rgb, b.rgb)
+    dark = np.asarray(v["image LL-Severe"].rgb)
+    assert dark.shape == np.asarray(b.rgb).shape and dark.mean() < np.asarray(b.rgb).mean()
+    assert "image grey" not in m.variants(b, cfg.replace(blind=True, fusion="none", aux="none"), False, 0)
+
+
+def test_bad_input_exits_before_loading(tmp_path, trained):
+    m = load_script("check_vision_use")
+    with pytest.raises(SystemExit, match="--run .*nope: no such folder"):
+        m.main(["--run", str(tmp_path / "nope"), "--demos", str(trained / "demos")])
+    with pytest.raises(SystemExit, match="--batch-size >= 2"):
+        m.main(["--run", str(trained / "s1"), "--demos", str(trained / "demos"), "--batch-size", "1"])
+    with pytest.raises(SystemExit, match="--run: .*checkpoint"):
+        m.main(["--run", str(tmp_path), "--demos", str(trained / "demos")])
