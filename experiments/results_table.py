@@ -90,21 +90,37 @@ def section(name: str, doc: dict) -> list[str]:
     return lines
 
 
+CORE = ("Ours", "Ours w/o event", "RGB only")  # always columns of the summary; other methods when a run has them
+
+
+def summary_methods(runs) -> list[str]:
+    """The summary's method columns: the three of Tables 1/2, then every other evaluated method of any run
+    (controls, augmented variants, Table 3 rows) in the order the runs list them."""
+    extra = []
+    for _, doc in runs:
+        for m in doc["counts"]:
+            if m not in CORE and m not in extra:
+                extra.append(m)
+    return list(CORE) + extra
+
+
 def summary(runs) -> list[str]:
+    methods = summary_methods(runs)
     lines = ["## Summary of the runs", "",
              "| run | overrides | stage-3 L_act (Ours / RGB only) | " + " | ".join(
-                 f"{m} {lv}" for m in ("Ours", "Ours w/o event", "RGB only") for lv in ("Clean", "hardest")) + " |",
-             "|---|---|---|" + "---|" * 6]
+                 f"{m} {lv}" for m in methods for lv in ("Clean", "hardest")) + " |",
+             "|---|---|---|" + "---|" * (2 * len(methods))]
     for name, doc in runs:
         r = doc["run_config"]
         tr = doc.get("training") or {}
         la = " / ".join(f"{tr[k]['l_act']:.3f}" if k in tr and "l_act" in tr[k] else "—"
                         for k in ("train_eventvla", "train_rgb_only"))
         over = "<br>".join(f"`{x}`" for x in doc.get("overrides") or []) or "—"
-        cells = [_rate(doc["counts"], m, lv, r["suites"]) for m in ("Ours", "Ours w/o event", "RGB only")
-                 for lv in (r["levels"][0], r["levels"][-1])]
+        cells = [_rate(doc["counts"], m, lv, r["suites"]) if i == 0 or len(r["levels"]) > 1 else "—"
+                 for m in methods for i, lv in enumerate((r["levels"][0], r["levels"][-1]))]
         lines.append(f"| {name} | {over} | {la} | " + " | ".join(cells) + " |")
-    return lines + [""]
+    return lines + ["", "Hardest: the run's last level (— where a run evaluated one level only or lacks the method).",
+                    ""]
 
 
 def build(paths) -> str:

@@ -31,6 +31,21 @@ def test_results_page_holds_every_run_with_intervals(tmp_path):
     assert "No run" in results_table.build([])
 
 
+def test_summary_gets_a_column_pair_for_each_control(tmp_path):
+    """A run with the blind control adds its columns; a run with one level shows no 'hardest' rate."""
+    ctrl = {**DOC, "run_config": {**DOC["run_config"], "levels": ["clean"]},
+            "counts": {"RGB only": {"clean": {"object": [4, 20]}}, "Blind (no image)": {"clean": {"object": [2, 20]}}}}
+    (tmp_path / "a.json").write_text(json.dumps(DOC))
+    (tmp_path / "b.json").write_text(json.dumps(ctrl))
+    text = results_table.build([str(tmp_path / "a.json"), str(tmp_path / "b.json")])
+    head = next(line for line in text.splitlines() if line.startswith("| run | overrides"))
+    assert head.endswith("| RGB only Clean | RGB only hardest | Blind (no image) Clean | Blind (no image) hardest |")
+    row_b = next(line for line in text.splitlines() if line.startswith("| b |"))
+    assert row_b.endswith("| — | — | — | — | 20 [8, 42] | — | 10 [3, 30] | — |")
+    row_a = next(line for line in text.splitlines() if line.startswith("| a |"))
+    assert row_a.endswith("| 55 [34, 74] | 15 [5, 36] | — | — |")
+
+
 def test_results_page_refuses_a_file_that_is_no_report(tmp_path):
     (tmp_path / "x.json").write_text("{}")
     with pytest.raises(ValueError, match="not a run_all report.json"):
