@@ -1,0 +1,40 @@
+"""Every device campaign (experiments/device/campaigns/*.txt) plans: its run_all arguments and --set items
+are valid, so no GPU call is spent on a typo.  A dry run writes nothing."""
+import glob
+import io
+import os
+import shlex
+
+import pytest
+
+from eventvla_jax.pipeline import main_job
+from eventvla_jax.pipeline.paths import ROOT
+
+CAMPAIGNS = sorted(glob.glob(os.path.join(ROOT, "experiments", "device", "campaigns", "*.txt")))
+
+
+def _lines(path):
+    for raw in open(path):
+        line = raw.strip()
+        if line and not line.startswith("#"):
+            variant, _, args = line.partition(" ")
+            yield variant, shlex.split(args)
+
+
+def test_there_are_campaigns():
+    assert {"probe", "shift", "shift2", "shift2w"} <= {os.path.basename(p)[:-4] for p in CAMPAIGNS}
+
+
+@pytest.mark.parametrize("path", CAMPAIGNS, ids=lambda p: os.path.basename(p))
+def test_campaign_lines_plan(path, tmp_path):
+    variants = []
+    for variant, args in _lines(path):
+        if variant == "@check":
+            assert args and os.path.exists(os.path.join(ROOT, args[0])), f"{path}: check script {args[:1]} missing"
+            assert "--json" not in args  # run.sh adds it
+            continue
+        variants.append(variant)
+        out = tmp_path / variant
+        res = main_job.main(["--out", str(out), *args, "--dry-run"], out=io.StringIO())
+        assert res["plan"] and not out.exists(), (path, variant)
+    assert variants and len(set(variants)) == len(variants), f"{path}: variant names must be unique"
