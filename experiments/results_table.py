@@ -63,6 +63,14 @@ def section(name: str, doc: dict) -> list[str]:
              + f"; {r['demos_per_task']} demos per task; {r['trials']} trials per task and level"
              + (f"; episodes capped at {r['max_steps']} control steps" if r.get("max_steps") else
                 "; episodes run to the suite horizon") + ".", ""]
+    stage_code = doc.get("stage_code") or {}
+    tags = {n: (c["commit"][:10] + ("*" if c.get("dirty") else "")) if c else "?" for n, c in stage_code.items()}
+    if len(set(tags.values())) > 1 or (tags and set(tags.values()) != {commit[:10] + ("*" if git.get("dirty") else "")}):
+        by: dict = {}
+        for n, t in tags.items():
+            by.setdefault(t, []).append(n)
+        lines += ["**Numbers from more than one commit:** " + "; ".join(f"{', '.join(v)} at {t}" for t, v in by.items())
+                  + " (* uncommitted changes; ? not recorded).", ""]
     if doc.get("note"):
         lines += [doc["note"], ""]
     plot = os.path.join("results", "learning", f"{name}.png")

@@ -50,3 +50,14 @@ def test_results_page_refuses_a_file_that_is_no_report(tmp_path):
     (tmp_path / "x.json").write_text("{}")
     with pytest.raises(ValueError, match="not a run_all report.json"):
         results_table.build([str(tmp_path / "x.json")])
+
+
+def test_section_says_when_stages_ran_at_other_commits(tmp_path):
+    one = {"commit": "0123456789abcdef", "dirty": False}
+    same = {**DOC, "stage_code": {"demos": one, "eval": one}}
+    (tmp_path / "s.json").write_text(json.dumps(same))
+    assert "more than one commit" not in results_table.build([str(tmp_path / "s.json")])
+    mixed = {**DOC, "stage_code": {"demos": {"commit": "fedcba9876543210", "dirty": False}, "eval": one}}
+    (tmp_path / "m.json").write_text(json.dumps(mixed))
+    text = results_table.build([str(tmp_path / "m.json")])
+    assert "**Numbers from more than one commit:** demos at fedcba9876; eval at 0123456789" in text

@@ -289,6 +289,11 @@ def test_full_run_order_outputs_and_transplant(finished):
         assert any(line.startswith(f"[run_all] {name} ") and " done in " in line for line in res["text"].splitlines())
     rep = (out / "results" / "report.md").read_text()
     assert rep in res["text"] and "| Level | Method | Object | Avg. |" in rep and "ΔLat (ms)" in rep
+    # each stage records the code it ran with; the report names it (one commit here)
+    doc = json.load(open(out / "results" / "report.json"))
+    assert doc["git"] and set(doc["stage_code"]) == {n for n, _ in res["plan"] if n != "report"}
+    assert all(c == doc["git"] for c in doc["stage_code"].values())
+    assert f"Code: commit {doc['git']['commit'][:10]}" in rep
     t3 = json.load(open(out / "results" / "report.json"))["table3"]
     assert [r["label"] for r in t3] == ["Ours", "Ours w/o event", "RGB only", "Unified enc."]
     by = {r["label"]: r for r in t3}
@@ -755,3 +760,14 @@ def test_readme_main_command_plans_to_evaluate_the_shipped_release(tmp_path):
     assert [k for k, a in acts.items() if a != "skip"] == ["eval", "latency", "report"], acts
     assert {"train_eventvla", "train_rgb_only"} <= set(acts)
     assert not os.path.exists(tmp_path / "main")  # a dry run writes nothing into --out
+
+
+def test_report_says_when_stages_ran_at_different_commits():
+    a, b = {"commit": "a" * 40, "dirty": False}, {"commit": "b" * 40, "dirty": True}
+    assert run_all._code_lines({"demos": a, "eval": a}, a) == [f"Code: commit {'a' * 10} for every stage.", ""]
+    line = run_all._code_lines({"demos": a, "pretrain_rgb": a, "eval": b, "old": None}, b)[0]
+    assert "**the stages ran at different commits**" in line
+    assert f"demos, pretrain_rgb at {'a' * 10}; eval at {'b' * 10} (uncommitted changes); old at ?" in line
+    assert line.endswith(f"this report at {'b' * 10} (uncommitted changes) ('?': a stage record from before stages "
+                         "recorded their commit).")
+    assert run_all._code_lines({"demos": None}, None)[0].startswith("Code: not run from a git checkout")

@@ -109,6 +109,7 @@ class StageJob:
     stages: list
     out_dir: str
     out: TextIO = sys.stdout
+    code: Optional[dict] = None  # the code running the stages (e.g. {"commit", "dirty"}): into each done.json
 
     # -- names ------------------------------------------------------------------------------
     @property
@@ -332,6 +333,7 @@ class StageJob:
         wall = time.perf_counter() - t0
         write_json_atomic(os.path.join(s.dir, DONE), {
             "stage": s.name, "settings": normal(s.settings), "inputs": inputs, "id": uuid.uuid4().hex,
-            "wall_s": wall, "finished": time.time(), "summary": normal(summary)})
+            "wall_s": wall, "finished": time.time(), "summary": normal(summary),
+            **({"code": self.code} if self.code is not None else {})})
         self.say(f"[{self.tag}] {s.name:<{self.width}} done in {fmt_s(wall)}  {summary.get('line', '')}")
         return normal(summary)

@@ -210,6 +210,7 @@ class Job(StageJob):
             raise ValueError(f"run must be a RunConfig, got {type(run).__name__}")
         self.run_cfg = run
         self.sets = tuple(sets)  # the --set overrides the configs were built with (named in the report)
+        self.code = _git_commit()  # the code this process runs (loaded now; a later checkout does not change it)
         self.exp = configs.get(run.experiment) if experiment is None else experiment
         self.out_dir = os.path.abspath(os.fspath(out_dir))
         self.backend = backend
@@ -472,6 +473,18 @@ class Job(StageJob):
                                                   for k in ("loss", "l_act", "l_evt", "l_deriv") if k in tail[0]}}
         return out
 
+    def _stage_code(self) -> dict:
+        """``{stage: {"commit", "dirty"} or None}``: the code each finished stage ran with (its done.json; None
+        for a record written before stages recorded it, or outside a git checkout)."""
+        out = {}
+        for s in self.stages:
+            if s.name == "report":
+                continue
+            p = os.path.join(s.dir, DONE)
+            if os.path.exists(p):
+                out[s.name] = read_record(p).get("code")
+        return out
+
     def _run_report(self, resume: bool) -> dict:
         from eventvla_jax.eval import latency as latency_lib
         from eventvla_jax.eval import report as report_lib
@@ -503,6 +516,7 @@ class Job(StageJob):
                     "tasks " + "; ".join(f"{s}: {', '.join(v)}" for s, v in r.tasks.items()))
                  + f"; {r.demos_per_task} demos per task; {r.trials} rollouts per task and level"
                  + (f", at most {r.max_steps} control steps" if r.max_steps else "") + f"; seed {r.seed}.", "",
+                 *_code_lines(self._stage_code(), self.code),
                  *_camera_lines(ev.get("event_source")),
                  "## Success rate by level and suite (Table 1 / 2 layout)", "", table12,
                  f"## Interface ablation (Table 3 layout): SR at {report_lib.LEVEL_DISPLAY.get(hard, hard)}, "
@@ -532,7 +546,7 @@ class Job(StageJob):
             "experiment": {"name": self.exp.name, "policy": self.exp.policy.to_dict(),
                            **{k: getattr(self.exp, k).to_dict() for k in ("pretrain", "distill", "train")},
                            "distill_pairs": self.exp.distill_pairs, "model_seed": self.exp.model_seed},
-            "git": _git_commit(), "device": lat.get("device"), "platform": lat.get("platform"),
+            "git": self.code, "stage_code": self._stage_code(), "device": lat.get("device"), "platform": lat.get("platform"),
             "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "training": self._training_summary(),
             "table3": rows3, "counts": ev["counts"], "per_task": ev.get("per_task"), "latency": lat["rows"]})
         plot = (ev.get("files") or {}).get("plot")
@@ -540,6 +554,24 @@ class Job(StageJob):
             shutil.copy(plot, os.path.join(d, "success_vs_level.png"))
         return {"line": f"wrote {os.path.join(d, 'report.md')}", "report": os.path.join(d, "report.md"),
                 "markdown": md}
+
+
+def _tag(code: Optional[dict]) -> str:
+    return "?" if not code else code["commit"][:10] + (" (uncommitted changes)" if code.get("dirty") else "")
+
+
+def _code_lines(stage_code: dict, report_code: Optional[dict]) -> list[str]:
+    """The report's line on the code its numbers come from: one commit, or which stage ran at which."""
+    if report_code is None and not any(stage_code.values()):
+        return ["Code: not run from a git checkout (no commit recorded).", ""]
+    by: dict = {}
+    for name, c in stage_code.items():
+        by.setdefault(_tag(c), []).append(name)
+    if len(by) == 1 and next(iter(by)) == _tag(report_code):
+        return [f"Code: commit {_tag(report_code)} for every stage.", ""]
+    parts = "; ".join(f"{', '.join(names)} at {tag}" for tag, names in by.items())
+    return [f"Code: **the stages ran at different commits** -- {parts}; this report at {_tag(report_code)} "
+            "('?': a stage record from before stages recorded their commit).", ""]
 
 
 def _git_commit() -> Optional[dict]:
