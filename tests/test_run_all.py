@@ -237,6 +237,33 @@ def test_layout_shift_and_controls_reach_the_stage_settings(tmp_path):
     assert out.getvalue() == ""
 
 
+def test_replan_reaches_the_eval_stage_and_is_checked(tmp_path):
+    """run.replan (how much of each chunk is executed) is part of the eval settings only when set (earlier
+    runs still match) and reaches the evaluation; a value above the chunk length fails before anything runs."""
+    out = io.StringIO()
+    job = run_all.Job(RUN, str(tmp_path / "a"), experiment=EXP, progress=None, out=out)
+    assert "replan" not in job.by_name["eval"].settings
+    run = RunConfig(**{**RUN.to_dict(), "replan": 2})
+    seen = {}
+
+    def evaluate(methods, **kw):
+        seen.update(kw)
+        return {"counts": {m.name: {lv: {s: (0, 1) for s in kw["suites"]} for lv in kw["levels"]} for m in methods}}
+
+    job = run_all.Job(run, str(tmp_path / "b"), experiment=EXP, progress=None, out=out,
+                      backend=run_all.Backend(*(None,) * 4, evaluate=evaluate, measure_latency=None))
+    assert job.by_name["eval"].settings["replan"] == 2
+    os.makedirs(job.by_name["eval"].dir, exist_ok=True)
+    job._run_eval(False)
+    assert seen["replan"] == 2
+    with pytest.raises(ValueError, match=rf"run.replan=9 exceeds the policy's action chunk \(chunk_len={PCFG.chunk_len}\)"):
+        run_all.Job(RunConfig(**{**RUN.to_dict(), "replan": 9}), str(tmp_path / "c"), experiment=EXP, progress=None,
+                    out=out)
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="RunConfig.replan must be None"):
+            RunConfig(**{**RUN.to_dict(), "replan": bad})
+
+
 def test_named_run_configs_plan_everything(tmp_path):
     for name in configs.names("run"):
         res = run_all.main(["--config", name, "--out", str(tmp_path / name), "--dry-run"], out=io.StringIO())

@@ -222,6 +222,8 @@ class Job(StageJob):
             raise ValueError(f"experiment {self.exp.name!r} has event_repr={pol.event_repr!r}; the demos store PREI")
         self._check_registry()
         self.policies = {m: method_policy(self.exp, m) for m in run.methods}  # invalid combos -> ValueError
+        if run.replan is not None and run.replan > pol.chunk_len:
+            raise ValueError(f"run.replan={run.replan} exceeds the policy's action chunk (chunk_len={pol.chunk_len})")
         self.event_source = None if event_source is None else self._check_event_source(event_source)
         self.stages = self._build()
 
@@ -289,6 +291,8 @@ class Job(StageJob):
             eval_settings["event_fps"] = r.event_fps
         if r.layout_shift:
             eval_settings["layout_shift"] = float(r.layout_shift)
+        if r.replan is not None:  # absent at the default: earlier runs' settings still match
+            eval_settings["replan"] = r.replan
         if self.event_source is not None:  # absent without --event-source: earlier runs' settings still match
             eval_settings["event_source"] = {k: self.event_source[k] for k in ("path", "kind", "step")}
         stages.append(Stage("eval", d("eval"), trained, eval_settings, self._run_eval))
@@ -403,6 +407,8 @@ class Job(StageJob):
         extra = {} if r.event_fps == 100.0 else {"event_fps": r.event_fps}
         if r.layout_shift:
             extra["layout_shift"] = float(r.layout_shift)
+        if r.replan is not None:
+            extra["replan"] = r.replan
         if self.event_source is not None:
             from eventvla_jax.eval import cross as eval_cross
 

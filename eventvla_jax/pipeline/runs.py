@@ -98,7 +98,9 @@ class RunConfig:
     event camera's DVS emulator sees (demos and evaluation; a whole number of frames per 20 Hz control
     step: 100 renders 5 sub-frames per step, 20 only the observation frame, like a simulator run on
     LIBERO's 20 fps videos); layout_shift: metres by which each episode (demos and evaluation) moves the task's
-    layout by one random offset (``EnvConfig.layout_shift``; object suite only; 0 = LIBERO-like fixed layouts).
+    layout by one random offset (``EnvConfig.layout_shift``; object suite only; 0 = LIBERO-like fixed layouts);
+    replan: control steps of each predicted action chunk the evaluation executes before it calls the policy
+    again (``RolloutConfig.replan``; None = the whole chunk, K; 1..K: more often, closer to closed loop).
     """
 
     name: str
@@ -121,6 +123,7 @@ class RunConfig:
     latency_warmup: int = 10
     event_fps: float = 100.0
     layout_shift: float = 0.0
+    replan: Optional[int] = None
 
     def __post_init__(self):
         own = "RunConfig"
@@ -177,6 +180,9 @@ class RunConfig:
             raise ValueError(f"{own}.max_steps={self.max_steps} must exceed wait_steps={self.wait_steps}")
         if isinstance(self.event_fps, bool) or not isinstance(self.event_fps, (int, float)) or self.event_fps <= 0:
             raise ValueError(f"{own}.event_fps must be a positive number, got {self.event_fps!r}")
+        if self.replan is not None and (not isinstance(self.replan, int) or isinstance(self.replan, bool)
+                                        or self.replan < 1):
+            raise ValueError(f"{own}.replan must be None (the whole chunk) or an int >= 1, got {self.replan!r}")
         v = self.layout_shift
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 0.1:
             raise ValueError(f"{own}.layout_shift must be a number of metres in [0, 0.1], got {v!r}")
