@@ -236,6 +236,7 @@ def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt,
     calls.clear()
     again = m.main(args, env_factory=factory)  # everything finished: nothing runs, same table
     assert calls == [] and again["counts"] == first["counts"] and again["per_task"] == first["per_task"]
+    assert again["meta"]["timing"] == {"compile_s": 0.0, "compiles": 0, "run_s": 0.0, "episodes": 0}  # nothing ran
     fresh = m.main(args + ["--fresh"], env_factory=factory)
     assert calls == ["Ours / tiny", "Ours w/o event / tiny"] and fresh["counts"] == first["counts"]
     calls.clear()
