@@ -237,6 +237,14 @@ def test_layout_shift_and_controls_reach_the_stage_settings(tmp_path):
     assert out.getvalue() == ""
 
 
+def test_a_forced_evaluation_keeps_its_finished_units(tmp_path):
+    from eventvla_jax.eval.units import UNIT_DIR
+
+    job = run_all.Job(RUN, str(tmp_path / "a"), experiment=EXP, progress=None, out=io.StringIO())
+    assert run_all.EVAL_UNITS == UNIT_DIR and job.by_name["eval"].keep == (UNIT_DIR,)
+    assert all(s.keep == () for s in job.stages if s.name != "eval")
+
+
 def test_replan_reaches_the_eval_stage_and_is_checked(tmp_path):
     """run.replan (how much of each chunk is executed) is part of the eval settings only when set (earlier
     runs still match) and reaches the evaluation; a value above the chunk length fails before anything runs."""

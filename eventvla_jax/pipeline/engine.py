@@ -39,7 +39,9 @@ class Stage:
 
     deps: names of the stages whose outputs it reads; settings: what makes its outputs (JSON-able);
     policy / final_step: training stages only -- the ``PolicyConfig`` its checkpoints must hold and
-    the last step, whose checkpoint a finished stage must have.
+    the last step, whose checkpoint a finished stage must have.  keep: entries of the stage folder that a
+    forced or redone run keeps (outputs that validate themselves against their own settings, such as the
+    evaluation's finished units: ``eval.units``).
     """
 
     name: str
@@ -49,6 +51,7 @@ class Stage:
     run: Callable[[bool], dict]
     policy: Any = None
     final_step: Optional[int] = None
+    keep: tuple = ()
 
 
 def read_record(path: str) -> Optional[dict]:
@@ -318,7 +321,7 @@ class StageJob:
             return rec.get("summary", {})
         if action in ("force", "redo", "run"):
             for name in os.listdir(s.dir):
-                if name != run_lock.LOCK_NAME:
+                if name != run_lock.LOCK_NAME and name not in s.keep:
                     p = os.path.join(s.dir, name)
                     if os.path.isdir(p) and not os.path.islink(p):
                         shutil.rmtree(p)

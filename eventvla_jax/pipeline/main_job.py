@@ -70,6 +70,8 @@ from eventvla_jax.pipeline.engine import (DONE, START, Stage, StageJob, check_ou
                                           read_record)
 from eventvla_jax.pipeline.jsonio import write_json_atomic
 from eventvla_jax.pipeline.paths import ROOT
+
+EVAL_UNITS = "units"  # eval.units.UNIT_DIR (not imported here: the planner stays free of jax)
 from eventvla_jax.pipeline.runs import METHODS, RunConfig, eval_label, split_eval
 
 
@@ -295,7 +297,9 @@ class Job(StageJob):
             eval_settings["replan"] = r.replan
         if self.event_source is not None:  # absent without --event-source: earlier runs' settings still match
             eval_settings["event_source"] = {k: self.event_source[k] for k in ("path", "kind", "step")}
-        stages.append(Stage("eval", d("eval"), trained, eval_settings, self._run_eval))
+        # a forced or redone evaluation keeps its finished units: each is reused only by a unit of identical
+        # settings and weights (eval.units), so e.g. another list of evals re-runs only the new methods
+        stages.append(Stage("eval", d("eval"), trained, eval_settings, self._run_eval, keep=(EVAL_UNITS,)))
         stages.append(Stage("latency", d("latency"), trained,
                             {"evals": r.evals, "iters": r.latency_iters, "warmup": r.latency_warmup, "batch": 1},
                             self._run_latency))

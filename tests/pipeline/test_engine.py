@@ -58,6 +58,26 @@ def test_run_skip_force_and_stale_inputs(tmp_path):
     assert acts(job.plan()) == [("a", "skip"), ("b", "redo"), ("c", "redo")]
 
 
+def test_force_keeps_the_entries_a_stage_declares(tmp_path):
+    """Stage.keep survives --force and a redo (the evaluation's self-validating units); the rest is removed;
+    each stage records the job's code."""
+    job = ToyJob(tmp_path)
+    job.code = {"commit": "c" * 40, "dirty": False}
+    job.run()
+    assert json.load(open(tmp_path / "b" / DONE))["code"] == job.code
+    (tmp_path / "b" / "units").mkdir()
+    (tmp_path / "b" / "units" / "u.json").write_text("{}")
+    (tmp_path / "b" / "scratch.txt").write_text("old")
+    job = ToyJob(tmp_path)
+    job.stages[1].keep = ("units",)
+    job.run(force=["b"])
+    assert (tmp_path / "b" / "units" / "u.json").read_text() == "{}" and not (tmp_path / "b" / "scratch.txt").exists()
+    assert open(tmp_path / "b" / "out.txt").read() == "x" and "code" not in json.load(open(tmp_path / "b" / DONE))
+    job = ToyJob(tmp_path)
+    job.run(force=["b"])  # without keep: emptied
+    assert not (tmp_path / "b" / "units").exists()
+
+
 def test_interrupted_stage_resumes(tmp_path):
     job = ToyJob(tmp_path, fail="b")
     with pytest.raises(RuntimeError, match="cut"):
