@@ -59,7 +59,8 @@ def test_config_is_an_experiment_preset_and_set_reaches_its_policy(bench, monkey
     for args, match in [(_swap(SMALL, "--config", "base"), r"unknown experiment config 'base'; valid experiment "
                                                            r"configs are \['paper', 'small', 'tiny'\]"),
                         (SMALL + ["--set", "policy.bogus=1"],
-                         r"--set: unknown PolicyConfig fields \['bogus'\]; valid fields are \['action_dim'"),
+                         r"--set: --set policy.\{bogus\}: unknown PolicyConfig fields \['bogus'\]; valid fields are "
+                         r"\['action_dim'"),
                         (SMALL + ["--set", "train.lr"], "expected SECTION.FIELD=VALUE")]:
         with pytest.raises(SystemExit, match=match):
             bench.main(args)
