@@ -24,6 +24,8 @@ import sys
 import tempfile
 import time
 
+from eventvla_jax.pipeline.jsonio import write_json_atomic
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 MODES = ("off", "cold", "warm")
 
@@ -84,8 +86,7 @@ def main(argv=None) -> dict:
               f"{r['cache_bytes'] / 2 ** 20:.1f} |")
     res = {"settings": vars(a), "rows": rows}
     if a.json:
-        with open(a.json, "w") as f:
-            json.dump(res, f, indent=1)
+        write_json_atomic(a.json, res)
     return res
 
 

@@ -19,11 +19,12 @@ blind control (no image at all) will match it.  A pure function of the checkpoin
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
 import numpy as np
+
+from eventvla_jax.pipeline.jsonio import write_json_atomic
 
 
 def _swap(x, shift: int = 1):
@@ -123,8 +124,7 @@ def main(argv=None) -> dict:
     res = {"checkpoint": os.path.abspath(ckpt), "step": int(side["step"]), "demos": os.path.abspath(a.demos),
            "use_events": use_events, "batches": a.batches, "batch_size": a.batch_size, "seed": a.seed, "rows": rows}
     if a.json:
-        with open(a.json, "w") as f:
-            json.dump(res, f, indent=1)
+        write_json_atomic(a.json, res)
     sys.stdout.flush()
     return res
 
