@@ -239,7 +239,7 @@ def breakdown_suite(suite: str, group, model, tok, a) -> list:
     pcfg = model.cfg
     graphdef, params = nnx.split(model)
     env_cfg = EnvConfig(image_size=pcfg.image_size, history=pcfg.history_len, render_wrist=pcfg.use_wrist,
-                        events=True)
+                        events=True, event_camera=pcfg.event_camera)
     env = rollout_lib.suite_env(suite, env_cfg, tasks=group)
     n_lv, e = len(a.levels), a.envs
     b = n_lv * e

@@ -1,9 +1,11 @@
-"""Env speed: control steps per second at several batch sizes, four pipelines side by side.
+"""Env speed: control steps per second at several batch sizes, five pipelines side by side.
 
 (a) physics only — ``n_substeps`` ``mjx.step`` per control step, vmapped (the same model);
 (b) + agentview and wrist RGB (the env with events off);
 (c) + the event camera (frames at the sub-steps -> DVS emulator -> PREI history);
-(d) + degradation of the RGB observation at all four LIBERO-Cross levels.
+(d) + degradation of the RGB observation at all four LIBERO-Cross levels;
+(e) (c) with interpolated event sub-frames (``EnvConfig.event_frames="interp"``: one agentview render per
+    control step instead of ``frames_per_step``, the DVS frames between interpolated in log intensity).
 
 Every pipeline is one ``jit`` of a ``lax.scan`` over ``--steps`` control steps with random
 actions, vmapped over ``--envs`` environments; compile time is reported separately.
@@ -74,10 +76,12 @@ def make_env(suite, cfg, coarse=False, task_subset=None):
 
 
 def env_configs(size: int, sets=()) -> dict:
-    """``{"b": events off, "c": events on}``: the ``size`` px env config (agentview and wrist) with the ``--set``
-    items ``sets`` applied, then the pipeline's event switch (ValueError for a bad value or an unknown field)."""
+    """``{"b": events off, "c": events on, "e": events on, interpolated sub-frames}``: the ``size`` px env config
+    (agentview and wrist) with the ``--set`` items ``sets`` applied, then the pipeline's event switches
+    (ValueError for a bad value or an unknown field)."""
     base = apply_sets(env_lib.EnvConfig(image_size=size, render_wrist=True, events=False), sets)
-    return {"b": dataclasses.replace(base, events=False), "c": dataclasses.replace(base, events=True)}
+    return {"b": dataclasses.replace(base, events=False), "c": dataclasses.replace(base, events=True),
+            "e": dataclasses.replace(base, events=True, event_frames="interp")}
 
 
 def _task_arg(s: str):
@@ -151,7 +155,7 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=20, help="control steps per timed rollout")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--suite", default=None)
-    ap.add_argument("--pipelines", nargs="+", default=["a", "b", "c", "d"], choices=["a", "b", "c", "d"])
+    ap.add_argument("--pipelines", nargs="+", default=["a", "b", "c", "d", "e"], choices=["a", "b", "c", "d", "e"])
     ap.add_argument("--coarse", action="store_true", help="the suite's opt-in coarse collision model")
     ap.add_argument("--tasks", nargs="+", type=_task_arg, default=None,
                     help="with --suite: the scene of these tasks only (names or indices; tasks.task_groups)")
@@ -161,12 +165,11 @@ def main(argv=None):
                               "repeatable")
     a = ap.parse_args(argv)
     cfgs = env_configs(a.size, a.sets)  # ValueError for a bad --size or --set, before any scene is built
-    envs = {"b": make_env(a.suite, cfgs["b"], a.coarse, a.tasks),
-            "c": make_env(a.suite, cfgs["c"], a.coarse, a.tasks)}
+    envs = {p: make_env(a.suite, cfgs[p], a.coarse, a.tasks) for p in ("b", "c", "e")}
     envs["a"], envs["d"] = envs["b"], envs["c"]
     levels = degrade.stack_levels()
     names = {"a": "physics only", "b": "+ RGB agentview & wrist", "c": "+ event camera & PREI",
-             "d": "+ degradation, 4 levels"}
+             "d": "+ degradation, 4 levels", "e": "(c), interpolated event sub-frames"}
     rows = []
     key = jax.random.PRNGKey(0)
     for n in a.envs:

@@ -42,7 +42,7 @@ from eventvla_jax.sim import tasks as tasks_lib
 from eventvla_jax.sim.env import EnvConfig
 
 SUITES = ("spatial", "object", "goal", "long")
-OPTIONAL_SETTINGS = ("sets",)  # settings written only when given (absent: none), compared on --resume either way
+OPTIONAL_SETTINGS = ("sets", "event_frames")  # settings written only when given (absent: none), compared on --resume either way
 
 
 def policy_config(args):
@@ -117,6 +117,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--batch", type=int, default=None, help="envs per call per level (default: a whole suite)")
     ap.add_argument("--max-steps", type=int, default=None, help="control steps per episode (default: the horizon)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--event-frames", default="render", choices=["render", "interp"],
+                    help="the DVS sub-frames: each rendered (default) or interpolated from one render per control "
+                         "step (EnvConfig.event_frames, docs/env.md)")
     ap.add_argument("--coarse", action="store_true", help="the suites' opt-in coarse collision model")
     ap.add_argument("--split", action=argparse.BooleanOptionalAction, default=True,
                     help="one env per tasks.task_groups group: scenes without the other groups' parked objects "
@@ -162,6 +165,8 @@ def main(argv=None) -> dict:
                 "max_steps": a.max_steps, "seed": a.seed, "coarse": a.coarse, "split": a.split}
     if a.sets:
         settings["sets"] = list(a.sets)
+    if a.event_frames != "render":  # absent at the default: earlier result files still resume
+        settings["event_frames"] = a.event_frames
     done_rows = _resumed_rows(a.json, settings) if a.resume else []
     groups = {s: tasks_lib.scene_groups(s) for s in a.suites} if a.split else None
     units = _todo_units(a.suites, a.levels, per_call, done_rows, groups)
@@ -174,7 +179,7 @@ def main(argv=None) -> dict:
     pcfg = model.cfg
     graphdef, params = nnx.split(model)
     env_cfg = EnvConfig(image_size=pcfg.image_size, history=pcfg.history_len, render_wrist=pcfg.use_wrist,
-                        events=pcfg.has_events)
+                        events=pcfg.has_events, event_camera=pcfg.event_camera, event_frames=a.event_frames)
     rows, t_all, jobs = list(done_rows), time.perf_counter(), []
     todo = [u for u in units if units[u]]
     if done_rows:

@@ -7,7 +7,8 @@ For a trained stage folder (``train_*`` or ``pretrain_rgb``) and a demo folder, 
 * ``image from another``   -- each sample's agentview image (and wrist view) replaced by another sample's
   of the same batch (a cyclic shift: every sample gets a real image of another moment or episode);
 * ``image grey``           -- a constant 0.5 image;
-* ``image LL-Severe``      -- the image through the LL-Severe low-light degradation (``eventvla_jax.degrade``);
+* ``image LL-Severe``      -- the images (agentview and wrist view) through the LL-Severe low-light
+  degradation (``eventvla_jax.degrade``); with events also ``image LL-Severe, events from another``;
 * ``proprio from another`` / ``events from another`` -- the same swap for the robot state / event history.
 
 If the error with another sample's image is no higher than as recorded, the policy does not read the image
@@ -43,8 +44,13 @@ def variants(batch, cfg, use_events: bool, key_seed: int) -> dict:
             np.asarray(batch.wrist), 0.5))
         import jax
 
-        dark = degrade.apply(np.asarray(batch.rgb), "ll_severe", jax.random.PRNGKey(key_seed))
-        out["image LL-Severe"] = batch.replace(rgb=np.asarray(dark, np.float32))
+        k_rgb, k_wrist = jax.random.split(jax.random.PRNGKey(key_seed))
+        dark = {"rgb": np.asarray(degrade.apply(np.asarray(batch.rgb), "ll_severe", k_rgb), np.float32)}
+        if batch.wrist is not None:  # the wrist camera is RGB too: it darkens with the level like the agentview
+            dark["wrist"] = np.asarray(degrade.apply(np.asarray(batch.wrist), "ll_severe", k_wrist), np.float32)
+        out["image LL-Severe"] = batch.replace(**dark)
+        if use_events and batch.events is not None:  # in the dark, do the events still steer the action?
+            out["image LL-Severe, events from another"] = batch.replace(**dark, events=_swap(batch.events))
     out["proprio from another"] = batch.replace(proprio=_swap(batch.proprio))
     if use_events and batch.events is not None:
         out["events from another"] = batch.replace(events=_swap(batch.events))

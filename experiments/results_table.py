@@ -51,6 +51,18 @@ def _rate(counts: dict, method: str, level: str, suites) -> str:
     return f"{100 * k / n:.0f} [{100 * lo:.0f}, {100 * hi:.0f}]"
 
 
+def stage3_rgb(doc: dict) -> str:
+    """What RGB the run's stage 3 trained every method on (the experiment's ``train.low_light_prob``; a method's
+    own augmentation, e.g. ``rgb_only_ll``, is in its label): 'clean' or 'low-light p=...'."""
+    p = float(((doc.get("experiment") or {}).get("train") or {}).get("low_light_prob") or 0.0)
+    return "clean" if p == 0 else f"low-light p={p:g}"
+
+
+def event_camera(doc: dict) -> str:
+    """Where the run's event camera sat (``policy.event_camera``; absent from older records: the agentview)."""
+    return ((doc.get("experiment") or {}).get("policy") or {}).get("event_camera", "agentview")
+
+
 def section(name: str, doc: dict) -> list[str]:
     r = doc["run_config"]
     git = doc.get("git") or {}
@@ -62,7 +74,11 @@ def section(name: str, doc: dict) -> list[str]:
                                                                        for s, v in r["tasks"].items()) + ")")
              + f"; {r['demos_per_task']} demos per task; {r['trials']} trials per task and level"
              + (f"; episodes capped at {r['max_steps']} control steps" if r.get("max_steps") else
-                "; episodes run to the suite horizon") + ".", ""]
+                "; episodes run to the suite horizon") + f"; event camera: {event_camera(doc)}.", ""]
+    if stage3_rgb(doc) != "clean":
+        lines += [f"**Stage 3 of every method saw low-light RGB** ({stage3_rgb(doc)}: the experiment's "
+                  "`train.low_light_prob`, a deviation from the paper's clean-RGB training): its *Ours* / *RGB only* "
+                  "rows are the low-light-augmented ones, not the paper's recipe.", ""]
     stage_code = doc.get("stage_code") or {}
     tags = {n: (c["commit"][:10] + ("*" if c.get("dirty") else "")) if c else "?" for n, c in stage_code.items()}
     if len(set(tags.values())) > 1 or (tags and set(tags.values()) != {commit[:10] + ("*" if git.get("dirty") else "")}):
@@ -115,9 +131,9 @@ def summary_methods(runs) -> list[str]:
 def summary(runs) -> list[str]:
     methods = summary_methods(runs)
     lines = ["## Summary of the runs", "",
-             "| run | overrides | stage-3 L_act (Ours / RGB only) | " + " | ".join(
+             "| run | overrides | stage-3 RGB | event camera | stage-3 L_act (Ours / RGB only) | " + " | ".join(
                  f"{m} {lv}" for m in methods for lv in ("Clean", "hardest")) + " |",
-             "|---|---|---|" + "---|" * (2 * len(methods))]
+             "|---|---|---|---|---|" + "---|" * (2 * len(methods))]
     for name, doc in runs:
         r = doc["run_config"]
         tr = doc.get("training") or {}
@@ -126,9 +142,11 @@ def summary(runs) -> list[str]:
         over = "<br>".join(f"`{x}`" for x in doc.get("overrides") or []) or "—"
         cells = [_rate(doc["counts"], m, lv, r["suites"]) if i == 0 or len(r["levels"]) > 1 else "—"
                  for m in methods for i, lv in enumerate((r["levels"][0], r["levels"][-1]))]
-        lines.append(f"| {name} | {over} | {la} | " + " | ".join(cells) + " |")
-    return lines + ["", "Hardest: the run's last level (— where a run evaluated one level only or lacks the method).",
-                    ""]
+        lines.append(f"| {name} | {over} | {stage3_rgb(doc)} | {event_camera(doc)} | {la} | " + " | ".join(cells) + " |")
+    return lines + ["", "Hardest: the run's last level (— where a run evaluated one level only or lacks the method). "
+                    "Stage-3 RGB: what stage 3 trained every method on (clean: the paper's recipe; low-light: the "
+                    "experiment's augmentation, so its Ours / RGB only are augmented rows); a method's own "
+                    "augmentation is in its name.", ""]
 
 
 def build(paths) -> str:

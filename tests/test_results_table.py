@@ -27,8 +27,19 @@ def test_results_page_holds_every_run_with_intervals(tmp_path):
     text = results_table.build([str(tmp_path / "run_a.json")])
     assert "## run_a" in text and "commit 0123456789" in text and "episodes run to the suite horizon" in text
     assert "60.0 [38.7, 78.1]" in text  # 12/20 with its Wilson interval, in the Table 1/2 layout
-    assert "| run_a | `run.trials=10`<br>`train.low_light_prob=0.5` | 0.150 / 0.190 | 60 [39, 78] | 50 [30, 70]" in text
-    assert "No run" in results_table.build([])
+    assert ("| run_a | `run.trials=10`<br>`train.low_light_prob=0.5` | clean | agentview | 0.150 / 0.190 | 60 [39, 78] "
+            "| 50 [30, 70]") in text
+    assert "No run" in results_table.build([]) and "Stage 3 of every method saw low-light RGB" not in text
+
+
+def test_stage3_augmentation_and_event_camera_are_read_from_the_experiment(tmp_path):
+    """A run whose experiment trained stage 3 on low-light RGB says so (its Ours / RGB only are augmented rows),
+    and the event camera's place is shown (older records lack the field: the agentview)."""
+    aug = {**DOC, "experiment": {"train": {"low_light_prob": 0.5}, "policy": {"event_camera": "wrist"}}}
+    (tmp_path / "aug.json").write_text(json.dumps(aug))
+    text = results_table.build([str(tmp_path / "aug.json")])
+    assert "| aug | `run.trials=10`<br>`train.low_light_prob=0.5` | low-light p=0.5 | wrist | 0.150" in text
+    assert "**Stage 3 of every method saw low-light RGB** (low-light p=0.5" in text and "event camera: wrist." in text
 
 
 def test_summary_gets_a_column_pair_for_each_control(tmp_path):

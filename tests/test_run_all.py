@@ -235,6 +235,17 @@ def test_layout_shift_and_controls_reach_the_stage_settings(tmp_path):
     assert job.by_name["train_eventvla"].settings["train"]["low_light_prob"] == EXP.train.low_light_prob == 0.0
     assert job._train_cfg("rgb_only_ll").replace(low_light_prob=0.0) == EXP.train
     assert out.getvalue() == ""
+    # a method that would train exactly what another does (its low-light augmentation already in the experiment)
+    aug = dataclasses.replace(EXP, train=EXP.train.replace(low_light_prob=0.5))
+    dup = RunConfig(**{**RUN.to_dict(), "methods": ("eventvla", "rgb_only", "eventvla_ll"), "evals": None})
+    with pytest.raises(ValueError, match="'eventvla_ll' trains the same policy .* as 'eventvla'"):
+        run_all.Job(dup, str(tmp_path / "dup"), experiment=aug, progress=None, out=out)
+    # the event camera on the wrist reaches the demos' env (absent at the default agentview: ids unchanged)
+    assert "event_camera" not in job.by_name["demos"].settings["env_cfg"]
+    wrist = dataclasses.replace(EXP, policy=EXP.policy.replace(use_wrist=True, event_camera="wrist"))
+    jw = run_all.Job(run, str(tmp_path / "w"), experiment=wrist, progress=None, out=out)
+    assert jw.by_name["demos"].settings["env_cfg"]["event_camera"] == "wrist" and jw.env_cfg.render_wrist
+    assert jw.policies["rgb_only_ll"].event_camera == "wrist"
 
 
 def test_a_forced_evaluation_keeps_its_finished_units(tmp_path):

@@ -221,6 +221,8 @@ def _event_provenance_meta(cfg: EnvConfig, event_source, extras: tuple, given) -
         prov["prei"] = {"source": DVS_PREI, "dvs": dataclasses.asdict(cfg.dvs), "prei": dataclasses.asdict(cfg.prei),
                         "event_fps": cfg.event_fps, "low_light": cfg.low_light,
                         "low_light_events": cfg.low_light_events}
+        if cfg.event_camera != "agentview":  # absent at the default: earlier shards' provenance still matches
+            prov["prei"]["event_camera"] = cfg.event_camera
     for k, src in learned.items():
         prov[k] = {"source": src.kind, "checkpoint": os.fspath(given[k]) if k in given else None,
                    "channels": int(src.channels), "history": int(src.history)}

@@ -226,7 +226,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         pc = model.cfg  # a learned event camera runs in the rollout: the env needs no DVS then
         return EnvConfig(image_size=pc.image_size, history=pc.history_len, render_wrist=pc.use_wrist,
                          events=bool(use_events and pc.has_events and kind is None), event_fps=event_fps,
-                         layout_shift=float(layout_shift))
+                         layout_shift=float(layout_shift), event_camera=pc.event_camera)
 
     groups = {}  # suite -> [(task group (suite indices) or None: the shared scene), ...]
     for suite in suites:

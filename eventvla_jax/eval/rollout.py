@@ -203,6 +203,9 @@ def _check_compat(env: Env, pcfg: PolicyConfig, cfg: RolloutConfig, event_source
                                  f"event_repr={pcfg.event_repr!r} ({pcfg.event_channels} channels)")
             if pcfg.history_len != ecfg.history:
                 raise ValueError(f"policy history_len {pcfg.history_len} != env PREI history {ecfg.history}")
+            if pcfg.event_camera != ecfg.event_camera:
+                raise ValueError(f"the policy's events come from the event camera at {pcfg.event_camera!r} but the "
+                                 f"env's sits at {ecfg.event_camera!r} (EnvConfig.event_camera)")
         else:
             ch = getattr(event_source, "channels", None)
             if not (callable(getattr(event_source, "init", None)) and callable(getattr(event_source, "step", None))):

@@ -23,7 +23,7 @@ from .represent import PREIConfig
 
 __all__ = [
     "DVS_PREI", "LEARNED_PREI", "LEARNED_TS", "EVENT_SOURCES", "LEARNED_SOURCES", "SOURCE_CHANNELS", "SOURCE_REPR",
-    "LEARNED_OF_REPR", "DEFAULT_EVENT_SOURCES", "sources_of_repr", "EventSource", "dvs_source",
+    "LEARNED_OF_REPR", "DEFAULT_EVENT_SOURCES", "EVENT_CAMERAS", "sources_of_repr", "EventSource", "dvs_source",
 ]
 
 DVS_PREI, LEARNED_PREI, LEARNED_TS = "dvs_prei", "learned_prei", "learned_ts"
@@ -33,6 +33,9 @@ EVENT_SOURCES = tuple(SOURCE_CHANNELS)
 LEARNED_SOURCES = (LEARNED_PREI, LEARNED_TS)
 LEARNED_OF_REPR = {SOURCE_REPR[k]: k for k in LEARNED_SOURCES}  # event_repr -> the simulator head making it
 DEFAULT_EVENT_SOURCES = {"prei": DVS_PREI}  # {obs / demo field: kind} of an env with its own DVS
+# where the DVS sits (EnvConfig / PolicyConfig.event_camera): beside the static agentview camera (the paper's
+# setting, the default) or on the wrist, looking along the wrist camera (docs/env.md "Event camera placement")
+EVENT_CAMERAS = ("agentview", "wrist")
 
 
 def sources_of_repr(event_repr: str) -> tuple:

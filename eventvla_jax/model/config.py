@@ -39,6 +39,7 @@ import jax
 import jax.numpy as jnp
 
 from ..config_base import OMIT_DEFAULT, JsonConfig
+from ..events.source import EVENT_CAMERAS
 
 FUSIONS = ("routed", "none", "unified", "adapter")
 QUERIES = ("full", "no_common", "no_event")
@@ -96,6 +97,9 @@ class PolicyConfig(JsonConfig):
     queries: str = "full"
     event_repr: str = "prei"
     aux: str = "full"
+    # where the event camera sits (events.source.EVENT_CAMERAS): "agentview" (the paper's, default) or "wrist"
+    # (a deviation: the DVS moves with the gripper; needs use_wrist, stage 2 distils from the wrist view)
+    event_camera: str = dataclasses.field(default="agentview", metadata=OMIT_DEFAULT)
     # --- data layout ---
     image_size: int = 128
     patch_size: int = 16
@@ -154,6 +158,7 @@ class PolicyConfig(JsonConfig):
         _choice("queries", self.queries, QUERIES)
         _choice("event_repr", self.event_repr, EVENT_REPRS)
         _choice("aux", self.aux, AUX_MODES)
+        _choice("event_camera", self.event_camera, EVENT_CAMERAS)
         _choice("event_head_upsample", self.event_head_upsample, UPSAMPLERS)
         _choice("attention_impl", self.attention_impl, ATTENTION_IMPLS)
         object.__setattr__(self, "dtype", _dtype_name("dtype", self.dtype))
@@ -200,6 +205,9 @@ class PolicyConfig(JsonConfig):
                                                   f"{self.queries!r}, n_common={self.n_common}, n_event={self.n_event}")
         if not isinstance(self.blind, bool):
             raise ValueError(f"PolicyConfig.blind must be a bool, got {self.blind!r}")
+        if self.event_camera == "wrist" and not self.use_wrist:
+            raise ValueError("PolicyConfig.event_camera='wrist' needs use_wrist=True (stage 2 distils the event "
+                             "encoder from the wrist view's RGB features)")
         if self.fusion == "none" and self.aux != "none":
             raise ValueError(f"fusion='none' (RGB only) builds no event module, so aux must be 'none', got {self.aux!r}")
 

@@ -224,6 +224,14 @@ class Job(StageJob):
             raise ValueError(f"experiment {self.exp.name!r} has event_repr={pol.event_repr!r}; the demos store PREI")
         self._check_registry()
         self.policies = {m: method_policy(self.exp, m) for m in run.methods}  # invalid combos -> ValueError
+        seen: dict = {}
+        for m in run.methods:  # two methods that train the same thing would be two rows of one policy
+            key = (self.policies[m], self._train_cfg(m))
+            if key in seen:
+                raise ValueError(f"run.methods: {m!r} trains the same policy with the same stage-3 settings as "
+                                 f"{seen[key]!r} under experiment {self.exp.name!r} (e.g. its low_light_prob is "
+                                 f"already {self.exp.train.low_light_prob}); drop one of them")
+            seen[key] = m
         if run.replan is not None and run.replan > pol.chunk_len:
             raise ValueError(f"run.replan={run.replan} exceeds the policy's action chunk (chunk_len={pol.chunk_len})")
         self.event_source = None if event_source is None else self._check_event_source(event_source)
@@ -260,11 +268,13 @@ class Job(StageJob):
 
         env_cfg = EnvConfig(image_size=exp.policy.image_size, history=exp.policy.history_len,
                             render_wrist=exp.policy.use_wrist, events=True, event_fps=r.event_fps,
-                            layout_shift=float(r.layout_shift))
+                            layout_shift=float(r.layout_shift), event_camera=exp.policy.event_camera)
         self.env_cfg = env_cfg
         env_rec = dataclasses.asdict(env_cfg)
         if not r.layout_shift:  # absent at the default: earlier runs' settings still match
             del env_rec["layout_shift"]
+        if env_cfg.event_camera == "agentview":  # likewise
+            del env_rec["event_camera"]
         stages = [
             Stage("demos", d("demos"), (), {"suites": r.suites, "tasks": r.to_dict()["tasks"],
                                             "demos_per_task": r.demos_per_task, "seed": r.demo_seed,
@@ -525,7 +535,13 @@ class Job(StageJob):
                  + ("every task" if r.tasks is None else
                     "tasks " + "; ".join(f"{s}: {', '.join(v)}" for s, v in r.tasks.items()))
                  + f"; {r.demos_per_task} demos per task; {r.trials} rollouts per task and level"
-                 + (f", at most {r.max_steps} control steps" if r.max_steps else "") + f"; seed {r.seed}.", "",
+                 + (f", at most {r.max_steps} control steps" if r.max_steps else "") + f"; seed {r.seed}; "
+                 f"event camera: {self.exp.policy.event_camera}; stage 3 on "
+                 + ("clean RGB (the paper's recipe)" if not self.exp.train.low_light_prob else
+                    f"low-light RGB for every method (train.low_light_prob={self.exp.train.low_light_prob:g}, "
+                    "a deviation from the paper)")
+                 + ("; a method's own augmentation is in its name." if not self.exp.train.low_light_prob else "."),
+                 "",
                  *_code_lines(self._stage_code(), self.code),
                  *_camera_lines(ev.get("event_source")),
                  "## Success rate by level and suite (Table 1 / 2 layout)", "", table12,

@@ -28,8 +28,9 @@ from . import render as render_lib
 from . import scene as scene_lib
 from .. import degrade
 from ..events.dvs import DVSConfig  # the module, not events.dvs (the function)
+from ..events.upsample import log_interp_frames
 from ..events.represent import PREIConfig
-from ..events.source import DVS_PREI, LEARNED_SOURCES, EventSource, dvs_source
+from ..events.source import DVS_PREI, EVENT_CAMERAS, LEARNED_SOURCES, EventSource, dvs_source
 
 ACTION_DIM = 7
 PROPRIO_DIM = 8
@@ -53,6 +54,7 @@ class TaskSpec:
 
 
 MAX_LAYOUT_SHIFT = 0.1  # m: the largest EnvConfig.layout_shift (a task's Task.init_fn shift)
+EVENT_FRAME_MODES = ("render", "interp")  # EnvConfig.event_frames
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,8 +79,17 @@ class EnvConfig:
     low_light: Optional[str] = None
     low_light_events: bool = False
     layout_shift: float = 0.0  # m: each episode moves the task's layout by one offset in ±layout_shift (object suite)
+    event_camera: str = "agentview"  # the DVS's view, one of EVENT_CAMERAS (docs/env.md "Event camera placement")
+    # the DVS's sub-frames: "render" (each one rendered) or "interp" (one render per control step, the others
+    # interpolated in log intensity from the previous step's; events.upsample, docs/env.md "Timing")
+    event_frames: str = "render"
 
     def __post_init__(self):
+        if self.event_frames not in EVENT_FRAME_MODES:
+            raise ValueError(f"EnvConfig.event_frames must be one of {list(EVENT_FRAME_MODES)}, got "
+                             f"{self.event_frames!r}")
+        if self.event_camera not in EVENT_CAMERAS:
+            raise ValueError(f"EnvConfig.event_camera must be one of {list(EVENT_CAMERAS)}, got {self.event_camera!r}")
         v = self.layout_shift
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v <= MAX_LAYOUT_SHIFT):
             raise ValueError(f"EnvConfig.layout_shift must be a number of metres in [0, {MAX_LAYOUT_SHIFT}], got {v!r}")
@@ -243,6 +254,9 @@ def _check_sources(cfg: EnvConfig, main, extras):
             raise ValueError(f"extra_event_sources keys must be identifiers other than {list(_OBS_KEYS)}, got {k!r}")
     if main is not None and not cfg.events:
         raise ValueError("event_source needs EnvConfig.events=True (it produces obs['prei'])")
+    if cfg.event_camera != "agentview":
+        raise ValueError(f"learned event sources see the agentview frames; EnvConfig.event_camera="
+                         f"{cfg.event_camera!r} (the DVS on the wrist) cannot be combined with them")
     if cfg.low_light_events:
         raise ValueError("learned event sources see the clean frames; low_light_events=True (the dark DVS model) "
                          "cannot be combined with them")
@@ -319,6 +333,10 @@ class Env:
         # every DVS-rate frame is rendered only for the DVS emulator; a learned source or no event
         # camera at all needs only the control-rate frame (the last sub-step's)
         self._all_frames = camera is not None and camera.kind == DVS_PREI
+        # the view of the DVS-rate frames: the wrist only when the DVS sits there
+        self._event_view = self.cfg.event_camera if self._all_frames else "agentview"
+        # interpolated sub-frames: one render of the event view per step, the rest from the previous step's frame
+        self._interp = self._all_frames and self.cfg.event_frames == "interp"
         self._reset_b = jax.jit(jax.vmap(self.reset))
         self._step_b = jax.jit(jax.vmap(self.step))
 
@@ -364,10 +382,11 @@ class Env:
         data = mjx.camlight(self.mx, mjx.kinematics(self.mx, data))
         return self._render_obs(data, camera)
 
-    def _obs(self, data, rgb, ev, key, t):
+    def _obs(self, data, rgb, ev, key, t, wrist=None):
+        """The observation dict; ``wrist``: the wrist view if already rendered (the wrist event camera's frame)."""
         obs = {"rgb": rgb, "proprio": self.proprio(data)}
         if self.cfg.render_wrist:
-            obs["wrist"] = self._render_obs(data, "wrist")
+            obs["wrist"] = self._render_obs(data, "wrist") if wrist is None else wrist
         obs.update(ev)
         if self.cfg.low_light_on:
             k_rgb, k_wrist = low_light_keys(key, t)
@@ -391,19 +410,23 @@ class Env:
         # kinematics only (what the renderer, proprio and predicates read): mjx.step runs the full forward
         data = mjx.camlight(self.mx, mjx.kinematics(self.mx, data))
         rgb = self._render_obs(data, "agentview")
+        wrist = self._render_obs(data, "wrist") if self._event_view == "wrist" else None
+        dvs_frame = rgb if wrist is None else wrist  # the first frame the DVS sees (its view)
         info = {"nonfinite_action": jnp.array(False), "failed": jnp.array(False), "frame_t_us": jnp.int32(0)}
         s = self.cfg.image_size
         ev, carries = {}, {}
         for name, src in self._sources:
             if src.kind == DVS_PREI:  # the emulator: state info['dvs'], key k_dvs
-                info["dvs"] = src.init(k_dvs, rgb, jnp.int32(0))
+                info["dvs"] = src.init(k_dvs, dvs_frame, jnp.int32(0))
+                if self._interp:  # the frame the next step's sub-frames start from
+                    info["ev_frame"] = dvs_frame
             else:  # learned: state info['events'][name]; the i-th learned source's key is fold_in(k_dvs, i)
                 carries[name] = src.init(jax.random.fold_in(k_dvs, len(carries) + 1), rgb, jnp.int32(0))
             ev[name] = jnp.zeros((self.cfg.history, s, s, src.channels), jnp.float32)
         if carries:
             info["events"] = carries
         success = self.success(data, task)
-        state = State(data=data, obs=self._obs(data, rgb, ev, k_next, jnp.int32(0)), success=success,
+        state = State(data=data, obs=self._obs(data, rgb, ev, k_next, jnp.int32(0), wrist), success=success,
                       done=success, t=jnp.int32(0), task=task, key=k_next, info=info)
         return _strong(state)
 
@@ -440,21 +463,21 @@ class Env:
 
     def _physics(self, data, trace: bool):
         """The physics of one control step: ``(data, frames (F, H, W, 3), qpos (n_substeps, nq) or None)``;
-        F = frames_per_step with the DVS (frame f after ``(f + 1) * n_substeps / F`` sub-steps), else 1
-        (the last)."""
+        F = frames_per_step with the DVS (frame f after ``(f + 1) * n_substeps / F`` sub-steps, the event
+        camera's view: ``cfg.event_camera``), else 1 (the last, agentview)."""
         cfg = self.cfg
 
         def physics(d, _):
             d = mjx.step(self.mx, d)
             return d, (d.qpos if trace else None)
 
-        if not self._all_frames:
+        if not self._all_frames or self._interp:  # one render: the control-rate frame (of the event view if interp)
             data, q = jax.lax.scan(physics, data, None, length=cfg.n_substeps)
-            return data, self._render_obs(data, "agentview")[None], q
+            return data, self._render_obs(data, self._event_view)[None], q
 
         def frame(d, _):
             d, q = jax.lax.scan(physics, d, None, length=self._frame_steps)
-            return d, (self._render_obs(d, "agentview"), q)
+            return d, (self._render_obs(d, self._event_view), q)
 
         data, (frames, q) = jax.lax.scan(frame, data, None, length=cfg.frames_per_step)
         if trace:
@@ -473,11 +496,14 @@ class Env:
         cfg = self.cfg
         data = state.data.replace(ctrl=self.targets(state.data, action))
         data, frames, qtrace = self._physics(data, trace)
+        info = dict(state.info)
+        if self._interp:  # the DVS sub-frames from the last step's frame to this one, in log intensity
+            frames = log_interp_frames(state.info["ev_frame"], frames[-1], cfg.frames_per_step, self._dvs_cfg.log_eps)
+            info["ev_frame"] = frames[-1]
         # time of the state shown by frame f (docs/env.md), µs since reset
         t0 = state.t * (cfg.n_substeps * self._step_us)
         offs = (jnp.arange(1, cfg.frames_per_step + 1, dtype=jnp.int32) * self._frame_steps - 1) * self._step_us
         ts = (t0 + offs)[-frames.shape[0]:]
-        info = dict(state.info)
         ev, carries = {}, {}
         for name, src in self._sources:
             if src.kind == DVS_PREI:  # the emulator sees every DVS-rate frame of the step
@@ -495,7 +521,11 @@ class Env:
         success = self.success(data, state.task) & ~failed
         t = state.t + 1
         done = success | failed | (t >= cfg.horizon)
-        new = State(data=data, obs=self._obs(data, frames[-1], ev, state.key, t), success=success, done=done,
+        if self._event_view == "wrist":  # the DVS frames are wrist views: the last one is the wrist obs
+            rgb, wrist = self._render_obs(data, "agentview"), frames[-1]
+        else:
+            rgb, wrist = frames[-1], None
+        new = State(data=data, obs=self._obs(data, rgb, ev, state.key, t, wrist), success=success, done=done,
                     t=t, task=state.task, key=state.key, info=info)
         new = jax.tree.map(lambda a, b: jnp.where(state.done, a, b), state, new)  # done states stay frozen
         if trace:

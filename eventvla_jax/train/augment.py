@@ -7,7 +7,8 @@ Three switchable transforms, set per stage by :class:`~eventvla_jax.train.optim.
   (edge replication) and cropped back at an offset drawn uniformly from
   ``[-shift_px, shift_px]^2``.  The agentview RGB, the event history and the future-PREI target
   share one offset (the event camera sits beside the RGB camera, so their pixels stay aligned);
-  the wrist view gets its own.
+  the wrist view gets its own -- which the events share instead when the event camera is on the wrist
+  (``events_view="wrist"``, ``PolicyConfig.event_camera``).
 * ``low_light_prob`` -- with this probability per sample the agentview (and wrist) RGB is degraded
   by one LIBERO-Cross level drawn uniformly from LL-Mild / LL-Dark / LL-Severe
   (:func:`eventvla_jax.degrade.apply`, a fresh noise key per sample).  A documented deviation
@@ -67,11 +68,14 @@ def _low_light(images: Array, key: Array, on: Array, which: Array) -> Array:
 
 
 def augment_batch(batch, key: Array, *, shift_px: int = 0, low_light_prob: float = 0.0,
-                  event_dropout: float = 0.0):
+                  event_dropout: float = 0.0, events_view: str = "agentview"):
     """The augmented :class:`~eventvla_jax.model.Batch` (module doc); identity when all are off.
 
-    Traceable; ``shift_px``, ``low_light_prob`` and ``event_dropout`` are static Python numbers.
+    Traceable; ``shift_px``, ``low_light_prob`` and ``event_dropout`` are static Python numbers;
+    ``events_view``: the camera the event maps share their shift with ("agentview" or "wrist").
     """
+    if events_view not in ("agentview", "wrist"):
+        raise ValueError(f"events_view must be 'agentview' or 'wrist', got {events_view!r}")
     if not shift_px and not low_light_prob and not event_dropout:
         return batch
     b = batch.rgb.shape[0]
@@ -79,13 +83,15 @@ def augment_batch(batch, key: Array, *, shift_px: int = 0, low_light_prob: float
     rgb, wrist, events, future = batch.rgb, batch.wrist, batch.events, batch.future_prei
     if shift_px:
         off = _offsets(k_shift, b, shift_px)
+        off_w = _offsets(k_wshift, b, shift_px)
+        off_ev = off_w if events_view == "wrist" else off
         rgb = shift_images(rgb, off, shift_px)
         if events is not None:
-            events = shift_images(events, off, shift_px)
+            events = shift_images(events, off_ev, shift_px)
         if future is not None:
-            future = shift_images(future, off, shift_px)
+            future = shift_images(future, off_ev, shift_px)
         if wrist is not None:
-            wrist = shift_images(wrist, _offsets(k_wshift, b, shift_px), shift_px)
+            wrist = shift_images(wrist, off_w, shift_px)
     if low_light_prob:
         on = jax.random.uniform(k_on, (b,)) < low_light_prob
         which = jax.random.randint(k_lv, (b,), 0, len(DARK_LEVELS))

@@ -166,8 +166,15 @@ def train_val_split(n: int, seed: int, val_fraction: float = 0.2) -> tuple[np.nd
 
 
 def teacher_features(model, batch) -> Array:
-    """Frozen RGB teacher ``Phi_T``: the policy's RGB patch encoder on ``batch.rgb`` -> ``(B, P, width)``."""
-    return jax.lax.stop_gradient(model.backbone.vision.encode_patches(batch.rgb))
+    """Frozen RGB teacher ``Phi_T``: the policy's RGB patch encoder on the event camera's view -> ``(B, P, width)``:
+    ``batch.rgb`` (agentview), or ``batch.wrist`` when the events come from the wrist (``cfg.event_camera``)."""
+    cfg = getattr(model, "cfg", None)
+    view = batch.rgb
+    if getattr(cfg, "event_camera", "agentview") == "wrist":
+        if batch.wrist is None:
+            raise ValueError("event_camera='wrist': distillation needs the wrist view in the batch (use_wrist=True)")
+        view = batch.wrist
+    return jax.lax.stop_gradient(model.backbone.vision.encode_patches(view))
 
 
 def student_features(model, batch) -> Array:

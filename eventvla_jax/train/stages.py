@@ -159,6 +159,10 @@ def open_dataset(cfg: PolicyConfig, data_dir) -> "DemoDataset":
     if ds.event_channels != cfg.event_channels:
         raise ValueError(f"dataset {data_dir}: field {field!r} ({ds.event_source}) has {ds.event_channels}-channel "
                          f"maps; event_repr={cfg.event_repr!r} needs {cfg.event_channels}")
+    cams = sorted({p.get("event_camera", "agentview") for p in ds.provenance.get(field, []) if isinstance(p, dict)})
+    if cams and cams != [cfg.event_camera]:
+        raise ValueError(f"dataset {data_dir}: the {field!r} maps come from the event camera at {cams} but the policy "
+                         f"has event_camera={cfg.event_camera!r}; make demos with the same EnvConfig.event_camera")
     return ds
 
 
@@ -195,7 +199,8 @@ def _policy_loss(cfg: PolicyConfig, *, use_events: bool, tcfg: Optional[TrainCon
     loss_cfg = cfg if use_events else cfg.replace(aux="none")
     drop = cfg.dropout > 0
     aug = {} if tcfg is None else dict(shift_px=tcfg.shift_px, low_light_prob=tcfg.low_light_prob,
-                                       event_dropout=tcfg.event_dropout if use_events else 0.0)
+                                       event_dropout=tcfg.event_dropout if use_events else 0.0,
+                                       events_view=cfg.event_camera)
 
     def loss_fn(model, batch, step, key):
         if aug:

@@ -28,7 +28,7 @@ def model_info():
 
 def _env(model_info, **kw):
     m, info = model_info
-    cfg = env_lib.EnvConfig(image_size=16, horizon=HORIZON, history=1, render_wrist=False, **kw)
+    cfg = env_lib.EnvConfig(**{"image_size": 16, "horizon": HORIZON, "history": 1, "render_wrist": False, **kw})
     return env_lib.Env(m, info, _tasks(), cfg)
 
 

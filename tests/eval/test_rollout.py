@@ -192,6 +192,12 @@ def test_policy_env_mismatch_raises(env_ev, env_plain, tokenizer, model_info):
         build(env_plain, PCFG.replace(event_repr="count"), event_source=frame_diff_source())
     with pytest.raises(ValueError, match="wrist"):
         build(env_ev, PCFG.replace(use_wrist=True))
+    from tests.eval.conftest import _env
+
+    for env_cam, pol_cam in (("agentview", "wrist"), ("wrist", "agentview")):  # the events' camera must agree
+        env_w = _env(model_info, events=True, render_wrist=True, event_camera=env_cam)
+        with pytest.raises(ValueError, match=f"event camera at '{pol_cam}' but the env's sits at '{env_cam}'"):
+            build(env_w, PCFG.replace(use_wrist=True, event_camera=pol_cam))
     with pytest.raises(ValueError, match="replan 5 must be <="):
         build(env_ev, PCFG, R.RolloutConfig(replan=5))
     with pytest.raises(ValueError, match="exceeds the env horizon"):

@@ -102,3 +102,15 @@ def test_blind_is_left_out_of_records_at_its_default():
     assert on.to_dict()["blind"] is True and PolicyConfig.from_dict(on.to_dict()) == on
     with pytest.raises(ValueError, match="blind"):
         PolicyConfig(blind=1)
+
+
+def test_event_camera_is_left_out_of_records_at_its_default_and_needs_the_wrist_view():
+    from eventvla_jax.model import PolicyConfig
+
+    assert "event_camera" not in PolicyConfig().to_dict()  # earlier records (which lack it) still compare equal
+    on = PolicyConfig(use_wrist=True, event_camera="wrist")
+    assert on.to_dict()["event_camera"] == "wrist" and PolicyConfig.from_dict(on.to_dict()) == on
+    with pytest.raises(ValueError, match="use_wrist=True"):
+        PolicyConfig(event_camera="wrist")
+    with pytest.raises(ValueError, match="event_camera"):
+        PolicyConfig(use_wrist=True, event_camera="ceiling")

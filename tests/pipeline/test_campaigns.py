@@ -22,7 +22,7 @@ def _lines(path):
 
 
 def test_there_are_campaigns():
-    assert {"probe", "shift", "shift2", "shift2w"} <= {os.path.basename(p)[:-4] for p in CAMPAIGNS}
+    assert {"probe", "shift", "shift2", "shift2w", "wristev"} <= {os.path.basename(p)[:-4] for p in CAMPAIGNS}
 
 
 @pytest.mark.parametrize("path", CAMPAIGNS, ids=lambda p: os.path.basename(p))

@@ -417,3 +417,90 @@ def test_learned_event_source_validation(learned_run, cube_env):
     with pytest.raises(ValueError, match="cannot run on 18x18"):
         env_lib.Env(base.mj_model, base.info, base.tasks, odd, event_source=make_event_source("learned_prei",
                                                                                                model=deep))
+
+
+# ----------------------------------------------------------------------------- the event camera on the wrist
+def test_event_camera_config_validation(learned_run):
+    base, _, src_p, _, _, _ = learned_run
+    with pytest.raises(ValueError, match="event_camera must be one of"):
+        env_lib.EnvConfig(event_camera="ceiling")
+    on_wrist = dataclasses.replace(base.cfg, event_camera="wrist")
+    with pytest.raises(ValueError, match="learned event sources see the agentview"):
+        env_lib.Env(base.mj_model, base.info, base.tasks, on_wrist, event_source=src_p)
+    # the same obs keys and shapes with the DVS on the wrist (jax.eval_shape: no compile)
+    env = env_lib.Env(base.mj_model, base.info, base.tasks, dataclasses.replace(on_wrist, render_wrist=True))
+    st = jax.eval_shape(env.reset, jax.random.PRNGKey(0), jnp.int32(0))
+    st2 = jax.eval_shape(env.step, st, jnp.zeros((7,), jnp.float32))
+    assert set(st2.obs) == {"rgb", "wrist", "proprio", "prei"} and _avals(st) == _avals(st2)
+
+
+@pytest.fixture(scope="module")
+def wrist_event_runs(cube_env):
+    """The same 16 px episode (reset + 3 rising steps) with the DVS beside the agentview, on the wrist, and beside
+    the agentview with interpolated sub-frames (EnvConfig.event_frames='interp')."""
+    out = {}
+    for name, cam, frames in (("agentview", "agentview", "render"), ("wrist", "wrist", "render"),
+                              ("interp", "agentview", "interp")):
+        cfg = dataclasses.replace(cube_env.cfg, image_size=16, history=2, event_camera=cam, event_frames=frames)
+        env = env_lib.Env(cube_env.mj_model, cube_env.info, cube_env.tasks, cfg)
+
+        def run(key, env=env):
+            st0 = env.reset(key, jnp.int32(0))
+            a = jnp.zeros((7,), jnp.float32).at[0].set(1.0).at[2].set(1.0)  # move: the wrist view changes
+
+            def body(st, _):
+                st = env.step(st, a)
+                return st, st.obs
+
+            return st0, jax.lax.scan(body, st0, None, length=3)[1]
+
+        out[name] = (env, *jax.jit(run)(jax.random.PRNGKey(11)))
+    return out
+
+
+@pytest.mark.slow  # two env compiles (~25-35 s each on 2 CPU cores)
+def test_wrist_event_camera_sees_the_wrist_view(wrist_event_runs):
+    env_a, st0_a, obs_a = wrist_event_runs["agentview"]
+    env_w, st0_w, obs_w = wrist_event_runs["wrist"]
+    # the RGB observations and the physics are those of the agentview-camera env, frame for frame
+    for k in ("rgb", "wrist", "proprio"):
+        np.testing.assert_array_equal(np.asarray(st0_w.obs[k]), np.asarray(st0_a.obs[k]))
+        np.testing.assert_array_equal(np.asarray(obs_w[k]), np.asarray(obs_a[k]))
+    # the sensor was primed with the wrist frame: lp = log(luma(wrist) + eps), float64 reference
+    eps = env_w.cfg.dvs.log_eps
+    np.testing.assert_allclose(np.asarray(st0_w.info["dvs"].lp_log), np.log(_luma64(st0_w.obs["wrist"]) + eps),
+                               atol=2e-5)
+    np.testing.assert_allclose(np.asarray(st0_a.info["dvs"].lp_log), np.log(_luma64(st0_a.obs["rgb"]) + eps),
+                               atol=2e-5)
+    # the wrist camera moves with the gripper: its events cover more of the image than the static camera's
+    pw, pa = np.asarray(obs_w["prei"]), np.asarray(obs_a["prei"])
+    assert pw.shape == pa.shape == (3, 2, 16, 16, 3) and not np.array_equal(pw, pa)
+    assert (pw[-1, -1].max(-1) > 0.05).mean() > (pa[-1, -1].max(-1) > 0.05).mean()
+
+
+@pytest.mark.slow  # shares the compiles of wrist_event_runs
+def test_interpolated_sub_frames_keep_the_physics_and_the_scale_of_the_events(wrist_event_runs):
+    env_a, st0_a, obs_a = wrist_event_runs["agentview"]
+    env_i, st0_i, obs_i = wrist_event_runs["interp"]
+    for k in ("rgb", "wrist", "proprio"):  # one render per step, of the same state: identical observations
+        np.testing.assert_array_equal(np.asarray(obs_i[k]), np.asarray(obs_a[k]))
+    np.testing.assert_array_equal(np.asarray(st0_i.info["ev_frame"]), np.asarray(st0_i.obs["rgb"]))
+    assert "ev_frame" not in st0_a.info
+    pi, pa = np.asarray(obs_i["prei"]), np.asarray(obs_a["prei"])
+    assert pi.shape == pa.shape and not np.array_equal(pi, pa)  # other sub-frames, other events
+    act_i, act_a = (pi[:, -1].max(-1) > 0.05).mean(), (pa[:, -1].max(-1) > 0.05).mean()
+    # the same moving gripper (a few pixels at 16 px): events in both, of a comparable extent (the fidelity at
+    # scale is experiments/check_event_interp.py's to measure)
+    assert act_a > 0 and act_i > 0 and 0.1 < act_i / act_a < 10.0
+
+
+def test_event_frames_config_validation(cube_env):
+    with pytest.raises(ValueError, match="event_frames must be one of"):
+        env_lib.EnvConfig(event_frames="warp")
+    cfg = dataclasses.replace(cube_env.cfg, image_size=16, history=2, event_frames="interp")
+    env = env_lib.Env(cube_env.mj_model, cube_env.info, cube_env.tasks, cfg)
+    st = jax.eval_shape(env.reset, jax.random.PRNGKey(0), jnp.int32(0))
+    st2 = jax.eval_shape(env.step, st, jnp.zeros((7,), jnp.float32))
+    assert st.info["ev_frame"].shape == (16, 16, 3) and _avals(st) == _avals(st2)
+    off = env_lib.Env(cube_env.mj_model, cube_env.info, cube_env.tasks, dataclasses.replace(cfg, events=False))
+    assert "ev_frame" not in jax.eval_shape(off.reset, jax.random.PRNGKey(0), jnp.int32(0)).info  # no DVS: no-op

@@ -54,7 +54,9 @@ def test_show_tasks_set_reaches_every_env_config(monkeypatch):
 def test_bench_env_set_reaches_every_pipeline(monkeypatch):
     mod = load_script("bench_env")
     assert mod.env_configs(128) == {"b": EnvConfig(image_size=128, render_wrist=True, events=False),
-                                    "c": EnvConfig(image_size=128, render_wrist=True, events=True)}
+                                    "c": EnvConfig(image_size=128, render_wrist=True, events=True),
+                                    "e": EnvConfig(image_size=128, render_wrist=True, events=True,
+                                                   event_frames="interp")}
     cfgs = mod.env_configs(32, ["dvs.threshold_on=0.3", "events=true", "shadows=true"])
     assert not cfgs["b"].events and cfgs["c"].events  # the pipelines' own event switch wins
     assert all(c.dvs.threshold_on == 0.3 and c.shadows and c.image_size == 32 for c in cfgs.values())

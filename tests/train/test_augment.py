@@ -63,6 +63,26 @@ def test_shift_keeps_rgb_events_and_target_aligned():
     np.testing.assert_array_equal(np.asarray(out.proprio), np.asarray(batch.proprio))
 
 
+def test_wrist_events_share_the_wrist_shift():
+    """events_view='wrist' (the event camera on the wrist): the events and the future-PREI target move with
+    the wrist view, the agentview keeps its own offset; the agentview setting is unchanged."""
+    batch = _batch(8)
+    img = batch.rgb
+    wrist = img[::-1]  # another image per sample
+    batch = batch.replace(wrist=wrist, events=jnp.broadcast_to(wrist[:, None], batch.events.shape),
+                          future_prei=jnp.broadcast_to(wrist[:, None], batch.future_prei.shape))
+    out = augment_batch(batch, jax.random.key(2), shift_px=3, events_view="wrist")
+    for t in range(out.events.shape[1]):
+        np.testing.assert_array_equal(np.asarray(out.events[:, t]), np.asarray(out.wrist))
+    np.testing.assert_array_equal(np.asarray(out.future_prei[:, -1]), np.asarray(out.wrist))
+    same = augment_batch(batch, jax.random.key(2), shift_px=3)  # the default: the rgb / wrist draws are the same
+    np.testing.assert_array_equal(np.asarray(same.rgb), np.asarray(out.rgb))
+    np.testing.assert_array_equal(np.asarray(same.wrist), np.asarray(out.wrist))
+    assert not np.array_equal(np.asarray(same.events), np.asarray(out.events))
+    with pytest.raises(ValueError, match="events_view"):
+        augment_batch(batch, jax.random.key(2), shift_px=3, events_view="ceiling")
+
+
 def test_low_light_prob_one_darkens_every_sample_with_a_dark_level():
     batch = _batch(12).replace(rgb=jnp.full((12, 16, 16, 3), 0.5, jnp.float32))
     out = augment_batch(batch, jax.random.key(3), low_light_prob=1.0)

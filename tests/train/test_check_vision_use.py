@@ -38,13 +38,19 @@ def test_variants_swap_one_input_only(trained):
     b = ds.get(np.arange(4))
     v = m.variants(b, cfg, use_events=True, key_seed=0)
     assert set(v) == {"as recorded", "image from another", "image grey", "image LL-Severe", "proprio from another",
-                      "events from another"}
+                      "events from another", "image LL-Severe, events from another"}
     sw = v["image from another"]
     assert np.array_equal(np.asarray(sw.rgb)[1], np.asarray(b.rgb)[0]) and np.array_equal(sw.proprio, b.proprio)
     assert np.array_equal(np.asarray(v["proprio from another"].proprio)[0], np.asarray(b.proprio)[-1])
     assert np.array_equal(v["proprio from another"].rgb, b.rgb)
     dark = np.asarray(v["image LL-Severe"].rgb)
     assert dark.shape == np.asarray(b.rgb).shape and dark.mean() < np.asarray(b.rgb).mean()
+    both = v["image LL-Severe, events from another"]
+    assert np.array_equal(both.rgb, dark) and np.array_equal(np.asarray(both.events)[1], np.asarray(b.events)[0])
+    wb = b.replace(wrist=np.asarray(b.rgb))  # a wrist view darkens with the agentview, under its own noise
+    wdark = m.variants(wb, cfg, use_events=False, key_seed=0)["image LL-Severe"]
+    assert np.asarray(wdark.wrist).mean() < np.asarray(b.rgb).mean()
+    assert not np.array_equal(np.asarray(wdark.wrist), np.asarray(wdark.rgb))
     assert "image grey" not in m.variants(b, cfg.replace(blind=True, fusion="none", aux="none"), False, 0)
 
 

@@ -178,3 +178,21 @@ def test_distillation_run_aligns_a_linear_student(tmp_path):
     assert after["patch_acc5"] >= before["patch_acc5"] and after["r1_rgb2event"] >= before["r1_rgb2event"]
     recs = read_metrics(tmp_path)
     assert {"l_global", "l_patch"} <= set(recs[0])
+
+
+def test_teacher_reads_the_event_cameras_view():
+    """Stage 2's teacher encodes the view the events come from: the agentview, or the wrist view when the
+    event camera sits on the wrist (PolicyConfig.event_camera)."""
+    from eventvla_jax.model import EventVLAPolicy, get_config, synthetic_batch
+    from eventvla_jax.train.distill import teacher_features
+
+    cfg = get_config("tiny", image_size=16, patch_size=8, history_len=2, chunk_len=2, use_wrist=True)
+    batch = synthetic_batch(cfg, jax.random.key(0), 2)
+    assert not np.array_equal(np.asarray(batch.rgb), np.asarray(batch.wrist))
+    for cam, view in (("agentview", batch.rgb), ("wrist", batch.wrist)):
+        model = EventVLAPolicy(cfg.replace(event_camera=cam), rngs=nnx.Rngs(0))
+        np.testing.assert_array_equal(np.asarray(teacher_features(model, batch)),
+                                      np.asarray(model.backbone.vision.encode_patches(view)))
+        if cam == "wrist":
+            with pytest.raises(ValueError, match="wrist view"):
+                teacher_features(model, batch.replace(wrist=None))

@@ -210,3 +210,30 @@ def test_stage3_of_a_time_surface_policy_on_demos(tmp_path):
     r3 = train_eventvla(exp, tmp_path / "s3", s1, None, steps=1, progress=False, data_dir=data)
     assert r3.end_step == 1 and np.isfinite(r3.history[-1]["loss"]) and "l_evt" in r3.history[-1]
     assert r3.model.event_encoder is not None
+
+
+def test_open_dataset_checks_the_event_camera(tmp_path):
+    """Demos whose PREI came from the wrist event camera train only a policy with event_camera='wrist', and
+    the agentview demos only an agentview policy (the provenance records the camera; absent = agentview)."""
+    from eventvla_jax.data import ShardWriter
+    from eventvla_jax.train.stages import open_dataset
+
+    pol = configs.get("tiny").policy.replace(use_wrist=True)
+    size, rng = pol.image_size, np.random.default_rng(0)
+    for cam in ("agentview", "wrist"):
+        prov = {"source": "dvs_prei", **({"event_camera": "wrist"} if cam == "wrist" else {})}
+        w = ShardWriter(tmp_path / cam, "goal", "pick_bowl", "pick up the black bowl", image_size=size,
+                        with_wrist=True, event_provenance={"prei": prov})
+        n = 12
+        w.add_episode({"agentview": rng.integers(0, 256, (n, size, size, 3), dtype=np.uint8),
+                       "wrist": rng.integers(0, 256, (n, size, size, 3), dtype=np.uint8),
+                       "prei": (rng.random((n, size, size, 3)) < 0.1).astype(np.float16),
+                       "proprio": rng.standard_normal((n, 8)).astype(np.float32),
+                       "action": rng.uniform(-1, 1, (n, 7)).astype(np.float32)}, 0)
+        w.close()
+    for cam in ("agentview", "wrist"):
+        assert len(open_dataset(pol.replace(event_camera=cam), tmp_path / cam)) > 0
+    with pytest.raises(ValueError, match=r"event camera at \['wrist'\] but the policy has event_camera='agentview'"):
+        open_dataset(pol, tmp_path / "wrist")
+    with pytest.raises(ValueError, match=r"event camera at \['agentview'\] but the policy has event_camera='wrist'"):
+        open_dataset(pol.replace(event_camera="wrist"), tmp_path / "agentview")
