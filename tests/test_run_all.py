@@ -283,6 +283,31 @@ def test_replan_reaches_the_eval_stage_and_is_checked(tmp_path):
             RunConfig(**{**RUN.to_dict(), "replan": bad})
 
 
+def test_event_frames_reach_the_demos_and_the_evaluation(tmp_path):
+    """run.event_frames='interp' (interpolated DVS sub-frames) reaches the demos' env and the evaluation, and is
+    part of their settings only when set (earlier runs still match)."""
+    out = io.StringIO()
+    job = run_all.Job(RUN, str(tmp_path / "a"), experiment=EXP, progress=None, out=out)
+    assert "event_frames" not in job.by_name["eval"].settings
+    assert "event_frames" not in job.by_name["demos"].settings["env_cfg"]
+    seen = {}
+
+    def evaluate(methods, **kw):
+        seen.update(kw)
+        return {"counts": {m.name: {lv: {s: (0, 1) for s in kw["suites"]} for lv in kw["levels"]} for m in methods}}
+
+    run = RunConfig(**{**RUN.to_dict(), "event_frames": "interp"})
+    job = run_all.Job(run, str(tmp_path / "b"), experiment=EXP, progress=None, out=out,
+                      backend=run_all.Backend(*(None,) * 4, evaluate=evaluate, measure_latency=None))
+    assert job.by_name["eval"].settings["event_frames"] == "interp" and job.env_cfg.event_frames == "interp"
+    assert job.by_name["demos"].settings["env_cfg"]["event_frames"] == "interp"
+    os.makedirs(job.by_name["eval"].dir, exist_ok=True)
+    job._run_eval(False)
+    assert seen["event_frames"] == "interp"
+    with pytest.raises(ValueError, match="RunConfig.event_frames must be 'render' or 'interp'"):
+        RunConfig(**{**RUN.to_dict(), "event_frames": "warp"})
+
+
 def test_named_run_configs_plan_everything(tmp_path):
     for name in configs.names("run"):
         res = run_all.main(["--config", name, "--out", str(tmp_path / name), "--dry-run"], out=io.StringIO())

@@ -223,6 +223,8 @@ def _event_provenance_meta(cfg: EnvConfig, event_source, extras: tuple, given) -
                         "low_light_events": cfg.low_light_events}
         if cfg.event_camera != "agentview":  # absent at the default: earlier shards' provenance still matches
             prov["prei"]["event_camera"] = cfg.event_camera
+        if cfg.event_frames != "render":  # likewise
+            prov["prei"]["event_frames"] = cfg.event_frames
     for k, src in learned.items():
         prov[k] = {"source": src.kind, "checkpoint": os.fspath(given[k]) if k in given else None,
                    "channels": int(src.channels), "history": int(src.history)}

@@ -268,13 +268,15 @@ class Job(StageJob):
 
         env_cfg = EnvConfig(image_size=exp.policy.image_size, history=exp.policy.history_len,
                             render_wrist=exp.policy.use_wrist, events=True, event_fps=r.event_fps,
-                            layout_shift=float(r.layout_shift), event_camera=exp.policy.event_camera)
+                            layout_shift=float(r.layout_shift), event_camera=exp.policy.event_camera,
+                            event_frames=r.event_frames)
         self.env_cfg = env_cfg
         env_rec = dataclasses.asdict(env_cfg)
         if not r.layout_shift:  # absent at the default: earlier runs' settings still match
             del env_rec["layout_shift"]
-        if env_cfg.event_camera == "agentview":  # likewise
-            del env_rec["event_camera"]
+        for k, default in (("event_camera", "agentview"), ("event_frames", "render")):  # likewise
+            if env_rec[k] == default:
+                del env_rec[k]
         stages = [
             Stage("demos", d("demos"), (), {"suites": r.suites, "tasks": r.to_dict()["tasks"],
                                             "demos_per_task": r.demos_per_task, "seed": r.demo_seed,
@@ -305,6 +307,8 @@ class Job(StageJob):
             eval_settings["layout_shift"] = float(r.layout_shift)
         if r.replan is not None:  # absent at the default: earlier runs' settings still match
             eval_settings["replan"] = r.replan
+        if r.event_frames != "render":  # likewise
+            eval_settings["event_frames"] = r.event_frames
         if self.event_source is not None:  # absent without --event-source: earlier runs' settings still match
             eval_settings["event_source"] = {k: self.event_source[k] for k in ("path", "kind", "step")}
         # a forced or redone evaluation keeps its finished units: each is reused only by a unit of identical
@@ -423,6 +427,8 @@ class Job(StageJob):
             extra["layout_shift"] = float(r.layout_shift)
         if r.replan is not None:
             extra["replan"] = r.replan
+        if r.event_frames != "render":
+            extra["event_frames"] = r.event_frames
         if self.event_source is not None:
             from eventvla_jax.eval import cross as eval_cross
 

@@ -100,7 +100,9 @@ class RunConfig:
     LIBERO's 20 fps videos); layout_shift: metres by which each episode (demos and evaluation) moves the task's
     layout by one random offset (``EnvConfig.layout_shift``; object suite only; 0 = LIBERO-like fixed layouts);
     replan: control steps of each predicted action chunk the evaluation executes before it calls the policy
-    again (``RolloutConfig.replan``; None = the whole chunk, K; 1..K: more often, closer to closed loop).
+    again (``RolloutConfig.replan``; None = the whole chunk, K; 1..K: more often, closer to closed loop);
+    event_frames: the DVS sub-frames of demos and evaluation, ``"render"`` (each rendered) or ``"interp"``
+    (interpolated in log intensity from one render per control step; ``EnvConfig.event_frames``, docs/env.md).
     """
 
     name: str
@@ -124,6 +126,7 @@ class RunConfig:
     event_fps: float = 100.0
     layout_shift: float = 0.0
     replan: Optional[int] = None
+    event_frames: str = "render"
 
     def __post_init__(self):
         own = "RunConfig"
@@ -183,6 +186,8 @@ class RunConfig:
         if self.replan is not None and (not isinstance(self.replan, int) or isinstance(self.replan, bool)
                                         or self.replan < 1):
             raise ValueError(f"{own}.replan must be None (the whole chunk) or an int >= 1, got {self.replan!r}")
+        if self.event_frames not in ("render", "interp"):
+            raise ValueError(f"{own}.event_frames must be 'render' or 'interp', got {self.event_frames!r}")
         v = self.layout_shift
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 0.1:
             raise ValueError(f"{own}.layout_shift must be a number of metres in [0, 0.1], got {v!r}")

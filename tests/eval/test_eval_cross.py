@@ -75,6 +75,13 @@ def test_bad_inputs_fail_before_running(tmp_path, ckpt, env_ev):
     assert not os.path.exists(tmp_path / "r")  # nothing was written
 
 
+def test_bad_event_frames_fail_before_running(tmp_path, ckpt):
+    with pytest.raises(ValueError, match="event_frames must be 'render' or 'interp'"):
+        cross.evaluate([cross.MethodSpec("A", str(ckpt), True)], out_dir=tmp_path / "r", suites=["object"],
+                       levels=["clean"], trials=1, event_frames="warp")
+    assert not os.path.exists(tmp_path / "r")
+
+
 @pytest.mark.slow
 def test_split_defaults_on_for_the_registry():
     """--split is the CLI's default (None: on unless a test env_factory is given); --no-split turns it off."""
