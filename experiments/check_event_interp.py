@@ -89,14 +89,11 @@ def main(argv=None) -> dict:
                                     event_camera=a.camera), a.sets)
     except ValueError as e:
         raise SystemExit(str(e))
-    if a.tasks:
-        items = [x.strip() for x in a.tasks.split(",") if x.strip()]
-        bad = [x for x in items if not (x.isdigit() and int(x) < len(names)) and x not in names]
-        if bad:
-            raise SystemExit(f"--tasks: {bad} are not tasks of suite {a.suite!r} (0..{len(names) - 1} or {names})")
-        ids = sorted({int(x) if x.isdigit() else names.index(x) for x in items})
-    else:
-        ids = list(range(len(names)))
+    items = [int(x) if x.strip().isdigit() else x.strip() for x in a.tasks.split(",") if x.strip()] or None
+    try:
+        ids = tasks_lib.task_indices_of(a.suite, items)
+    except ValueError as e:
+        raise SystemExit(f"--tasks: {a.tasks!r} are not tasks of suite {a.suite!r}: {e}")
     from eventvla_jax.data.generate import rollout_batch
 
     task_ids = np.repeat(np.asarray(ids, np.int64), a.seeds)
