@@ -4,7 +4,8 @@
         --method "Ours=runs/tiny/train_eventvla" --method "Ours w/o event=runs/tiny/train_eventvla:no_events" \\
         --method "RGB only=runs/tiny/pretrain_rgb" [--suites spatial object goal long] \\
         [--levels clean ll_mild ll_dark ll_severe] [--trials 50] [--seed 0] [--batch 50] [--max-steps N] [--videos]
-        [--event-source runs/tiny/rgb2event[:learned_prei|:learned_ts]]
+        [--event-source runs/tiny/rgb2event[:learned_prei|:learned_ts]] [--layout-shift 0.05] [--event-fps 100]
+        [--event-frames render|interp]
 
 Writes ``<out>/<run>/results.md``, ``results.json``, ``success_vs_level.png`` (and, with ``--videos``,
 one GIF per method x suite x level).  The command line of :func:`eventvla_jax.eval.cross.evaluate`;
@@ -22,6 +23,7 @@ from eventvla_jax import degrade
 from eventvla_jax.eval import report, rollout
 from eventvla_jax.eval.cross import DEFAULT_SUITES, MethodSpec, evaluate, parse_event_source, parse_method
 from eventvla_jax.pipeline import compile_cache
+from eventvla_jax.sim.env import EnvConfig
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -48,6 +50,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="one env per sim.tasks.task_groups group (scenes without the other groups' parked objects: "
                          "cheaper physics, same episode starts; results within the solver's tolerance of the shared "
                          "scene). Default: on (off with a test env_factory); --no-split: every suite in its shared scene")
+    ap.add_argument("--layout-shift", type=float, default=0.0, metavar="M",
+                    help="EnvConfig.layout_shift: each episode moves its task's layout by up to +-M metres "
+                         "(object suite; 0 = the fixed layouts; a run_all run's run.layout_shift)")
+    ap.add_argument("--event-fps", type=float, default=EnvConfig.event_fps,
+                    help="the DVS emulator's frame rate in Hz (EnvConfig.event_fps; a whole number of frames per "
+                         "control step)")
+    ap.add_argument("--event-frames", choices=["render", "interp"], default="render",
+                    help="EnvConfig.event_frames: render every DVS sub-frame, or interpolate them in log intensity "
+                         "from one render per control step (docs/env.md)")
     ap.add_argument("--fresh", action="store_true",
                     help="run every unit again, even one an interrupted earlier run into the same folder finished")
     ap.add_argument("--out", default="results")
@@ -71,7 +82,8 @@ def main(argv=None, env_factory: Optional[Callable] = None) -> dict:
                      max_steps=a.max_steps, videos=a.videos, video_every=a.video_every, env_factory=env_factory,
                      progress=None if a.quiet else sys.stderr, extra_meta={"argv": list(argv or sys.argv[1:])},
                      event_source=None if a.event_source is None else parse_event_source(a.event_source),
-                     split=a.split, resume=not a.fresh)
+                     split=a.split, resume=not a.fresh, layout_shift=a.layout_shift, event_fps=a.event_fps,
+                     event_frames=a.event_frames)
     if not a.quiet:
         print(report.markdown_table(paths["counts"], a.levels, a.suites))
         print(f"wrote {paths['markdown']}, {paths['json']}" + (f", {paths['plot']}" if paths["plot"] else ""))

@@ -201,6 +201,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
             raise ValueError(f"{name} must be >= {lo}, got {v}")
     if event_frames not in ("render", "interp"):
         raise ValueError(f"event_frames must be 'render' or 'interp', got {event_frames!r}")
+    EnvConfig(event_fps=event_fps, layout_shift=layout_shift, event_frames=event_frames)  # bad values: ValueError here
     if not methods:
         raise ValueError("no method to evaluate")
     for m in methods:

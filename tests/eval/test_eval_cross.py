@@ -79,6 +79,14 @@ def test_bad_event_frames_fail_before_running(tmp_path, ckpt):
     with pytest.raises(ValueError, match="event_frames must be 'render' or 'interp'"):
         cross.evaluate([cross.MethodSpec("A", str(ckpt), True)], out_dir=tmp_path / "r", suites=["object"],
                        levels=["clean"], trials=1, event_frames="warp")
+    m = _script()  # the CLI's env flags reach evaluate and are checked before any checkpoint is read
+    base = ["--run", "r", "--out", str(tmp_path), "--suites", "object", "--method", f"A={tmp_path / 'nope'}"]
+    with pytest.raises(ValueError, match=r"EnvConfig.layout_shift must be a number of metres in \[0, 0.1\]"):
+        m.main(base + ["--layout-shift", "0.5"])
+    with pytest.raises(ValueError, match="event_fps 33.0 must give a whole number of frames"):
+        m.main(base + ["--event-fps", "33"])
+    with pytest.raises(SystemExit):
+        m.main(base + ["--event-frames", "warp"])
     assert not os.path.exists(tmp_path / "r")
 
 
