@@ -209,8 +209,14 @@ class EventVLAPolicy(nnx.Module):
         self.event_head = EventHead(cfg, rngs=rngs) if cfg.has_event_head else None
 
     def features(self, batch: Batch, use_events: bool = True, deterministic: bool = True,
-                 key: Optional[Array] = None) -> PolicyFeatures:
-        """Forward pass up to the routed token sets (see :class:`PolicyFeatures`)."""
+                 key: Optional[Array] = None, event_keep: Optional[Array] = None) -> PolicyFeatures:
+        """Forward pass up to the routed token sets (see :class:`PolicyFeatures`).
+
+        event_keep: optional ``(B,)`` bool, per sample whether the event pathway is on (training-time
+        pathway dropout, ``TrainConfig.event_path_dropout``): a sample with False gets exactly the
+        ``use_events=False`` features (routed: no residual; unified: its event tokens masked out of the
+        attention; adapter: no adapter term).  Ignored when the event pathway is off.
+        """
         cfg = self.cfg
         if not isinstance(use_events, bool):
             raise ValueError(f"use_events must be a Python bool (it is static), got {type(use_events).__name__}")
@@ -225,6 +231,11 @@ class EventVLAPolicy(nnx.Module):
             raise ValueError("deterministic=False with cfg.dropout > 0 needs a PRNG key")
         k_vis, k_evt, k_lm, k_x = split_key(key, 4)
         b = batch.rgb.shape[0]
+        if event_keep is not None:
+            event_keep = jnp.asarray(event_keep)
+            if event_keep.shape != (b,) or event_keep.dtype != jnp.bool_:
+                raise ValueError(f"event_keep must be a (B,) = ({b},) bool array, got {event_keep.shape} "
+                                 f"{event_keep.dtype}")
 
         rgb, wrist = batch.rgb, (batch.wrist if cfg.use_wrist else None)
         if cfg.blind:  # the no-image control: the vision encoder sees a constant
@@ -234,7 +245,10 @@ class EventVLAPolicy(nnx.Module):
         y_e = self.event_encoder(batch.events, k_evt) if events_on else None
         if events_on and cfg.fusion == "adapter":
             p = cfg.num_patches
-            z_v = jnp.concatenate([z_v[:, :p] + self.interface(y_e[:, 1:]).astype(z_v.dtype), z_v[:, p:]], axis=1)
+            add = self.interface(y_e[:, 1:]).astype(z_v.dtype)
+            if event_keep is not None:
+                add = add * event_keep[:, None, None].astype(add.dtype)
+            z_v = jnp.concatenate([z_v[:, :p] + add, z_v[:, p:]], axis=1)
         ctx, ctx_mask = self.backbone.context_tokens(z_v, batch.proprio, batch.tokens, batch.token_mask)
         t = ctx.shape[1]
         q_c, q_a, q_e = self.queries(b)
@@ -243,7 +257,10 @@ class EventVLAPolicy(nnx.Module):
         if events_on and cfg.fusion == "unified":
             extra = [self.interface(y_e)]
         seq = jnp.concatenate([ctx] + extra + qs, axis=1)
-        seq_mask = jnp.concatenate([ctx_mask] + [jnp.ones(x.shape[:2], bool) for x in extra + qs], axis=1)
+        extra_masks = [jnp.ones(x.shape[:2], bool) for x in extra]
+        if event_keep is not None:
+            extra_masks = [m & event_keep[:, None] for m in extra_masks]
+        seq_mask = jnp.concatenate([ctx_mask] + extra_masks + [jnp.ones(x.shape[:2], bool) for x in qs], axis=1)
         h = self.backbone(seq, seq_mask, k_lm)
         hs = self.backbone.final_norm(h)
         z_lm = hs[:, :t]
@@ -260,6 +277,8 @@ class EventVLAPolicy(nnx.Module):
         gate = None
         if events_on and cfg.fusion == "routed":
             delta, gate = self.interface(z_lm, y_e, [q for q in (q_c, q_a, q_e) if q is not None], k_x)
+            if event_keep is not None:
+                delta = delta * event_keep[:, None, None].astype(delta.dtype)
             z_fused = self.backbone.final_norm(h[:, :t] + delta.astype(h.dtype))
         else:
             z_fused = z_lm
@@ -269,8 +288,8 @@ class EventVLAPolicy(nnx.Module):
                               event_tokens=y_e, gate=gate, z_act=z_act, z_evt=z_evt)
 
     def __call__(self, batch: Batch, use_events: bool = True, deterministic: bool = True,
-                 key: Optional[Array] = None) -> PolicyOutput:
-        f = self.features(batch, use_events=use_events, deterministic=deterministic, key=key)
+                 key: Optional[Array] = None, event_keep: Optional[Array] = None) -> PolicyOutput:
+        f = self.features(batch, use_events=use_events, deterministic=deterministic, key=key, event_keep=event_keep)
         actions = self.action_head(f.z_act)
         future = self.event_head(f.z_evt, actions) if self.event_head is not None else None
         gate = None if f.gate is None else f.gate.astype(jnp.float32)

@@ -148,14 +148,16 @@ def total_loss(model_out: PolicyOutput, batch: Batch, step, cfg: PolicyConfig) -
 
 
 def compute_loss(model: EventVLAPolicy, batch: Batch, step, cfg: PolicyConfig, key: Optional[Array] = None,
-                 use_events: Optional[bool] = None) -> tuple[Array, dict[str, Array]]:
+                 use_events: Optional[bool] = None,
+                 event_keep: Optional[Array] = None) -> tuple[Array, dict[str, Array]]:
     """Run ``model`` on ``batch`` and return :func:`total_loss`.
 
     Intended use: ``nnx.value_and_grad(compute_loss, argnums=nnx.DiffState(0, trainable_filter(stage)),
     has_aux=True)(model, batch, step, cfg, key)``.  ``key`` (PRNG key or None) enables dropout
     (``deterministic = key is None``); ``use_events`` defaults to ``cfg.fusion != "none"`` (pass
-    ``False`` to pretrain the RGB pathway of an event model).
+    ``False`` to pretrain the RGB pathway of an event model); ``event_keep`` ((B,) bool or None): per-sample
+    event-pathway dropout (:meth:`EventVLAPolicy.features`).
     """
     use_events = cfg.has_events if use_events is None else bool(use_events)
-    out = model(batch, use_events=use_events, deterministic=key is None, key=key)
+    out = model(batch, use_events=use_events, deterministic=key is None, key=key, event_keep=event_keep)
     return total_loss(out, batch, step, cfg)

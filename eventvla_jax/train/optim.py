@@ -13,7 +13,7 @@ import dataclasses
 import jax.numpy as jnp
 import optax
 
-from ..config_base import JsonConfig
+from ..config_base import OMIT_DEFAULT, JsonConfig
 
 # Fields that may differ between a checkpoint and the run that resumes from it: they change
 # how long / how often the run logs and saves, never the numbers it computes.
@@ -37,6 +37,11 @@ class TrainConfig(JsonConfig):
     (random shifts of up to ``shift_px`` pixels, LIBERO-Cross low-light RGB with this probability
     per sample, zeroed event history with this probability per sample; :mod:`.augment`; 0 = off,
     the paper's recipe).
+    event_path_dropout: with this probability per sample the event *pathway* is off in the forward
+    pass (the sample sees the "Ours w/o event" model: no routed residual / event tokens / adapter
+    term, ``EventVLAPolicy.features(event_keep=)``), so the heads also learn the features they get
+    with events disabled at inference; 0 = off (the paper's recipe).  Unlike ``event_dropout`` the
+    event encoder and interface are bypassed, not fed zeros.
     """
 
     lr: float = 5e-5
@@ -58,6 +63,7 @@ class TrainConfig(JsonConfig):
     shift_px: int = 0
     low_light_prob: float = 0.0
     event_dropout: float = 0.0
+    event_path_dropout: float = dataclasses.field(default=0.0, metadata=OMIT_DEFAULT)
 
     def __post_init__(self):
         def num(name, lo, *, strict, integer):
@@ -81,7 +87,7 @@ class TrainConfig(JsonConfig):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v < 1.0:
                 raise ValueError(f"TrainConfig.{name} must be in [0, 1), got {v!r}")
-        for name in ("low_light_prob", "event_dropout"):
+        for name in ("low_light_prob", "event_dropout", "event_path_dropout"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1.0:
                 raise ValueError(f"TrainConfig.{name} must be a probability in [0, 1], got {v!r}")

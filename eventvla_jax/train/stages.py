@@ -202,10 +202,16 @@ def _policy_loss(cfg: PolicyConfig, *, use_events: bool, tcfg: Optional[TrainCon
                                        event_dropout=tcfg.event_dropout if use_events else 0.0,
                                        events_view=cfg.event_camera)
 
+    path_drop = float(tcfg.event_path_dropout) if (tcfg is not None and use_events and cfg.has_events) else 0.0
+
     def loss_fn(model, batch, step, key):
         if aug:
             batch = augment_batch(batch, jax.random.fold_in(key, 0xA06), **aug)
-        return compute_loss(model, batch, step, loss_cfg, key=key if drop else None, use_events=use_events)
+        keep = None
+        if path_drop:  # per-sample event-pathway dropout (TrainConfig.event_path_dropout), from the step key
+            keep = jax.random.uniform(jax.random.fold_in(key, 0xE0F), (batch.rgb.shape[0],)) >= path_drop
+        return compute_loss(model, batch, step, loss_cfg, key=key if drop else None, use_events=use_events,
+                            event_keep=keep)
 
     return loss_fn
 

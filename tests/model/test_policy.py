@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -333,3 +335,36 @@ def test_blind_policy_ignores_the_images():
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     seeing = forward(model, batch, True).actions
     assert np.max(np.abs(np.asarray(forward(model, other, True).actions) - np.asarray(seeing))) > 1e-5
+
+
+@functools.partial(nnx.jit, static_argnums=(2,))
+def _forward_keep(model, batch, use_events, keep):
+    return model(batch, use_events=use_events, event_keep=keep)
+
+
+@pytest.mark.parametrize("name", ["routed-full-prei-full", "unified-nocommon-ts-nomask-subpixel",
+                                  "adapter-noevent-count-full-wrist-deconv"])
+def test_event_keep_gives_each_sample_the_on_or_off_model(name):
+    """Pathway dropout (TrainConfig.event_path_dropout): a sample with event_keep False gets the
+    use_events=False output, one with True the use_events=True output, in one batch."""
+    cfg = VARIANTS[name]
+    model = nnx.clone(model_for(cfg))
+    _randomize(model, nnx.All(nnx.Param, nnx.PathContains("interface")), 11)
+    batch = batch_for(cfg)
+    on, off = forward(model, batch, True), forward(model, batch, False)
+    assert np.max(np.abs(np.asarray(on.actions) - np.asarray(off.actions))) > 1e-4  # the events matter
+    got = _forward_keep(model, batch, True, jnp.array([True, False]))
+    np.testing.assert_allclose(np.asarray(got.actions[0]), np.asarray(on.actions[0]), rtol=0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(got.actions[1]), np.asarray(off.actions[1]), rtol=0, atol=1e-5)
+    if got.future_prei is not None:
+        np.testing.assert_allclose(np.asarray(got.future_prei[1]), np.asarray(off.future_prei[1]), rtol=0, atol=1e-5)
+    both = _forward_keep(model, batch, False, jnp.array([True, True]))  # ignored with the pathway off
+    np.testing.assert_allclose(np.asarray(both.actions), np.asarray(off.actions), rtol=0, atol=1e-6)
+
+
+def test_event_keep_is_checked():
+    model, batch = model_for(TINY), batch_for(TINY)
+    with pytest.raises(ValueError, match=r"event_keep must be a \(B,\) = \(2,\) bool array"):
+        model(batch, event_keep=jnp.ones((3,), bool))
+    with pytest.raises(ValueError, match="event_keep must be"):
+        model(batch, event_keep=jnp.ones((2,), jnp.float32))

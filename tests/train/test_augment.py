@@ -124,7 +124,37 @@ def test_augment_is_deterministic_in_the_key():
 
 
 @pytest.mark.parametrize("field,value", [("shift_px", -1), ("low_light_prob", 1.5), ("event_dropout", -0.1),
-                                         ("low_light_prob", True)])
+                                         ("low_light_prob", True), ("event_path_dropout", 1.5)])
 def test_train_config_rejects_bad_augmentation(field, value):
     with pytest.raises(ValueError, match=field):
         TrainConfig(**{field: value})
+
+
+def test_event_path_dropout_is_recorded_only_when_set():
+    """A field added after runs were recorded: absent from to_dict at 0 (earlier stage ids still match)."""
+    assert "event_path_dropout" not in TrainConfig().to_dict()
+    d = TrainConfig(event_path_dropout=0.25).to_dict()
+    assert d["event_path_dropout"] == 0.25 and TrainConfig.from_dict(d) == TrainConfig(event_path_dropout=0.25)
+
+
+def test_event_path_dropout_one_trains_the_no_event_model():
+    """Stage 3's loss with event_path_dropout=1 is the loss of the use_events=False forward; with 0 the usual one."""
+    from flax import nnx
+
+    from eventvla_jax.model import EventVLAPolicy
+    from eventvla_jax.train import compute_loss
+    from eventvla_jax.train.stages import _policy_loss
+
+    cfg = get_config("tiny")
+    model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
+    st = nnx.state(model, nnx.All(nnx.Param, nnx.PathContains("interface")))
+    rng = np.random.default_rng(3)
+    nnx.update(model, jax.tree.map(lambda x: jnp.asarray(0.5 * rng.normal(size=x.shape), x.dtype), st))
+    batch = synthetic_batch(cfg, jax.random.key(1), 4)
+    step, key = jnp.int32(200), jax.random.key(2)
+    on = compute_loss(model, batch, step, cfg, use_events=True)[0]
+    off = compute_loss(model, batch, step, cfg, use_events=False)[0]
+    assert abs(float(on) - float(off)) > 1e-4
+    for p, want in ((1.0, off), (0.0, on)):
+        got = _policy_loss(cfg, use_events=True, tcfg=TrainConfig(event_path_dropout=p))(model, batch, step, key)[0]
+        np.testing.assert_allclose(float(got), float(want), rtol=1e-5)
