@@ -22,19 +22,21 @@ def _lines(path):
 
 
 def test_there_are_campaigns():
-    assert {"probe", "shift", "shift2", "shift2w", "wristev"} <= {os.path.basename(p)[:-4] for p in CAMPAIGNS}
+    assert {"probe", "shift", "shift2", "shift2w", "wristev", "bench22"} <= {os.path.basename(p)[:-4] for p in CAMPAIGNS}
 
 
 @pytest.mark.parametrize("path", CAMPAIGNS, ids=lambda p: os.path.basename(p))
 def test_campaign_lines_plan(path, tmp_path):
-    variants = []
+    variants, checks = [], 0
     for variant, args in _lines(path):
         if variant == "@check":
             assert args and os.path.exists(os.path.join(ROOT, args[0])), f"{path}: check script {args[:1]} missing"
             assert "--json" not in args  # run.sh adds it
+            checks += 1
             continue
         variants.append(variant)
         out = tmp_path / variant
         res = main_job.main(["--out", str(out), *args, "--dry-run"], out=io.StringIO())
         assert res["plan"] and not out.exists(), (path, variant)
-    assert variants and len(set(variants)) == len(variants), f"{path}: variant names must be unique"
+    assert variants or checks, f"{path}: no run and no check"  # a campaign of checks only (bench22) is fine
+    assert len(set(variants)) == len(variants), f"{path}: variant names must be unique"
