@@ -22,6 +22,7 @@ from typing import Callable, Optional
 from eventvla_jax import degrade
 from eventvla_jax.eval import report, rollout
 from eventvla_jax.eval.cross import DEFAULT_SUITES, MethodSpec, evaluate, parse_event_source, parse_method
+from eventvla_jax.events.source import EVENT_FRAME_MODES
 from eventvla_jax.pipeline import compile_cache
 from eventvla_jax.sim.env import EnvConfig
 
@@ -56,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--event-fps", type=float, default=EnvConfig.event_fps,
                     help="the DVS emulator's frame rate in Hz (EnvConfig.event_fps; a whole number of frames per "
                          "control step)")
-    ap.add_argument("--event-frames", choices=["render", "interp"], default="render",
+    ap.add_argument("--event-frames", choices=list(EVENT_FRAME_MODES), default="render",
                     help="EnvConfig.event_frames: render every DVS sub-frame, or interpolate them in log intensity "
                          "from one render per control step (docs/env.md)")
     ap.add_argument("--fresh", action="store_true",

@@ -35,7 +35,7 @@ import time
 from typing import Callable, Mapping, NamedTuple, Optional, Sequence, TextIO, Union
 
 from .. import degrade
-from ..events.source import LEARNED_OF_REPR
+from ..events.source import EVENT_FRAME_MODES, LEARNED_OF_REPR
 from ..model import PolicyConfig, WordTokenizer
 from ..sim.env import EnvConfig
 from . import report, rollout, sweep
@@ -199,7 +199,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                         ("--video-every", video_every, 1)):
         if not isinstance(v, int) or isinstance(v, bool) or v < lo:
             raise ValueError(f"{name} must be >= {lo}, got {v}")
-    if event_frames not in ("render", "interp"):
+    if event_frames not in EVENT_FRAME_MODES:
         raise ValueError(f"event_frames must be 'render' or 'interp', got {event_frames!r}")
     EnvConfig(event_fps=event_fps, layout_shift=layout_shift, event_frames=event_frames)  # bad values: ValueError here
     if not methods:

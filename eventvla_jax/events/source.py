@@ -23,7 +23,7 @@ from .represent import PREIConfig
 
 __all__ = [
     "DVS_PREI", "LEARNED_PREI", "LEARNED_TS", "EVENT_SOURCES", "LEARNED_SOURCES", "SOURCE_CHANNELS", "SOURCE_REPR",
-    "LEARNED_OF_REPR", "DEFAULT_EVENT_SOURCES", "EVENT_CAMERAS", "sources_of_repr", "EventSource", "dvs_source",
+    "LEARNED_OF_REPR", "DEFAULT_EVENT_SOURCES", "EVENT_CAMERAS", "EVENT_FRAME_MODES", "sources_of_repr", "EventSource", "dvs_source",
 ]
 
 DVS_PREI, LEARNED_PREI, LEARNED_TS = "dvs_prei", "learned_prei", "learned_ts"
@@ -36,6 +36,9 @@ DEFAULT_EVENT_SOURCES = {"prei": DVS_PREI}  # {obs / demo field: kind} of an env
 # where the DVS sits (EnvConfig / PolicyConfig.event_camera): beside the static agentview camera (the paper's
 # setting, the default) or on the wrist, looking along the wrist camera (docs/env.md "Event camera placement")
 EVENT_CAMERAS = ("agentview", "wrist")
+# how the DVS gets its sub-frames (EnvConfig / RunConfig.event_frames): each rendered, or interpolated in log
+# intensity from one render per control step (events.upsample)
+EVENT_FRAME_MODES = ("render", "interp")
 
 
 def sources_of_repr(event_repr: str) -> tuple:

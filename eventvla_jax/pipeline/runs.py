@@ -25,6 +25,7 @@ import dataclasses
 from typing import Mapping, Optional
 
 from eventvla_jax import degrade
+from eventvla_jax.events.source import EVENT_FRAME_MODES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,7 +187,7 @@ class RunConfig:
         if self.replan is not None and (not isinstance(self.replan, int) or isinstance(self.replan, bool)
                                         or self.replan < 1):
             raise ValueError(f"{own}.replan must be None (the whole chunk) or an int >= 1, got {self.replan!r}")
-        if self.event_frames not in ("render", "interp"):
+        if self.event_frames not in EVENT_FRAME_MODES:
             raise ValueError(f"{own}.event_frames must be 'render' or 'interp', got {self.event_frames!r}")
         v = self.layout_shift
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 0.1:

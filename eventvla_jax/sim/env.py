@@ -30,7 +30,7 @@ from .. import degrade
 from ..events.dvs import DVSConfig  # the module, not events.dvs (the function)
 from ..events.upsample import log_interp_frames
 from ..events.represent import PREIConfig
-from ..events.source import DVS_PREI, EVENT_CAMERAS, LEARNED_SOURCES, EventSource, dvs_source
+from ..events.source import DVS_PREI, EVENT_CAMERAS, EVENT_FRAME_MODES, LEARNED_SOURCES, EventSource, dvs_source
 
 ACTION_DIM = 7
 PROPRIO_DIM = 8
@@ -54,7 +54,6 @@ class TaskSpec:
 
 
 MAX_LAYOUT_SHIFT = 0.1  # m: the largest EnvConfig.layout_shift (a task's Task.init_fn shift)
-EVENT_FRAME_MODES = ("render", "interp")  # EnvConfig.event_frames
 
 
 @dataclasses.dataclass(frozen=True)

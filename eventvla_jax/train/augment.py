@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import degrade
+from ..events.source import EVENT_CAMERAS
 
 Array = jax.Array
 
@@ -74,7 +75,7 @@ def augment_batch(batch, key: Array, *, shift_px: int = 0, low_light_prob: float
     Traceable; ``shift_px``, ``low_light_prob`` and ``event_dropout`` are static Python numbers;
     ``events_view``: the camera the event maps share their shift with ("agentview" or "wrist").
     """
-    if events_view not in ("agentview", "wrist"):
+    if events_view not in EVENT_CAMERAS:
         raise ValueError(f"events_view must be 'agentview' or 'wrist', got {events_view!r}")
     if not shift_px and not low_light_prob and not event_dropout:
         return batch
