@@ -111,6 +111,9 @@ def section(name: str, doc: dict) -> list[str]:
                 cells = [("{}/{}".format(*v[lv][s][t]) if t in v.get(lv, {}).get(s, {}) else "—") for s, t in tasks]
                 lines.append(f"| {report_lib.LEVEL_DISPLAY.get(lv, lv)} | {m} | " + " | ".join(cells) + " |")
         lines.append("")
+    phases = report_lib.phase_table(doc.get("phases"), list(r["levels"]))
+    if phases:
+        lines += ["How the episodes ended:", "", phases]
     return lines
 
 

@@ -285,6 +285,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     digests = {n: units.params_digest(nnx.state(p[0])) for n, p in policies.items()}
     counts = {name: {lv: {} for lv in levels} for name in names}
     per_task = {name: {lv: {} for lv in levels} for name in names}  # method -> level -> suite -> task -> [k, n]
+    phases = {name: {lv: {} for lv in levels} for name in names}  # method -> level -> suite -> task -> {phase: n}
     video_paths = []
     # seconds compiling the rollouts (0 for those read from the persistent compilation cache but the lookup) and
     # running the episodes of the units run here (not those reused from an earlier run)
@@ -327,6 +328,8 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                     rec = {"totals": {lv: list(c) for lv, c in res.totals().items()},
                            "per_task": {lv: {env_names[t]: [int(res.successes[i, j]), int(res.trials[i, j])]
                                              for j, t in enumerate(res.tasks)} for i, lv in enumerate(res.levels)}}
+                    if res.phases is not None:
+                        rec["phases"] = res.phase_counts(env_names)
                     store.put(unit, rec)
                     frames = res.frames if frames is None else frames  # the videos show the first group
                 elif progress is not None:
@@ -337,6 +340,8 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                     counts[name][lv][suite] = (s0 + int(s_), n0 + int(n_))
                     per_task[name][lv].setdefault(suite, {}).update(
                         {t: [int(k), int(n)] for t, (k, n) in rec["per_task"][lv].items()})
+                    if "phases" in rec:  # units evaluated before phases were recorded have none
+                        phases[name][lv].setdefault(suite, {}).update(rec["phases"][lv])
             if videos and frames is not None:
                 os.makedirs(os.path.join(out_dir, "videos"), exist_ok=True)
                 for i, lv in enumerate(levels):
@@ -354,6 +359,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                             (side.get("meta") or {}).get("tokenizer"))}
                     for n, (m, side, ue, d) in policies.items()},
         "per_task": per_task,
+        "phases": phases,
         **dict(extra_meta or {}),
     }
     if used_default:
@@ -368,6 +374,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     paths["videos"] = video_paths
     paths["counts"] = counts
     paths["per_task"] = per_task
+    paths["phases"] = phases
     paths["meta"] = meta
     return paths
 

@@ -20,12 +20,17 @@ from .. import degrade
 from .stats import Z95, pool, rate, wilson
 
 __all__ = ["LEVEL_DISPLAY", "SUITE_DISPLAY", "validate_counts", "table_rows", "markdown_table", "to_json",
-           "write_report", "plot_levels", "video_strip", "write_gif"]
+           "write_report", "plot_levels", "video_strip", "write_gif", "PHASE_DISPLAY", "pool_phases", "phase_note", "phase_table"]
 
 LEVEL_DISPLAY = {"clean": "Clean", "ll_mild": "LL-Mild", "ll_dark": "LL-Dark", "ll_severe": "LL-Severe"}
 SUITE_DISPLAY = {"spatial": "Spatial", "object": "Object", "goal": "Goal", "long": "Long"}
 
 Counts = Mapping[str, Mapping[str, Mapping[str, tuple]]]
+
+# eventvla_jax.sim.env.PHASES: success, or how far a failed episode got on its task's probe object
+PHASE_DISPLAY = {"success": "success", "not_reached": "never reached the object",
+                 "not_lifted": "reached, never lifted it", "not_placed": "lifted, not placed",
+                 "no_probe": "failed (task without a probe object)"}
 
 
 def _names(counts: Counts) -> tuple[list, list, list]:
@@ -123,6 +128,55 @@ def markdown_table(counts: Counts, levels=None, suites=None, *, digits: int = 1,
     n_all = sorted({c["n"] for r in rows for c in r["cells"].values()})
     out += ["", f"Success rate (%) [Wilson {conf:.0f} % interval]; trials per cell: "
             + ", ".join(str(n) for n in n_all) + "; Avg. pools the suites' trials."]
+    return "\n".join(out) + "\n"
+
+
+def pool_phases(phases: Mapping) -> dict:
+    """``{method: {level: {phase: episodes}}}`` pooled over suites and tasks from
+    ``phases[method][level][suite][task] = {phase: episodes}`` (results.json ``meta.phases``); methods
+    and levels without any recorded episode are left out; ValueError on an unknown phase name."""
+    out = {}
+    for m, per_lv in phases.items():
+        for lv, per_suite in per_lv.items():
+            tot = {}
+            for per_task in per_suite.values():
+                for ph in per_task.values():
+                    for name, n in ph.items():
+                        if name not in PHASE_DISPLAY:
+                            raise ValueError(f"unknown failure phase {name!r} ({m}, {lv}); known: {list(PHASE_DISPLAY)}")
+                        tot[name] = tot.get(name, 0) + int(n)
+            if tot:
+                out.setdefault(m, {})[lv] = tot
+    return out
+
+
+def phase_note() -> str:
+    """One sentence on what the phases mean, with the env's thresholds."""
+    from ..sim.env import LIFT_HEIGHT, REACH_MARGIN
+
+    return (f"Pooled over tasks; the phases follow each task's first moved object (`sim.env.PHASES`): reached = the "
+            f"TCP came within {100 * REACH_MARGIN:g} cm of its bounding box, lifted = its base rose "
+            f"{100 * LIFT_HEIGHT:g} cm above its start.")
+
+
+def phase_table(phases: Optional[Mapping], levels: Sequence[str]) -> str:
+    """Markdown: per level and method, how many episodes ended in each phase (``pool_phases``), as
+    ``count (percent of the cell's episodes)``, then :func:`phase_note`; '' when nothing was recorded.
+    Columns are the phases that occur."""
+    pooled = pool_phases(phases or {})
+    if not pooled:
+        return ""
+    names = [p for p in PHASE_DISPLAY if any(p in c for v in pooled.values() for c in v.values())]
+    out = ["| Level | Method | episodes | " + " | ".join(PHASE_DISPLAY[p] for p in names) + " |",
+           "|---|---|---|" + "---|" * len(names)]
+    for lv in levels:
+        for m, v in pooled.items():
+            if lv not in v:
+                continue
+            n = sum(v[lv].values())
+            cells = [f"{v[lv].get(p, 0)} ({100.0 * v[lv].get(p, 0) / n:.0f} %)" for p in names]
+            out.append(f"| {LEVEL_DISPLAY.get(lv, lv)} | {m} | {n} | " + " | ".join(cells) + " |")
+    out += ["", phase_note()]
     return "\n".join(out) + "\n"
 
 

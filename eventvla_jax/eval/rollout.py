@@ -108,7 +108,9 @@ class RolloutResult:
       [0, 1] (the newest event map; zeros without events) and 'proprio' (L, F, 8) of env 0: the
       observation before steps 0, video_every, ... (F = ceil(T / video_every)); at a replan step
       'degraded' is exactly the image the policy saw;
-    actions: None or (L, E, T, 7) float32 executed actions.
+    actions: None or (L, E, T, 7) float32 executed actions;
+    reached / lifted (L, E) bool: the episode's progress on its task's probe object
+      (``State.info``; :func:`eventvla_jax.sim.env.failure_phase` turns them into failure phases).
     """
 
     success: jax.Array
@@ -118,6 +120,8 @@ class RolloutResult:
     plans: jax.Array
     frames: Optional[dict] = None
     actions: Optional[jax.Array] = None
+    reached: Optional[jax.Array] = None
+    lifted: Optional[jax.Array] = None
 
 
 # ----------------------------------------------------------------------------- host helpers
@@ -414,7 +418,8 @@ class Rollout:
         (st, _, _, _, plans, frames), acts = jax.lax.scan(body, carry0, jnp.arange(steps, dtype=jnp.int32))
         actions = None if acts is None else jnp.moveaxis(acts, 0, 2)  # (T, L, E, 7) -> (L, E, T, 7)
         return RolloutResult(success=st.success, steps=st.t, nonfinite=st.info["nonfinite_action"],
-                             failed=st.info["failed"], plans=plans, frames=frames, actions=actions)
+                             failed=st.info["failed"], plans=plans, frames=frames, actions=actions,
+                             reached=st.info["reached"], lifted=st.info["lifted"])
 
 
 def policy_actions(graphdef, params, batch: Batch, use_events: bool) -> jax.Array:

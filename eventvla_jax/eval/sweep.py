@@ -17,6 +17,7 @@ from typing import Optional, Sequence, TextIO
 import jax
 import numpy as np
 
+from ..sim.env import PHASES, failure_phase
 from .rollout import Rollout, as_levels
 
 __all__ = ["SuiteCounts", "trial_keys", "sweep_episodes", "run_suite", "precompile", "precompile_many"]
@@ -28,6 +29,8 @@ class SuiteCounts:
 
     levels: level names; tasks: task indices evaluated; successes / trials / nonfinite:
     (L, T) int64 counts; mean_steps: (L, T) float64 mean control steps per episode;
+    phases: (L, T, len(PHASES)) int64 episodes per phase (:data:`eventvla_jax.sim.env.PHASES`:
+    success or how far a failed episode got);
     frames: the ``RolloutResult.frames`` of the first batch (None without video), host arrays.
     """
 
@@ -37,11 +40,19 @@ class SuiteCounts:
     trials: np.ndarray
     nonfinite: np.ndarray
     mean_steps: np.ndarray
+    phases: Optional[np.ndarray] = None
     frames: Optional[dict] = None
 
     def totals(self) -> dict:
         """``{level: (successes, n)}`` pooled over the tasks."""
         return {lv: (int(self.successes[i].sum()), int(self.trials[i].sum())) for i, lv in enumerate(self.levels)}
+
+    def phase_counts(self, env_names: Sequence[str]) -> dict:
+        """``{level: {task name: {phase: episodes}}}`` (phases with at least one episode); ``env_names``:
+        the env's task names, indexed by ``tasks``."""
+        return {lv: {env_names[t]: {PHASES[k]: int(self.phases[i, j, k]) for k in range(len(PHASES))
+                                    if self.phases[i, j, k]}
+                     for j, t in enumerate(self.tasks)} for i, lv in enumerate(self.levels)}
 
 
 def trial_keys(seed: int, tasks: Sequence[int], trials: int) -> tuple[np.ndarray, np.ndarray]:
@@ -112,6 +123,7 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
     cnt = np.zeros_like(succ)
     bad = np.zeros_like(succ)
     steps = np.zeros((n_lv, len(tasks)), np.float64)
+    phases = np.zeros((n_lv, len(tasks), len(PHASES)), np.int64)
     frames = None
     compiling = progress is not None and not isinstance(ro.fn, jax.stages.Compiled) and ro.fn._cache_size() == 0
     if compiling:  # the first batch compiles the episode: say so, it can take minutes on a CPU
@@ -127,8 +139,10 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
         sel = np.concatenate([sel, np.full(batch_envs - real, sel[0])])
         kk = np.broadcast_to(keys[sel][None], (n_lv,) + keys[sel].shape)
         res = jax.device_get(ro(params, kk, t_idx[sel], lv))
+        ph = failure_phase(res.success, res.reached, res.lifted, ro.env.has_probe[t_idx[sel]][None])  # (L, E)
         for e in range(real):
             col = pos[int(t_idx[sel[e]])]
+            phases[np.arange(n_lv), col, ph[:, e]] += 1
             succ[:, col] += res.success[:, e]
             bad[:, col] += res.nonfinite[:, e]
             steps[:, col] += res.steps[:, e]
@@ -139,7 +153,7 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
             progress.write(f" {time.time() - t0:.1f} s (compile and first batch)\n")
         _progress(progress, name, start + real, n, t0)
     return SuiteCounts(levels=levels, tasks=tasks, successes=succ, trials=cnt, nonfinite=bad,
-                       mean_steps=steps / np.maximum(cnt, 1), frames=frames)
+                       mean_steps=steps / np.maximum(cnt, 1), phases=phases, frames=frames)
 
 
 def precompile(ro: Rollout, params, levels: Sequence[str], batch_envs: int) -> float:

@@ -444,7 +444,7 @@ class Job(StageJob):
         k = sum(c[0] for c in counts[best][hard].values())
         n = sum(c[1] for c in counts[best][hard].values())
         out = {"line": f"best at {hard}: {best} {k}/{n}", "counts": counts, "per_task": paths.get("per_task"),
-               "files": {k2: paths.get(k2) for k2 in ("markdown", "json", "plot")}, "videos": paths.get("videos", [])}
+               "phases": paths.get("phases"), "files": {k2: paths.get(k2) for k2 in ("markdown", "json", "plot")}, "videos": paths.get("videos", [])}
         timing = (paths.get("meta") or {}).get("timing")
         if timing:  # compile and run apart (the stage's wall time holds both)
             out["timing"] = timing
@@ -553,6 +553,7 @@ class Job(StageJob):
                  *_code_lines(self._stage_code(), self.code),
                  *_camera_lines(ev.get("event_source")),
                  "## Success rate by level and suite (Table 1 / 2 layout)", "", table12,
+                 *_phase_lines(ev.get("phases"), list(r.levels)),
                  f"## Interface ablation (Table 3 layout): SR at {report_lib.LEVEL_DISPLAY.get(hard, hard)}, "
                  f"policy-call latency at batch 1 on {lat.get('device', '?')}", "",
                  f"| Row | Method | SR (%) [Wilson 95 %] | latency{plat} (ms) [p25, p75] | ΔLat (ms) | ΔLat (%) "
@@ -582,12 +583,23 @@ class Job(StageJob):
                            "distill_pairs": self.exp.distill_pairs, "model_seed": self.exp.model_seed},
             "git": self.code, "stage_code": self._stage_code(), "device": lat.get("device"), "platform": lat.get("platform"),
             "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "training": self._training_summary(),
-            "table3": rows3, "counts": ev["counts"], "per_task": ev.get("per_task"), "latency": lat["rows"]})
+            "table3": rows3, "counts": ev["counts"], "per_task": ev.get("per_task"), "phases": ev.get("phases"),
+            "latency": lat["rows"]})
         plot = (ev.get("files") or {}).get("plot")
         if plot and os.path.exists(plot):
             shutil.copy(plot, os.path.join(d, "success_vs_level.png"))
         return {"line": f"wrote {os.path.join(d, 'report.md')}", "report": os.path.join(d, "report.md"),
                 "markdown": md}
+
+
+def _phase_lines(phases: Optional[dict], levels: list) -> list[str]:
+    """The report's failure-phase table (eval.report.phase_table), none for an evaluation without phases."""
+    from eventvla_jax.eval import report as report_lib
+
+    table = report_lib.phase_table(phases, levels)
+    if not table:
+        return []
+    return ["## How the episodes ended (failure phases)", "", table]
 
 
 def _tag(code: Optional[dict]) -> str:

@@ -141,7 +141,8 @@ class Task:
         return init
 
     def spec(self, info: scene_lib.SceneInfo, draw: Optional[Sequence[str]] = None, shift: float = 0.0) -> TaskSpec:
-        return TaskSpec(self.name, self.instruction, self.init_fn(info, draw, shift), self.success)
+        probe = next((m for m in self.movers if m in info.qpos_adr), None)  # the first moved free object
+        return TaskSpec(self.name, self.instruction, self.init_fn(info, draw, shift), self.success, probe)
 
 
 def park_position(info, name: str) -> tuple:

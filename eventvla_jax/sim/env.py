@@ -24,6 +24,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
+from . import predicates
 from . import render as render_lib
 from . import scene as scene_lib
 from .. import degrade
@@ -45,15 +46,35 @@ class TaskSpec:
       the model's qpos0 with open fingers (object poses jittered; the gripper joints may
       be moved too: the actuator targets start at the returned gripper joint positions).
     success_fn(info: SceneInfo, data: mjx.Data) -> () bool: the goal predicate.
+    probe: None, or the free object whose progress an episode records (``State.info`` 'reached' /
+      'lifted', :data:`REACH_MARGIN`, :data:`LIFT_HEIGHT`; :func:`failure_phase`): the task's first
+      moved object (``catalogue.Task.spec``).
     """
 
     name: str
     instruction: str
     init_fn: Callable
     success_fn: Callable
+    probe: Optional[str] = None
 
 
 MAX_LAYOUT_SHIFT = 0.1  # m: the largest EnvConfig.layout_shift (a task's Task.init_fn shift)
+
+# An episode's progress on its task's probe object (TaskSpec.probe), recorded in State.info:
+REACH_MARGIN = 0.02  # m: 'reached' once the TCP is within this margin of the probe's bounding box
+LIFT_HEIGHT = 0.02  # m: 'lifted' once the probe's base is this much above its height at reset
+# Failure phases of an episode (failure_phase): success, or the furthest step of pick-and-place it got to
+PHASES = ("success", "not_reached", "not_lifted", "not_placed", "no_probe")
+
+
+def failure_phase(success, reached, lifted, has_probe):
+    """Host-side phase index into :data:`PHASES` per episode (int array, the inputs' shape): 0 success;
+    else 1 the TCP never reached the probe object, 2 reached it but never lifted it, 3 lifted it but
+    the task did not succeed (dropped, misplaced, ran out of time); 4 a failed task without a probe."""
+    success, reached, lifted, has_probe = (np.asarray(x, bool) for x in (success, reached, lifted, has_probe))
+    phase = np.where(lifted, 3, np.where(reached, 2, 1))
+    phase = np.where(has_probe, phase, 4)
+    return np.where(success, 0, phase).astype(np.int32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,7 +199,9 @@ class State:
     'wrist_clean'; success/done: () bool; t: () int32 control steps since reset;
     task: () int32; key: PRNG key; info: dict with 'nonfinite_action' () bool (sticky),
     'failed' () bool, 'dvs' DVSState (if events from the DVS), 'events' {obs key: carry} (learned
-    event sources), 'frame_t_us' () int32 last frame time.
+    event sources), 'frame_t_us' () int32 last frame time, 'reached' / 'lifted' () bool (sticky:
+    the episode's progress on its task's probe object, False without one) and 'probe_z0' () float32
+    (m, the probe's base height at reset).
     """
 
     data: mjx.Data
@@ -318,7 +341,37 @@ class Env:
         self._event_gain, self._dvs_cfg = 1.0, cfg.dvs
         if cfg.low_light_events:
             self._event_gain, self._dvs_cfg = dark_event_model(cfg.low_light, cfg.dvs)
+        self._set_probes()
         self._set_sources(event_source, extra_event_sources)
+
+    def _set_probes(self) -> None:
+        """Per task: its probe object's body id and bounding box in the body frame (TaskSpec.probe)."""
+        info = self.info
+        bad = [(t.name, t.probe) for t in self.tasks if t.probe is not None and t.probe not in info.qpos_adr]
+        if bad:
+            raise ValueError(f"task probes must be free objects of the scene, got {bad}; free objects: "
+                             f"{sorted(info.qpos_adr)}")
+        n = len(self.tasks)
+        body, centre, half = np.zeros(n, np.int32), np.zeros((n, 3), np.float32), np.ones((n, 3), np.float32)
+        for i, t in enumerate(self.tasks):
+            if t.probe is None:
+                continue
+            hx, hy, hz = info.half_extent[t.probe]
+            body[i] = info.body_id[t.probe]
+            centre[i] = (0.0, 0.0, hz - info.bottom[t.probe])  # the box spans [-bottom, 2 hz - bottom] in z
+            half[i] = (hx, hy, hz)
+        self.has_probe = np.asarray([t.probe is not None for t in self.tasks])
+        self._probe_body, self._probe_centre, self._probe_half = jnp.asarray(body), jnp.asarray(centre), jnp.asarray(half)
+        self._has_probe = jnp.asarray(self.has_probe)
+
+    def probe_progress(self, data, task, z0):
+        """``(near, raised)`` () bool: the TCP within :data:`REACH_MARGIN` of the probe's box and the
+        probe's base more than :data:`LIFT_HEIGHT` above ``z0`` (m); both False without a probe."""
+        b = self._probe_body[task]
+        near = predicates.point_in_body_box(data, data.site_xpos[self.info.tcp_site], b, self._probe_centre[task],
+                                            self._probe_half[task], REACH_MARGIN)
+        raised = data.xpos[b][2] - z0 > LIFT_HEIGHT
+        return near & self._has_probe[task], raised & self._has_probe[task]
 
     def _set_sources(self, event_source, extra_event_sources) -> None:
         main, extras = _check_sources(self.cfg, event_source, extra_event_sources)
@@ -412,6 +465,9 @@ class Env:
         wrist = self._render_obs(data, "wrist") if self._event_view == "wrist" else None
         dvs_frame = rgb if wrist is None else wrist  # the first frame the DVS sees (its view)
         info = {"nonfinite_action": jnp.array(False), "failed": jnp.array(False), "frame_t_us": jnp.int32(0)}
+        z0 = data.xpos[self._probe_body[task]][2]
+        info["probe_z0"] = z0
+        info["reached"], info["lifted"] = self.probe_progress(data, task, z0)
         s = self.cfg.image_size
         ev, carries = {}, {}
         for name, src in self._sources:
@@ -517,6 +573,8 @@ class Env:
         failed = state.info["failed"] | ~finite | bad_physics
         info["failed"] = failed
         info["frame_t_us"] = ts[-1]
+        near, raised = self.probe_progress(data, state.task, state.info["probe_z0"])
+        info["reached"], info["lifted"] = state.info["reached"] | near, state.info["lifted"] | raised
         success = self.success(data, state.task) & ~failed
         t = state.t + 1
         done = success | failed | (t >= cfg.horizon)

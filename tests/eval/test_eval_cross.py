@@ -8,6 +8,7 @@ import pytest
 from flax import nnx
 
 from eventvla_jax.eval import cross
+from eventvla_jax.sim.env import PHASES
 from eventvla_jax.train.checkpoint import Checkpointer, CheckpointError
 from tests._scripts import load_script
 
@@ -118,6 +119,8 @@ def test_end_to_end_on_the_tiny_env(tmp_path, ckpt, env_ev, env_plain):
     # per-task counts beside the pooled ones: "timed" always succeeds, "never" never does
     per = doc["meta"]["per_task"]["Ours"][LEVELS[0]]["tiny"]
     assert sorted(per.values()) == [[0, 1], [1, 1]] and per == paths["per_task"]["Ours"][LEVELS[0]]["tiny"]
+    # how the episodes ended: the hand-made tasks have no probe object
+    assert doc["meta"]["phases"]["Ours"][LEVELS[0]]["tiny"] == {"timed": {"success": 1}, "never": {"no_probe": 1}}
     # compile and run timed apart: one rollout per env (events / no events), 2 levels x 2 tasks x 1 trial each
     timing = doc["meta"]["timing"]
     assert timing["compiles"] == 2 and timing["episodes"] == 8 and timing["compile_s"] > 0 and timing["run_s"] > 0
@@ -232,8 +235,10 @@ def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt,
         t = list(tasks)
         succ = np.array([[(i + j + len(name)) % 2 * trials for j in range(len(t))] for i in range(len(levels))])
         n = np.full_like(succ, trials)
+        ph = np.zeros(succ.shape + (len(PHASES),), np.int64)
+        ph[..., 0], ph[..., 1] = succ, n - succ  # success / not reached
         return sweep.SuiteCounts(levels=list(levels), tasks=t, successes=succ, trials=n, nonfinite=0 * n,
-                                 mean_steps=n.astype(float))
+                                 mean_steps=n.astype(float), phases=ph)
 
     monkeypatch.setattr(sweep, "run_suite", fake_run_suite)
     monkeypatch.setattr(sweep, "precompile", lambda *a, **k: 0.0)  # nothing is rolled out: nothing to compile
@@ -251,6 +256,7 @@ def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt,
     calls.clear()
     again = m.main(args, env_factory=factory)  # everything finished: nothing runs, same table
     assert calls == [] and again["counts"] == first["counts"] and again["per_task"] == first["per_task"]
+    assert again["phases"] == first["phases"] and first["phases"]["Ours"][LEVELS[0]]["tiny"]  # kept in the units
     assert again["meta"]["timing"] == {"compile_s": 0.0, "compiles": 0, "run_s": 0.0, "episodes": 0}  # nothing ran
     fresh = m.main(args + ["--fresh"], env_factory=factory)
     assert calls == ["Ours / tiny", "Ours w/o event / tiny"] and fresh["counts"] == first["counts"]

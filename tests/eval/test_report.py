@@ -94,3 +94,26 @@ def test_plot_skipped_without_matplotlib(tmp_path, monkeypatch, capsys):
     assert "plot skipped: matplotlib is not installed" in capsys.readouterr().out
     out = report.write_report(tmp_path / "r", _counts())
     assert out["plot"] is None and os.path.exists(out["markdown"]) and not os.path.exists(tmp_path / "p.png")
+
+
+def test_failure_phase_table_pools_tasks_and_suites():
+    from eventvla_jax.sim.env import PHASES
+
+    assert set(report.PHASE_DISPLAY) == set(PHASES)
+    phases = {"Ours": {"clean": {"object": {"a": {"success": 7, "not_lifted": 3}, "b": {"success": 5, "not_reached": 5}},
+                                 "goal": {"c": {"no_probe": 2}}},
+                       "ll_severe": {"object": {"a": {"not_reached": 10}}}},
+              "RGB only": {"clean": {}, "ll_severe": {}}}  # evaluated before phases were recorded: left out
+    pooled = report.pool_phases(phases)
+    assert pooled == {"Ours": {"clean": {"success": 12, "not_lifted": 3, "not_reached": 5, "no_probe": 2},
+                               "ll_severe": {"not_reached": 10}}}
+    md = report.phase_table(phases, ["clean", "ll_severe"])
+    lines = md.splitlines()
+    assert lines[0] == ("| Level | Method | episodes | success | never reached the object | reached, never lifted it "
+                        "| failed (task without a probe object) |")
+    assert lines[2] == "| Clean | Ours | 22 | 12 (55 %) | 5 (23 %) | 3 (14 %) | 2 (9 %) |"
+    assert lines[3] == "| LL-Severe | Ours | 10 | 0 (0 %) | 10 (100 %) | 0 (0 %) | 0 (0 %) |"
+    assert "2 cm" in md and "RGB only" not in md
+    assert report.phase_table(None, ["clean"]) == "" and report.phase_table({"x": {"clean": {}}}, ["clean"]) == ""
+    with pytest.raises(ValueError, match="unknown failure phase 'lost'"):
+        report.pool_phases({"Ours": {"clean": {"object": {"a": {"lost": 1}}}}})

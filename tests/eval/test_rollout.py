@@ -18,6 +18,7 @@ from eventvla_jax import degrade
 from eventvla_jax.eval import rollout as R
 from eventvla_jax.model import Batch, EventVLAPolicy, PolicyOutput, get_config
 from eventvla_jax.rgb2event.train import EventSource
+from eventvla_jax.sim import env as env_lib
 from eventvla_jax.train.checkpoint import Checkpointer, CheckpointError
 
 from .conftest import HORIZON, LEVELS, NOOP, PCFG, SUCCESS_T, WAIT
@@ -294,6 +295,11 @@ def test_sweep_counts_padding_and_reproducibility(real):
     np.testing.assert_array_equal(out.trials, [[2, 2]] * 2)
     np.testing.assert_array_equal(out.successes, [[2, 0]] * 2)
     np.testing.assert_allclose(out.mean_steps, [[SUCCESS_T, HORIZON]] * 2)
+    # failure phases: these tasks have no probe object, so every failure is 'no_probe'
+    ph = {p: out.phases[..., i] for i, p in enumerate(env_lib.PHASES)}
+    np.testing.assert_array_equal(ph["success"], out.successes)
+    np.testing.assert_array_equal(ph["no_probe"], out.trials - out.successes)
+    assert out.phase_counts(["timed", "never"])["clean"] == {"timed": {"success": 2}, "never": {"no_probe": 2}}
     assert out.totals() == {"clean": (2, 4), "ll_dark": (2, 4)}
     assert "tiny: 4/4 episodes" in buf.getvalue() and "ETA" in buf.getvalue()
     assert out.frames["rgb"].shape[:2] == (2, HORIZON)

@@ -77,6 +77,13 @@ def test_expert_solves_pick_place_knob_and_drawers(mini):
     first = [int(np.argmax(s)) if s.any() else -1 for s in succ]
     assert np.all(succ.any(1)), first
     assert np.all(np.asarray(st.success)) and np.all(np.asarray(st.done))  # success ends (freezes) the episode
+    # the episodes' progress on their probe objects: the pick-and-place tasks reached and lifted theirs
+    probe = np.isin(tids, [0, 1])
+    assert list(env.has_probe) == [True, True, False, False, False]
+    np.testing.assert_array_equal(np.asarray(st.info["reached"]), probe)
+    np.testing.assert_array_equal(np.asarray(st.info["lifted"]), probe)
+    np.testing.assert_array_equal(env_lib.failure_phase(st.success, st.info["reached"], st.info["lifted"],
+                                                        env.has_probe[tids]), 0)
     # the hook opened the middle drawer only (the palm passed the top drawer's bar), the push shut the bottom one
     q = {k: np.asarray(st.data.qpos[:, env.info.parts[k][1]]) for k in (TOP, MID, BOTTOM)}
     i_open, i_close = int(np.nonzero(tids == 3)[0][0]), int(np.nonzero(tids == 4)[0][0])

@@ -10,6 +10,7 @@ import pytest
 from mujoco import mjx
 
 from eventvla_jax import sim
+from eventvla_jax.sim import env as env_lib
 from eventvla_jax.sim import predicates as P
 from eventvla_jax.sim import scene
 from eventvla_jax.sim import tasks as T
@@ -354,3 +355,74 @@ def test_success_predicates_on_hand_solved_states(scenes):
         for _ in range(mujoco_settle):
             mujoco.mj_step(m, d)
         assert bool(t.success(info, d)) == want, (t.name, moves, joints)
+
+
+def test_task_probes_are_the_first_moved_free_object(scenes):
+    m, info = scenes["long"]
+    specs = {t.name: t.spec(info) for t in T.get_suite("long")}
+    assert specs["alphabet_soup_tomato_sauce_in_basket"].probe == "alphabet_soup"
+    assert specs["bowl_in_bottom_drawer_close"].probe == "black_bowl"
+    m, info = scenes["goal"]
+    specs = {t.name: t.spec(info) for t in T.get_suite("goal")}
+    assert specs["open_middle_drawer"].probe is None and specs["turn_on_stove"].probe is None
+    assert specs["wine_on_rack"].probe == "wine_bottle"
+    # a probe must be a free object of the scene
+    bad = env_lib.TaskSpec("x", "x", specs["wine_on_rack"].init_fn, specs["wine_on_rack"].success_fn, "wooden_cabinet")
+    with pytest.raises(ValueError, match="probes must be free objects"):
+        env_lib.Env(m, info, [bad], env_lib.EnvConfig(image_size=16, events=False, render_wrist=False))
+
+
+def test_probe_progress_matches_numpy(goal_world):
+    """Env.probe_progress (TCP near the probe's box, probe raised above z0) against a float64 NumPy reading
+    of MuJoCo kinematics, with the TCP put near, inside and away from the bowl / the bottle."""
+    m, info, kin = goal_world
+    tasks = {t.name: t for t in T.get_suite("goal")}
+    names = ["bowl_on_plate", "wine_on_rack", "open_middle_drawer"]
+    env = env_lib.Env(m, info, [tasks[n].spec(info) for n in names],
+                      env_lib.EnvConfig(image_size=16, events=False, render_wrist=False))
+    rng = np.random.default_rng(1)
+    n = 60
+    q, v = _random_states(m, info, rng, n)
+    d = mujoco.MjData(m)
+    task = rng.integers(0, len(names), n)
+    z0 = rng.uniform(0.0, 0.2, n)
+    for i in range(n):
+        q[i, info.ee_qpos_adr[:3]] = rng.uniform([-0.2, -0.2, 0.05], [0.2, 0.2, 0.3])
+        q[i, info.ee_qpos_adr[3]] = rng.uniform(-1.0, 1.0)
+        d.qpos[:] = q[i]
+        mujoco.mj_kinematics(m, d)
+        obj = ("black_bowl", "wine_bottle", "black_bowl")[task[i]]
+        if i % 3:  # the object next to the TCP: inside, within and beyond the margin
+            adr = info.qpos_adr[obj]
+            q[i, adr:adr + 3] = d.site_xpos[info.tcp_site] - rng.uniform([-0.1, -0.1, -0.02], [0.1, 0.1, 0.12])
+    data = kin(jnp.asarray(q, jnp.float32), jnp.asarray(v, jnp.float32))
+    f = jax.jit(jax.vmap(env.probe_progress))
+    near, raised = (np.asarray(x) for x in f(data, jnp.asarray(task, jnp.int32), jnp.asarray(z0, jnp.float32)))
+    ref_near, ref_raised = np.zeros(n, bool), np.zeros(n, bool)
+    for i in range(n):
+        if names[task[i]] == "open_middle_drawer":
+            continue  # no probe: both False
+        obj = "black_bowl" if task[i] == 0 else "wine_bottle"
+        d.qpos[:] = q[i]
+        mujoco.mj_kinematics(m, d)
+        b = info.body_id[obj]
+        hx, hy, hz = info.half_extent[obj]
+        centre = np.array([0.0, 0.0, hz - info.bottom[obj]])
+        rot = np.asarray(d.xmat[b], np.float64).reshape(3, 3)
+        local = rot.T @ (np.asarray(d.site_xpos[info.tcp_site], np.float64) - d.xpos[b]) - centre
+        ref_near[i] = np.all(np.abs(local) <= np.array([hx, hy, hz]) + env_lib.REACH_MARGIN)
+        ref_raised[i] = d.xpos[b][2] - z0[i] > env_lib.LIFT_HEIGHT
+    np.testing.assert_array_equal(near, ref_near)
+    np.testing.assert_array_equal(raised, ref_raised)
+    assert ref_near.any() and not ref_near[task < 2].all() and ref_raised.any() and not ref_raised[task < 2].all()
+
+
+def test_failure_phase():
+    s = [True, False, False, False, False, False]
+    r = [True, False, True, True, False, True]
+    lf = [True, False, False, True, True, True]
+    hp = [True, True, True, True, True, False]
+    got = env_lib.failure_phase(s, r, lf, hp)
+    assert [env_lib.PHASES[k] for k in got] == ["success", "not_reached", "not_lifted", "not_placed", "not_placed",
+                                                  "no_probe"]
+    assert env_lib.failure_phase(np.ones((2, 3), bool), *(np.zeros((2, 3), bool),) * 3).shape == (2, 3)
