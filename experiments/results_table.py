@@ -1,21 +1,35 @@
-"""RESULTS.md from the committed run reports: ``python experiments/results_table.py [--out RESULTS.md]``.
+"""RESULTS.md from the committed run reports: ``python experiments/results_table.py [--out RESULTS.md] [--no-plots]``.
 
 Reads every ``results/learning/*.json`` (a run's ``results/report.json`` as ``run_all`` writes it,
 copied under a name of its own) and writes, per run, its command, card, date and commit, the
-training losses, the Table 1/2 layout (success rate with its Wilson 95 % interval per level and
-suite) and the Table 3 rows; then one summary table of every run (the recipe search): the settings
-that differ from the run config's defaults, the final stage-3 action losses and each method's Clean
-and hardest-level rates.  Every number comes from those files; the page says which commit made each.
+training losses (final values; with the report's ``curves``, a loss-curve plot ``<run>_loss.png``
+written beside the JSON unless ``--no-plots``, needs matplotlib), the Table 1/2 layout (success
+rate with its Wilson 95 % interval per level and suite) and the Table 3 rows; then one summary
+table of every run (the recipe search): the settings that differ from the run config's defaults,
+the final stage-3 action losses and each method's Clean and hardest-level rates.  Every number
+comes from those files; the page says which commit made each.
+
+    python experiments/results_table.py --add-curves RUN_DIR results/learning/NAME.json [--force]
+
+adds ``curves`` (``eventvla_jax.train.curves.binned_curves`` of each training stage's ``metrics.jsonl``) and
+``curves_from`` (RUN_DIR) to a committed report made before reports had them, from the run folder it came
+from: the stages are the report's ``training`` keys, each read from ``RUN_DIR/<stage>``, and each must have
+as many training rows as the report's ``steps`` (else nothing is written).  Existing curves are kept unless
+``--force``.
 """
 from __future__ import annotations
 
 import argparse
 import glob
 import json
+import math
 import os
+import sys
+from typing import Optional
 
 from eventvla_jax.eval import report as report_lib
 from eventvla_jax.eval.stats import Z95, pool, wilson
+from eventvla_jax.pipeline.jsonio import write_json_atomic
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -25,9 +39,16 @@ HEAD = """# Results
 Success rates of policies trained and evaluated by this repository's main job
 (`experiments/run_all.py`), one section per committed run (`results/learning/*.json`, each the run's
 `report.json` with its run config, overrides, experiment config and git commit inside). Rates are in %
-with Wilson 95 % score intervals over the pooled rollouts (tasks x trials). This page is generated:
+with Wilson 95 % score intervals over the pooled rollouts (tasks x trials). Loss curves, where a report has
+them, are each stage's training rows averaged in at most 100 equal step bins. This page is generated:
 `python experiments/results_table.py`.
 """
+
+
+def _check_report(p: str, doc: dict) -> None:
+    for k in ("run_config", "counts", "table3"):
+        if k not in doc:
+            raise ValueError(f"{p}: not a run_all report.json (no {k!r})")
 
 
 def load(paths) -> list[tuple[str, dict]]:
@@ -35,11 +56,57 @@ def load(paths) -> list[tuple[str, dict]]:
     for p in sorted(paths):
         with open(p) as f:
             doc = json.load(f)
-        for k in ("run_config", "counts", "table3"):
-            if k not in doc:
-                raise ValueError(f"{p}: not a run_all report.json (no {k!r})")
+        _check_report(p, doc)
         out.append((os.path.splitext(os.path.basename(p))[0], doc))
     return out
+
+
+def loss_plot_path(json_path: str) -> str:
+    """The loss-curve PNG of the report ``json_path``: ``<run>_loss.png`` beside it."""
+    return os.path.splitext(json_path)[0] + "_loss.png"
+
+
+LOSS_LINES = (("loss", "-", "loss"), ("l_act", "--", "L_act"))  # key, line style, legend
+STAGE_ORDER = ("pretrain_rgb", "distill_events")  # panels in the job's order; the train_* stages follow
+
+
+def plot_loss_curves(path: str, name: str, curves: dict) -> Optional[str]:
+    """PNG of a report's ``curves`` (``{stage: {"step": [...], "loss": [...], ...}}``): one panel per stage,
+    loss (solid) and L_act (dashed) against the optimiser step, log-scale y.  Returns the path, or None (with
+    a message on stdout) if matplotlib is not installed.  Same curves, same matplotlib: same bytes."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("loss plot skipped: matplotlib is not installed (pip install 'eventvla-jax[viz]')")
+        return None
+    stages = sorted(curves, key=lambda st: STAGE_ORDER.index(st) if st in STAGE_ORDER else len(STAGE_ORDER))
+    ncols = min(3, len(stages))
+    nrows = math.ceil(len(stages) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.6 * ncols, 2.7 * nrows + 0.4), dpi=100, squeeze=False)
+    for ax, st in zip(axes.flat, stages):
+        c = curves[st]
+        for key, style, label in LOSS_LINES:
+            if key in c:
+                y = [math.nan if v is None else v for v in c[key]]
+                ax.plot(c["step"], y, style, marker="o" if len(y) == 1 else None, label=label)
+        ax.set_yscale("log", nonpositive="mask")
+        ax.set_title(st, fontsize=9)
+        ax.set_xlabel("optimiser step", fontsize=8)
+        ax.set_ylabel("loss", fontsize=8)
+        ax.tick_params(which="both", labelsize=7)
+        ax.grid(alpha=0.3, which="both")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    for ax in list(axes.flat)[len(stages):]:
+        ax.set_visible(False)
+    fig.suptitle(f"{name}: training loss per stage (binned means)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, metadata={"Software": None})
+    plt.close(fig)
+    return os.fspath(path)
 
 
 def _rate(counts: dict, method: str, level: str, suites) -> str:
@@ -63,7 +130,8 @@ def event_camera(doc: dict) -> str:
     return ((doc.get("experiment") or {}).get("policy") or {}).get("event_camera", "agentview")
 
 
-def section(name: str, doc: dict) -> list[str]:
+def section(name: str, doc: dict, loss_plot: Optional[str] = None) -> list[str]:
+    """The run's part of the page; ``loss_plot``: the link of its loss-curve PNG (none if None)."""
     r = doc["run_config"]
     git = doc.get("git") or {}
     commit = (git.get("commit") or "?")[:10] + (" (uncommitted changes)" if git.get("dirty") else "")
@@ -98,6 +166,8 @@ def section(name: str, doc: dict) -> list[str]:
         for st, v in tr.items():
             lines.append(f"| {st} | {v['steps']} | {v.get('loss', float('nan')):.4f} | {v.get('l_act', float('nan')):.4f} |")
         lines.append("")
+    if loss_plot:
+        lines += [f"![loss curves]({loss_plot})", ""]
     counts = {m: {lv: {s: tuple(c) for s, c in per.items()} for lv, per in v.items()} for m, v in doc["counts"].items()}
     lines.append(report_lib.markdown_table(counts, list(r["levels"]), list(r["suites"])))
     per = doc.get("per_task")
@@ -149,24 +219,90 @@ def summary(runs) -> list[str]:
                     "augmentation is in its name.", ""]
 
 
-def build(paths) -> str:
+def build(paths, *, out_dir: str = ROOT, plots: bool = True) -> str:
+    """The page's text.  For a report with ``curves``, its loss-curve PNG is (re)written beside it if ``plots``
+    and linked, relative to ``out_dir`` (the page's folder), if it exists."""
+    paths = sorted(paths)
     runs = load(paths)
     out = [HEAD]
     if not runs:
         out.append("No run has been committed yet.\n")
         return "\n".join(out)
     out += summary(runs)
-    for name, doc in runs:
-        out += section(name, doc)
+    for p, (name, doc) in zip(paths, runs):
+        link = None
+        if doc.get("curves"):
+            png = loss_plot_path(p)
+            if plots:
+                plot_loss_curves(png, name, doc["curves"])
+            if os.path.exists(png):
+                link = os.path.relpath(png, out_dir).replace(os.sep, "/")
+        out += section(name, doc, loss_plot=link)
     return "\n".join(out)
+
+
+def add_curves(run_dir: str, json_path: str, *, force: bool = False) -> dict:
+    """Add ``curves`` and ``curves_from`` (``run_dir`` as given) to the committed report ``json_path`` from the
+    run folder it was copied from, and write it back atomically in its own layout (indent 1; keys sorted only
+    if they were).  ValueError, with nothing written, if it has curves and not ``force``, has no training
+    stages, or a stage's ``run_dir/<stage>/metrics.jsonl`` is missing or has another number of training rows
+    than the report's ``steps``.  Returns the new document."""
+    from eventvla_jax.train.curves import binned_curves
+    from eventvla_jax.train.loop import read_metrics
+
+    with open(json_path) as f:
+        text = f.read()
+    doc = json.loads(text)
+    _check_report(json_path, doc)
+    if doc.get("curves") and not force:
+        raise ValueError(f"{json_path} already has curves (curves_from: {doc.get('curves_from', '?')}); "
+                         "--force replaces them")
+    training = doc.get("training") or {}
+    if not training:
+        raise ValueError(f"{json_path} has no training stages ('training' is empty): no curves to add")
+    curves, errors = {}, []
+    for stage, summ in training.items():
+        path = os.path.join(run_dir, stage, "metrics.jsonl")
+        if not os.path.exists(path):
+            errors.append(f"{stage}: no {path}")
+            continue
+        rows = read_metrics(os.path.join(run_dir, stage))
+        if len(rows) != summ.get("steps"):
+            errors.append(f"{stage}: {path} has {len(rows)} training rows, the report says {summ.get('steps')} steps")
+            continue
+        curves[stage] = binned_curves(rows)
+    if errors:
+        raise ValueError(f"{run_dir} does not match {json_path}; nothing written:\n  " + "\n  ".join(errors))
+    sort_keys = text == json.dumps(doc, indent=1, sort_keys=True)  # as run_all wrote it, else a hand-edited order
+    doc["curves"] = curves
+    doc["curves_from"] = run_dir
+    write_json_atomic(json_path, doc, sort_keys=sort_keys)
+    return doc
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reports", default=os.path.join(ROOT, "results", "learning"), help="folder of report JSONs")
     ap.add_argument("--out", default=os.path.join(ROOT, "RESULTS.md"))
+    ap.add_argument("--no-plots", action="store_true",
+                    help="do not (re)write the loss-curve PNGs (existing ones are still linked)")
+    ap.add_argument("--add-curves", nargs=2, metavar=("RUN_DIR", "JSON"),
+                    help="add loss curves from the run folder RUN_DIR to the committed report JSON, then stop")
+    ap.add_argument("--force", action="store_true", help="with --add-curves: replace curves the JSON has")
     a = ap.parse_args(argv)
-    text = build(glob.glob(os.path.join(a.reports, "*.json")))
+    if a.add_curves:
+        run_dir, path = a.add_curves
+        try:
+            doc = add_curves(run_dir, path, force=a.force)
+        except (OSError, ValueError) as e:
+            print(f"results_table: {e}", file=sys.stderr)
+            return 1
+        print(f"wrote {path}: curves of {', '.join(doc['curves'])} from {run_dir}")
+        return 0
+    if a.force:
+        ap.error("--force goes with --add-curves")
+    text = build(glob.glob(os.path.join(a.reports, "*.json")), out_dir=os.path.dirname(os.path.abspath(a.out)),
+                 plots=not a.no_plots)
     with open(a.out, "w") as f:
         f.write(text)
     print(f"wrote {a.out}")

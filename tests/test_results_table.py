@@ -1,5 +1,6 @@
 """experiments/results_table.py: RESULTS.md from committed run reports."""
 import json
+import os
 
 import pytest
 
@@ -72,3 +73,114 @@ def test_section_says_when_stages_ran_at_other_commits(tmp_path):
     (tmp_path / "m.json").write_text(json.dumps(mixed))
     text = results_table.build([str(tmp_path / "m.json")])
     assert "**Numbers from more than one commit:** demos at fedcba9876; eval at 0123456789" in text
+
+
+# ------------------------------------------------------------------------------------------ loss curves
+
+CURVES = {"train_eventvla": {"step": [0.0, 50.0, 99.0], "loss": [1.0, 0.5, 0.3], "l_act": [0.8, None, 0.15]},
+          "pretrain_rgb": {"step": [0.0], "loss": [2.0]}}
+
+
+def _section(text: str, name: str) -> list[str]:
+    lines = text.splitlines()
+    i = lines.index(f"## {name}")
+    j = next((k for k in range(i + 1, len(lines)) if lines[k].startswith("## ")), len(lines))
+    return lines[i:j]
+
+
+def test_loss_curves_are_plotted_and_linked_after_the_final_loss_table(tmp_path):
+    """A report with curves gets <run>_loss.png beside it and its image line right after the final-loss table,
+    linked from the page's folder; a report without curves gets neither."""
+    reports = tmp_path / "results" / "learning"
+    reports.mkdir(parents=True)
+    (reports / "with.json").write_text(json.dumps({**DOC, "curves": CURVES}))
+    (reports / "without.json").write_text(json.dumps(DOC))
+    assert results_table.main(["--reports", str(reports), "--out", str(tmp_path / "RESULTS.md")]) == 0
+    text = (tmp_path / "RESULTS.md").read_text()
+    sec = _section(text, "with")
+    assert (reports / "with_loss.png").stat().st_size > 1000 and not (reports / "without_loss.png").exists()
+    i = sec.index("| train_rgb_only | 100 | 0.2000 | 0.1900 |")  # the table's last row
+    assert sec[i + 1:i + 4] == ["", "![loss curves](results/learning/with_loss.png)", ""]
+    assert not any("loss curves" in x for x in _section(text, "without"))
+    # the same curves give the same bytes; --no-plots keeps (and still links) the PNG it finds
+    png = (reports / "with_loss.png").read_bytes()
+    (reports / "with_loss.png").unlink()
+    results_table.plot_loss_curves(str(reports / "with_loss.png"), "with", CURVES)
+    assert (reports / "with_loss.png").read_bytes() == png
+    assert "![loss curves](with_loss.png)" in results_table.build([str(reports / "with.json")], out_dir=str(reports),
+                                                                 plots=False)
+    (reports / "with_loss.png").unlink()
+    text = results_table.build([str(reports / "with.json")], out_dir=str(tmp_path), plots=False)
+    assert "loss curves" not in text and not (reports / "with_loss.png").exists()
+
+
+def test_loss_curves_without_matplotlib_leave_the_line_out(tmp_path, monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    (tmp_path / "c.json").write_text(json.dumps({**DOC, "curves": CURVES}))
+    text = results_table.build([str(tmp_path / "c.json")], out_dir=str(tmp_path))
+    assert "## c" in text and "loss curves" not in text and not (tmp_path / "c_loss.png").exists()
+    assert "loss plot skipped: matplotlib is not installed" in capsys.readouterr().out
+
+
+def _run_dir(tmp_path, steps: dict) -> str:
+    """A run folder whose stages log ``steps[stage]`` training rows (and a few eval rows) in metrics.jsonl."""
+    run = tmp_path / "run"
+    for st, n in steps.items():
+        (run / st).mkdir(parents=True)
+        rows = [{"kind": "train", "step": s, "loss": 1.0 / (s + 1), "l_act": 0.5 / (s + 1), "lr": 1e-3}
+                for s in range(n)] + [{"kind": "eval", "step": n - 1, "loss": 7.0}]
+        (run / st / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return str(run)
+
+
+def test_add_curves_backfills_a_committed_report_in_its_own_layout(tmp_path, capsys):
+    from eventvla_jax.train.curves import binned_curves
+    from eventvla_jax.train.loop import read_metrics
+
+    run = _run_dir(tmp_path, {"train_eventvla": 100, "train_rgb_only": 100, "train_blind": 3})
+    p = tmp_path / "r.json"
+    p.write_text(json.dumps(DOC, indent=1, sort_keys=True))  # as run_all writes report.json
+    assert results_table.main(["--add-curves", run, str(p)]) == 0
+    assert "curves of train_eventvla, train_rgb_only" in capsys.readouterr().out
+    new = json.loads(p.read_text())
+    assert p.read_text() == json.dumps(new, indent=1, sort_keys=True)
+    assert {k: v for k, v in new.items() if k not in ("curves", "curves_from")} == DOC and new["curves_from"] == run
+    assert set(new["curves"]) == {"train_eventvla", "train_rgb_only"}  # the report's training stages only
+    assert new["curves"]["train_eventvla"] == binned_curves(read_metrics(f"{run}/train_eventvla"))
+    assert len(new["curves"]["train_eventvla"]["step"]) == 100 and new["curves"]["train_eventvla"]["loss"][0] == 1.0
+    # a hand-edited report (keys not sorted) keeps its order; the new keys come last
+    hand = {"note": "by hand", **DOC}
+    q = tmp_path / "hand.json"
+    q.write_text(json.dumps(hand, indent=1))
+    results_table.add_curves(run, str(q))
+    text = q.read_text()
+    assert list(json.loads(text)) == [*hand, "curves", "curves_from"] and text == json.dumps(json.loads(text), indent=1)
+    assert sorted(os.listdir(tmp_path)) == ["hand.json", "r.json", "run"]  # no temporary file left
+
+
+def test_add_curves_refuses_a_step_mismatch_and_existing_curves(tmp_path, capsys):
+    run = _run_dir(tmp_path, {"train_eventvla": 100, "train_rgb_only": 99})
+    p = tmp_path / "r.json"
+    p.write_text(json.dumps(DOC, indent=1, sort_keys=True))
+    before = p.read_bytes()
+    assert results_table.main(["--add-curves", run, str(p)]) == 1
+    err = capsys.readouterr().err
+    assert "nothing written" in err and "train_rgb_only: " in err and "has 99 training rows, the report says 100" in err
+    assert "train_eventvla" not in err and p.read_bytes() == before
+    with pytest.raises(ValueError, match=r"train_rgb_only: no .*train_rgb_only/metrics.jsonl"):
+        results_table.add_curves(_run_dir(tmp_path / "b", {"train_eventvla": 100}), str(p))
+    assert p.read_bytes() == before
+    # existing curves: kept unless --force
+    run = _run_dir(tmp_path / "ok", {"train_eventvla": 100, "train_rgb_only": 100})
+    p.write_text(json.dumps({**DOC, "curves": CURVES, "curves_from": "elsewhere"}, indent=1, sort_keys=True))
+    before = p.read_bytes()
+    assert results_table.main(["--add-curves", run, str(p)]) == 1
+    assert "already has curves (curves_from: elsewhere); --force replaces them" in capsys.readouterr().err
+    assert p.read_bytes() == before
+    assert results_table.main(["--add-curves", run, str(p), "--force"]) == 0
+    new = json.loads(p.read_text())
+    assert set(new["curves"]) == {"train_eventvla", "train_rgb_only"} and new["curves_from"] == run
+    with pytest.raises(SystemExit):
+        results_table.main(["--force", "--reports", str(tmp_path), "--out", str(tmp_path / "x.md")])  # no --add-curves

@@ -80,6 +80,11 @@ class Fakes:
             save_ckpt(run_dir, exp.policy, 1, seed)
             raise KeyboardInterrupt(f"killed during {stage}")
         save_ckpt(run_dir, exp.policy, exp.train.num_steps, seed)
+        with open(os.path.join(run_dir, "metrics.jsonl"), "w") as f:  # what the loop logs: a row per step, evals
+            for s in range(exp.train.num_steps):
+                terms = {"loss": 0.5 / (s + 1)} if stage == "distill_events" else {"loss": 0.5 / (s + 1), "l_act": 0.25}
+                f.write(json.dumps({"kind": "train", "step": s, "time": 0.0, **terms}) + "\n")
+            f.write(json.dumps({"kind": "eval", "step": exp.train.num_steps - 1, "loss": 9.0}) + "\n")
         return SimpleNamespace(history=[{"loss": 0.5}], evals=[], start_step=steps[-1] if steps else 0,
                                end_step=exp.train.num_steps)
 
@@ -365,6 +370,12 @@ def test_full_run_order_outputs_and_transplant(finished):
     assert doc["git"] and set(doc["stage_code"]) == {n for n, _ in res["plan"] if n != "report"}
     assert all(c == doc["git"] for c in doc["stage_code"].values())
     assert f"Code: commit {doc['git']['commit'][:10]}" in rep
+    # every training stage's final losses and its loss curve (the fakes log 2 steps and an eval row)
+    trained = {"pretrain_rgb", "distill_events", "train_eventvla", "train_rgb_only", "train_unified"}
+    assert set(doc["training"]) == set(doc["curves"]) == trained
+    assert doc["training"]["pretrain_rgb"] == {"steps": 2, "loss": 0.25, "l_act": 0.25}
+    assert doc["curves"]["pretrain_rgb"] == {"step": [0.0, 1.0], "loss": [0.5, 0.25], "l_act": [0.25, 0.25]}
+    assert doc["curves"]["distill_events"] == {"step": [0.0, 1.0], "loss": [0.5, 0.25]}
     t3 = json.load(open(out / "results" / "report.json"))["table3"]
     assert [r["label"] for r in t3] == ["Ours", "Ours w/o event", "RGB only", "Unified enc."]
     by = {r["label"]: r for r in t3}
@@ -385,6 +396,20 @@ def test_full_run_order_outputs_and_transplant(finished):
             np.testing.assert_array_equal(have[k], want[k], err_msg=k)
     fresh = side["meta"]["initialised"]
     assert {p.split("/")[0] for p in fresh} == {"interface", "event_head"}  # untouched by stages 1 and 2
+
+
+def test_results_table_backfills_a_report_copy_from_its_run(finished, tmp_path):
+    """A committed copy of report.json from before reports had curves gets them from the run folder
+    (``results_table.py --add-curves``): the same curves as the report stage writes."""
+    from tests._scripts import load_script
+
+    out = finished[0]
+    doc = json.load(open(out / "results" / "report.json"))
+    p = tmp_path / "old.json"
+    run_all.write_json_atomic(str(p), {k: v for k, v in doc.items() if k != "curves"})
+    load_script("results_table").add_curves(str(out), str(p))
+    new = json.load(open(p))
+    assert new["curves"] == doc["curves"] and new["curves_from"] == str(out)
 
 
 def test_rerun_skips_force_redoes_downstream(finished, tmp_path):

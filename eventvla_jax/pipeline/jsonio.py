@@ -6,12 +6,13 @@ import os
 from typing import Any, Optional
 
 
-def write_json_atomic(path: str, obj: Any) -> None:
-    """Write ``obj`` as JSON to ``path`` via a temporary file, ``fsync`` and ``os.replace`` (a reader
-    sees the old file or the new one, never a part)."""
+def write_json_atomic(path: str, obj: Any, *, sort_keys: bool = True) -> None:
+    """Write ``obj`` as JSON (indent 1, no final newline) to ``path`` via a temporary file, ``fsync`` and
+    ``os.replace`` (a reader sees the old file or the new one, never a part); ``sort_keys=False`` keeps the
+    dicts' own order."""
     tmp = f"{path}.tmp{os.getpid()}"
     with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, sort_keys=True, default=str)
+        json.dump(obj, f, indent=1, sort_keys=sort_keys, default=str)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)

@@ -29,7 +29,9 @@ Stages, in order (``--stages`` / ``--force`` take these names; ``train`` means e
   (``eventvla_jax.eval.latency.measure_interleaved``): median / p90 ms and ΔLat against ``RGB only``.
 * ``report``          ``results/report.md`` (+ ``report.json``, ``success_vs_level.png``): the
   Table 1/2 layout (success rate with Wilson 95 % interval per level x suite) and the Table 3
-  layout (SR at the hardest level evaluated, ΔLat).
+  layout (SR at the hardest level evaluated, ΔLat).  ``report.json`` also holds each training
+  stage's final losses (``training``) and loss curves (``curves``: ``eventvla_jax.train.curves``,
+  at most 100 binned points per stage).
 
 Learned event camera (``--event-source PATH[:KIND]``): the evaluation stage only -- demos and every
 training stage keep the DVS emulator, and latency times the policy call alone -- runs every
@@ -483,8 +485,8 @@ class Job(StageJob):
         return {"line": f"{main['label']}: {main['median_ms']:.3f} ms{dl} on {dev.device_kind}", "rows": rows,
                 "device": dev.device_kind, "platform": dev.platform}
 
-    def _training_summary(self) -> dict:
-        """Per training stage: steps and the mean loss terms of its last 5 % of steps (``metrics.jsonl``)."""
+    def _training_rows(self) -> dict:
+        """``{stage: its training rows}`` (``metrics.jsonl``, kind "train") of every training stage that has any."""
         from eventvla_jax.train.loop import read_metrics
 
         out = {}
@@ -492,11 +494,18 @@ class Job(StageJob):
             if s.final_step is None or not os.path.exists(os.path.join(s.dir, "metrics.jsonl")):
                 continue
             rows = read_metrics(s.dir)
-            if not rows:
-                continue
+            if rows:
+                out[s.name] = rows
+        return out
+
+    def _training_summary(self, rows_by_stage: Optional[dict] = None) -> dict:
+        """Per training stage: steps and the mean loss terms of its last 5 % of steps (``metrics.jsonl``;
+        ``rows_by_stage``: what ``_training_rows`` returns, read here if None)."""
+        out = {}
+        for name, rows in (self._training_rows() if rows_by_stage is None else rows_by_stage).items():
             tail = rows[-max(1, len(rows) // 20):]
-            out[s.name] = {"steps": len(rows), **{k: float(sum(r[k] for r in tail) / len(tail))
-                                                  for k in ("loss", "l_act", "l_evt", "l_deriv") if k in tail[0]}}
+            out[name] = {"steps": len(rows), **{k: float(sum(r[k] for r in tail) / len(tail))
+                                                for k in ("loss", "l_act", "l_evt", "l_deriv") if k in tail[0]}}
         return out
 
     def _stage_code(self) -> dict:
@@ -515,6 +524,7 @@ class Job(StageJob):
         from eventvla_jax.eval import latency as latency_lib
         from eventvla_jax.eval import report as report_lib
         from eventvla_jax.eval.stats import Z95, pool, wilson
+        from eventvla_jax.train.curves import binned_curves
 
         r = self.run_cfg
         ev = read_record(os.path.join(self.by_name["eval"].dir, DONE))["summary"]
@@ -575,13 +585,16 @@ class Job(StageJob):
         md = "\n".join(lines)
         with open(os.path.join(d, "report.md"), "w") as f:
             f.write(md)
+        train_rows = self._training_rows()  # read once: the final losses and the curves
         write_json_atomic(os.path.join(d, "report.json"), {
             "run_config": r.to_dict(), "overrides": list(self.sets), "command": cmd,
             "experiment": {"name": self.exp.name, "policy": self.exp.policy.to_dict(),
                            **{k: getattr(self.exp, k).to_dict() for k in ("pretrain", "distill", "train")},
                            "distill_pairs": self.exp.distill_pairs, "model_seed": self.exp.model_seed},
             "git": self.code, "stage_code": self._stage_code(), "device": lat.get("device"), "platform": lat.get("platform"),
-            "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "training": self._training_summary(),
+            "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+            "training": self._training_summary(train_rows),
+            "curves": {k: binned_curves(v) for k, v in train_rows.items()},
             "table3": rows3, "counts": ev["counts"], "per_task": ev.get("per_task"), "latency": lat["rows"]})
         plot = (ev.get("files") or {}).get("plot")
         if plot and os.path.exists(plot):
