@@ -10,6 +10,7 @@ runs the real job end to end on a micro config.
 from __future__ import annotations
 
 import dataclasses
+import glob
 import io
 import json
 import os
@@ -867,3 +868,35 @@ def test_report_says_when_stages_ran_at_different_commits():
     assert line.endswith(f"this report at {'b' * 10} (uncommitted changes) ('?': a stage record from before stages "
                          "recorded their commit).")
     assert run_all._code_lines({"demos": None}, None)[0].startswith("Code: not run from a git checkout")
+
+
+def test_reuse_takes_the_matching_stages_of_another_variant(finished, tmp_path):
+    """--reuse hard-links the finished stages of another folder whose settings and inputs equal this run's:
+    a variant with other stage-3 settings takes demos and stages 1-2 and trains its own stage 3; one with
+    another stage 1 takes only the demos; the source is never written to."""
+    src = _copy(finished, tmp_path)
+    before = {p: os.stat(p).st_mtime_ns for p in glob.glob(str(src / "**"), recursive=True)}
+    f = Fakes()
+    res = _main(tmp_path / "b", f, "--reuse", str(src), "--set", "train.lr=3e-4")
+    assert "reused from" in res["text"] and "demos, pretrain_rgb, distill_events" in res["text"]
+    acts = dict(res["plan"])
+    assert [acts[s] for s in ("demos", "pretrain_rgb", "distill_events")] == ["skip"] * 3
+    assert f.stages_run() == ["train_routed", "train_none", "train_unified", "eval"]
+    a, b = src / "pretrain_rgb" / "done.json", tmp_path / "b" / "pretrain_rgb" / "done.json"
+    assert os.stat(a).st_ino == os.stat(b).st_ino  # a link, not a copy
+    f = Fakes()
+    res = _main(tmp_path / "c", f, "--reuse", str(src), "--set", "pretrain.lr=3e-4")
+    assert f.stages_run() == ["pretrain_rgb", "distill_events", "train_routed", "train_none", "train_unified", "eval"]
+    assert dict(res["plan"])["demos"] == "skip" and "reused from" in res["text"]
+    # the same settings: every training stage is taken, only the evaluation runs
+    f = Fakes()
+    res = _main(tmp_path / "d", f, "--reuse", str(src))
+    assert f.stages_run() == ["eval"]
+    # a folder that already holds a stage keeps it; the source is untouched throughout
+    f = Fakes()
+    res = _main(tmp_path / "b", f, "--reuse", str(src), "--set", "train.lr=3e-4")
+    assert "nothing (no stage matches)" in res["text"] and f.stages_run() == []
+    assert {p: os.stat(p).st_mtime_ns for p in glob.glob(str(src / "**"), recursive=True)} == before
+    for bad, msg in [(tmp_path / "nowhere", "no such run folder"), (tmp_path / "b", "this run's own folder")]:
+        with pytest.raises(run_all.PlanError, match=msg):
+            _main(tmp_path / "b", Fakes(), "--reuse", str(bad), "--set", "train.lr=3e-4")

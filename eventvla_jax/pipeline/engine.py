@@ -102,6 +102,14 @@ def has_checkpoint(stage_dir: str) -> bool:
     return bool(existing_steps(os.path.join(stage_dir, "checkpoints")))
 
 
+def _link_or_copy(src: str, dst: str) -> None:
+    """A hard link of ``src`` at ``dst`` (no copy of the bytes), a copy where the file system refuses."""
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
 class StageJob:
     """The engine: a subclass sets ``self.stages`` (in order), ``self.out_dir`` (absolute) and
     ``self.out`` (where stage lines go) and may override :meth:`outputs_missing`, :meth:`expand_name`
@@ -212,6 +220,44 @@ class StageJob:
                 raise ValueError(f"stage {s.name}: {s.dir} is marked done but its final checkpoint (step "
                                  f"{s.final_step}) is missing (found {steps}); use --force {s.name}")
         return "done"
+
+    # -- sharing finished stages between run folders --------------------------------------------
+    def adopt(self, src_dir: str, names: Sequence[str]) -> list[str]:
+        """Hard-link the finished stages ``names`` of another folder ``src_dir`` of this job into this one
+        (variants of one experiment share their demos and common stages): a stage is taken where this
+        folder has none of it yet and the source's record has this stage's settings and inputs (so running
+        it here would make the same outputs) and validates here as ``done``; any other stage is left to run
+        here.  Stages are tried in job order, so a taken stage makes its dependants' inputs match.  Returns
+        the names taken.  ValueError if ``src_dir`` is no folder or is this one."""
+        src_dir = os.path.abspath(src_dir)
+        if not os.path.isdir(src_dir):
+            raise ValueError(f"--reuse {src_dir}: no such run folder")
+        if os.path.realpath(src_dir) == os.path.realpath(self.out_dir):
+            raise ValueError(f"--reuse {src_dir} is this run's own folder")
+        want = set(self.expand(names, "--reuse"))
+        taken = []
+        for s in self.stages:
+            if s.name not in want:
+                continue
+            src = os.path.join(src_dir, os.path.relpath(s.dir, self.out_dir))
+            rec = read_record(os.path.join(src, DONE)) if os.path.isdir(src) else None
+            if os.path.exists(s.dir) or rec is None or rec.get("stage") != s.name:
+                continue
+            if normal(rec.get("settings")) != normal(s.settings) or rec.get("inputs") != self.inputs(s):
+                continue
+            if run_lock.LOCK_NAME in os.listdir(src):  # being redone by a live job
+                continue
+            shutil.copytree(src, s.dir, copy_function=_link_or_copy,
+                            ignore=shutil.ignore_patterns(run_lock.LOCK_NAME))
+            try:
+                ok = self.state(s) == "done"
+            except ValueError:
+                ok = False
+            if not ok:  # e.g. a source whose demo shards were not carried (outputs missing): run it here instead
+                shutil.rmtree(s.dir)
+                continue
+            taken.append(s.name)
+        return taken
 
     # -- planning -----------------------------------------------------------------------------
     def plan(self, stages: Optional[Sequence[str]] = None, force: Sequence[str] = ()) -> list[tuple[Stage, str]]:

@@ -49,7 +49,8 @@ and the ids of the stage outputs it reads) and ``done.json`` (written last, atom
 the wall time, a summary and a fresh id).  A stage with ``done.json`` whose settings and inputs
 still match is skipped; one without it resumes (training from its latest checkpoint, demos per
 task); one whose inputs were redone since (e.g. after ``--force pretrain_rgb``) is stale and is
-run again from scratch when selected.  Settings that differ from the run config, a folder not
+run again from scratch when selected.  ``--reuse RUN_DIR`` first hard-links the finished demos and
+training stages of another folder whose settings and inputs equal this run's (``StageJob.adopt``).  Settings that differ from the run config, a folder not
 made by run_all, or checkpoints of another variant / config are errors -- as are unknown
 suite, task, level, method or stage names and missing inputs -- raised before anything runs.
 """
@@ -677,6 +678,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="evaluate trained policies released by `python -m eventvla_jax.pipeline.transfer release`: "
                          "the run config and --set overrides come from the release (your --set go on top), its "
                          f"stages are imported into a new --out, and --stages defaults to {','.join(RELEASE_STAGES)}")
+    ap.add_argument("--reuse", default=None, metavar="RUN_DIR",
+                    help="before planning, hard-link into --out the finished demos and training stages of another "
+                         "run folder whose settings and inputs equal this run's (variants of one experiment share "
+                         "their demos and common stages; nothing is copied, a stage that differs runs here)")
     ap.add_argument("--import", dest="import_from", default=None, metavar="MANIFEST",
                     help="first unpack an --export (its *.manifest.json) into --out, which must hold no stage yet; "
                          "the demo shards are then regenerated from their seeds")
@@ -696,6 +701,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 RELEASE_STAGES = ("eval", "latency", "report")
+REUSABLE_STAGES = ("demos", "pretrain_rgb", "distill_events", "train")  # what --reuse may take (not eval / report)
 
 
 def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
@@ -747,6 +753,13 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
                   out=out, event_source=a.event_source, sets=a.sets)
         stages = None if a.stages is None else a.stages.split(",")
         force = [x for f in a.force for x in f.split(",")]
+        if a.reuse and not a.dry_run:
+            check_out_dir(out_dir)
+            os.makedirs(out_dir, exist_ok=True)
+            taken = job.adopt(a.reuse, REUSABLE_STAGES)
+            job.say(f"[run_all] reused from {a.reuse}: {', '.join(taken) if taken else 'nothing (no stage matches)'}")
+        elif a.reuse:
+            job.say(f"[run_all] dry run: --reuse {a.reuse} not applied (the plan is without it)")
         plan = job.plan(stages, force)
         compile_cache.resolve(a.compile_cache)  # a bad --compile-cache fails here, before anything runs
     except ValueError as e:

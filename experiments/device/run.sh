@@ -10,7 +10,8 @@
 #   3. runs the campaign's runs in order under one time budget (LIMIT s, default 540); run_all skips
 #      finished stages and resumes a stage from its latest checkpoint, so a cut call loses at most the
 #      steps since the last checkpoint; variants with the same demo settings share the first one's demos
-#      (hard links, same stage id),
+#      (hard links, same stage id), and every later variant takes the first one's finished stages whose
+#      settings and inputs are its own (run_all --reuse: stages 1-2 are trained once per campaign),
 #   4. exports everything but the demo shards to $OUT (NAME.partNN.tgz, at most 6, + NAME.manifest.json) and
 #      appends each run's report to the call's log $OUT/NAME.log: at most the 8 files a call returns.
 # On the development machine, after a call: copy the returned files into .carry/ (git-ignored) and call
@@ -58,7 +59,8 @@ while read -r variant args; do
   fi
   echo "[run.sh] $variant ($left s left): run_all $args"
   # shellcheck disable=SC2086
-  timeout "$left" python3 experiments/run_all.py --out "$ROOT/$variant" $args ${STAGES:+--stages $STAGES} 2>&1 | grep -v -i warp | tee -a "$OUT/$NAME.log"
+  reuse=""; [ -n "$first" ] && reuse="--reuse $ROOT/$first"  # the first variant's stages 1-2 (and more) where they match
+  timeout "$left" python3 experiments/run_all.py --out "$ROOT/$variant" $args $reuse ${STAGES:+--stages $STAGES} 2>&1 | grep -v -i warp | tee -a "$OUT/$NAME.log"
   [ -z "$first" ] && first=$variant
 done < "$PLAN"
 python3 -m eventvla_jax.pipeline.transfer export "$ROOT" "$OUT" "$NAME"
