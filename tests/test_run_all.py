@@ -900,3 +900,43 @@ def test_reuse_takes_the_matching_stages_of_another_variant(finished, tmp_path):
     for bad, msg in [(tmp_path / "nowhere", "no such run folder"), (tmp_path / "b", "this run's own folder")]:
         with pytest.raises(run_all.PlanError, match=msg):
             _main(tmp_path / "b", Fakes(), "--reuse", str(bad), "--set", "train.lr=3e-4")
+
+
+def test_variants_sharing_stages_export_and_import_with_their_links(finished, tmp_path):
+    """A campaign folder whose second variant took the first's stages (--reuse: hard links) packs them once
+    (tar hard-link entries) and imports with the links, and run_all then skips what was finished."""
+    from eventvla_jax.pipeline import transfer
+
+    camp = tmp_path / "camp"
+    camp.mkdir()
+    shutil.copytree(finished[0], camp / "a")
+    _main(camp / "b", Fakes(), "--reuse", str(camp / "a"), "--set", "train.lr=3e-4")
+    man = transfer.export_run(camp, tmp_path / "exp", name="camp")
+    dst = tmp_path / "dst"
+    transfer.import_run(tmp_path / "exp" / "camp.manifest.json", dst)
+    for rel in ("pretrain_rgb/done.json", "distill_events/metrics.jsonl"):
+        a, b = dst / "a" / rel, dst / "b" / rel
+        assert a.read_bytes() == (camp / "a" / rel).read_bytes() and os.stat(a).st_ino == os.stat(b).st_ino
+    assert "b/train_eventvla/done.json" in man["files"]
+    f = Fakes()
+    res = _main(dst / "b", f, "--set", "train.lr=3e-4")
+    assert f.stages_run() == ["demos"] and dict(res["plan"])["demos"] == "restore"  # shards are not exported
+    # a link to a file that is not in the export is refused
+    import io as _io
+    import tarfile
+
+    buf = _io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz") as tar:
+        info = tarfile.TarInfo("x/done.json")
+        info.type, info.linkname = tarfile.LNKTYPE, "elsewhere/done.json"
+        tar.addfile(info)
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "bad.part00.tgz").write_bytes(buf.getvalue())
+    import hashlib
+
+    m2 = {**man, "parts": [{"file": "bad.part00.tgz", "bytes": len(buf.getvalue()),
+                            "sha256": hashlib.sha256(buf.getvalue()).hexdigest()}], "files": ["x/done.json"]}
+    (bad / "bad.manifest.json").write_text(json.dumps(m2))
+    with pytest.raises(transfer.TransferError, match="unexpected entry 'x/done.json'"):
+        transfer.import_run(bad / "bad.manifest.json", tmp_path / "dst2")

@@ -150,10 +150,14 @@ def import_run(manifest_path, run_dir) -> dict:
     root.mkdir(parents=True, exist_ok=True)
     with tarfile.open(fileobj=io.BytesIO(b"".join(chunks)), mode="r:gz") as tar:
         members = tar.getmembers()
+        seen = set()
         for m in members:
             dest = (root / m.name).resolve()
-            if not m.isfile() or root.resolve() not in dest.parents:
+            # files, and hard links to a file packed before them (variants sharing a stage: run_all --reuse)
+            ok = m.isfile() or (m.islnk() and m.linkname in seen)
+            if not ok or root.resolve() not in dest.parents:
                 raise TransferError(f"{manifest_path}: unexpected entry {m.name!r} in the export")
+            seen.add(m.name)
         tar.extractall(root, members=members, filter="data")
     return man
 
