@@ -14,7 +14,7 @@ comes from those files; the page says which commit made each.
 adds ``curves`` (``eventvla_jax.train.curves.binned_curves`` of each training stage's ``metrics.jsonl``) and
 ``curves_from`` (RUN_DIR) to a committed report made before reports had them, from the run folder it came
 from: the stages are the report's ``training`` keys, each read from ``RUN_DIR/<stage>``, and each must have
-as many training rows as the report's ``steps`` (else nothing is written).  Existing curves are kept unless
+as many training rows as the report's ``steps`` and its final loss (else nothing is written).  Existing curves are kept unless
 ``--force``.
 """
 from __future__ import annotations
@@ -251,7 +251,7 @@ def add_curves(run_dir: str, json_path: str, *, force: bool = False) -> dict:
     stages, or a stage's ``run_dir/<stage>/metrics.jsonl`` is missing, has another number of training rows
     than the report's ``steps`` or another final loss (mean of the last 5 %) than its ``loss``.  Returns the
     new document."""
-    from eventvla_jax.train.curves import binned_curves
+    from eventvla_jax.train.curves import binned_curves, final_losses
     from eventvla_jax.train.loop import read_metrics
 
     with open(json_path) as f:
@@ -274,9 +274,8 @@ def add_curves(run_dir: str, json_path: str, *, force: bool = False) -> dict:
         if len(rows) != summ.get("steps"):
             errors.append(f"{stage}: {path} has {len(rows)} training rows, the report says {summ.get('steps')} steps")
             continue
-        tail = rows[-max(1, len(rows) // 20):]  # the report's final loss: the mean of the last 5 % (run_all)
-        final = sum(r["loss"] for r in tail) / len(tail)
-        if "loss" in summ and not abs(final - summ["loss"]) <= 1e-6 * max(1.0, abs(final)):
+        final = final_losses(rows).get("loss")  # as run_all's report computed it
+        if "loss" in summ and final is not None and not abs(final - summ["loss"]) <= 1e-6 * max(1.0, abs(final)):
             errors.append(f"{stage}: {path} ends at loss {final:.6g}, the report says {summ['loss']:.6g}")
             continue
         curves[stage] = binned_curves(rows)

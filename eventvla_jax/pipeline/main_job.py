@@ -502,11 +502,11 @@ class Job(StageJob):
     def _training_summary(self, rows_by_stage: Optional[dict] = None) -> dict:
         """Per training stage: steps and the mean loss terms of its last 5 % of steps (``metrics.jsonl``;
         ``rows_by_stage``: what ``_training_rows`` returns, read here if None)."""
+        from eventvla_jax.train.curves import final_losses
+
         out = {}
         for name, rows in (self._training_rows() if rows_by_stage is None else rows_by_stage).items():
-            tail = rows[-max(1, len(rows) // 20):]
-            out[name] = {"steps": len(rows), **{k: float(sum(r[k] for r in tail) / len(tail))
-                                                for k in ("loss", "l_act", "l_evt", "l_deriv") if k in tail[0]}}
+            out[name] = {"steps": len(rows), **final_losses(rows)}
         return out
 
     def _stage_code(self) -> dict:
@@ -754,7 +754,6 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
         stages = None if a.stages is None else a.stages.split(",")
         force = [x for f in a.force for x in f.split(",")]
         if a.reuse and not a.dry_run:
-            check_out_dir(out_dir)
             os.makedirs(out_dir, exist_ok=True)
             taken = job.adopt(a.reuse, REUSABLE_STAGES)
             job.say(f"[run_all] reused from {a.reuse}: {', '.join(taken) if taken else 'nothing (no stage matches)'}")

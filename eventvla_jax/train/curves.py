@@ -1,5 +1,6 @@
 """Loss curves small enough for a report: ``binned_curves`` reduces a stage's per-step training rows
-(``metrics.jsonl``, one row per optimiser step) to at most ``max_points`` points."""
+(``metrics.jsonl``, one row per optimiser step) to at most ``max_points`` points; ``final_losses`` is the
+report's final value of each loss term."""
 from __future__ import annotations
 
 import math
@@ -49,3 +50,10 @@ def binned_curves(rows: Iterable[Mapping], max_points: int = 100,
             vals = [r[k] for r in rs if _finite(r.get(k))]
             out[k].append(float(sum(vals) / len(vals)) if vals else None)
     return out
+
+
+def final_losses(rows: Sequence[Mapping], keys: Sequence[str] = LOSS_KEYS) -> dict[str, float]:
+    """``{key: mean over the last 5 % of rows (at least one)}`` for each of ``keys`` that the tail's first row
+    has: a stage's final loss terms as run_all's report records them (``training``)."""
+    tail = list(rows)[-max(1, len(rows) // 20):]
+    return {k: float(sum(r[k] for r in tail) / len(tail)) for k in keys if k in tail[0]}

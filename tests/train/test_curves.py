@@ -103,3 +103,16 @@ def test_a_training_row_without_a_step_is_refused():
         binned_curves([{"kind": "train", "step": 0, "loss": 1.0}, {"kind": "train", "loss": 1.0}])
     assert binned_curves([{"kind": "train", "step": np.int64(2), "loss": np.float32(0.5)}]) == {"step": [2.0],
                                                                                                "loss": [0.5]}
+
+
+def test_final_losses_are_the_mean_of_the_last_5_percent():
+    from eventvla_jax.train.curves import final_losses
+
+    rng = np.random.default_rng(3)
+    for n in (1, 7, 19, 20, 41, 1000):
+        rows = [{"step": s, "loss": float(rng.normal()), "l_act": float(rng.normal())} for s in range(n)]
+        k = max(1, n // 20)
+        want = {key: float(np.mean(np.array([r[key] for r in rows[-k:]], np.float64))) for key in ("loss", "l_act")}
+        got = final_losses(rows)
+        assert set(got) == {"loss", "l_act"}
+        np.testing.assert_allclose([got["loss"], got["l_act"]], [want["loss"], want["l_act"]], rtol=1e-12)
