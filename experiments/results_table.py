@@ -4,9 +4,10 @@ Reads every ``results/learning/*.json`` (a run's ``results/report.json`` as ``ru
 copied under a name of its own) and writes, per run, its command, card, date and commit, the
 training losses (final values; with the report's ``curves``, a loss-curve plot ``<run>_loss.png``
 written beside the JSON unless ``--no-plots``, needs matplotlib), the Table 1/2 layout (success
-rate with its Wilson 95 % interval per level and suite) and the Table 3 rows; then one summary
-table of every run (the recipe search): the settings that differ from the run config's defaults,
-the final stage-3 action losses and each method's Clean and hardest-level rates.  Every number
+rate with its Wilson 95 % interval per level and suite) and the Table 3 rows; and, first, two
+summary tables: what was tried (each run's recipe knobs -- demos, image size, cameras, layout shift, steps,
+stage-3 RGB, event-path dropout, how much of each chunk runs -- with its final stage-3 action losses) and
+each method's Clean and hardest-level rates.  Every number
 comes from those files; the page says which commit made each.
 
     python experiments/results_table.py --add-curves RUN_DIR results/learning/NAME.json [--force]
@@ -30,6 +31,7 @@ from typing import Optional
 from eventvla_jax.eval import report as report_lib
 from eventvla_jax.eval.stats import Z95, pool, wilson
 from eventvla_jax.pipeline.jsonio import write_json_atomic
+from eventvla_jax.pipeline.runs import METHODS
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -201,25 +203,63 @@ def summary_methods(runs) -> list[str]:
     return list(CORE) + extra
 
 
+RECIPE_COLUMNS = ("demos / task", "px", "wrist RGB", "event camera", "layout shift (cm)", "stage-1 steps",
+                  "stage-3 steps", "stage-3 RGB", "event-path dropout", "chunk steps run")
+
+
+def recipe(doc: dict) -> tuple[str, ...]:
+    """The run's recipe knobs (:data:`RECIPE_COLUMNS`), read from its run and experiment configs; '—' where an
+    older record lacks the field.  Chunk steps run: ``run.replan`` (None = the whole chunk, K)."""
+    r = doc["run_config"]
+    exp = doc.get("experiment") or {}
+    pol, pre, tr = exp.get("policy") or {}, exp.get("pretrain") or {}, exp.get("train") or {}
+
+    def get(d, k, fmt=str):
+        return fmt(d[k]) if k in d and d[k] is not None else "—"
+
+    shift = float(r.get("layout_shift") or 0.0)
+    replan, k = r.get("replan"), pol.get("chunk_len")
+    chunk = (str(replan) if replan else "all") + (f" of {k}" if k else "")
+    return (str(r["demos_per_task"]), get(pol, "image_size"), get(pol, "use_wrist", lambda v: "yes" if v else "no"),
+            event_camera(doc), f"±{100 * shift:g}" if shift else "0", get(pre, "num_steps", lambda v: f"{v:,}"),
+            get(tr, "num_steps", lambda v: f"{v:,}"), stage3_rgb(doc),
+            f"{float(tr.get('event_path_dropout') or 0.0):g}" if exp else "—", chunk)
+
+
+def stage3_losses(doc: dict) -> str:
+    """Each stage-3 method's final action loss (``training['train_<method>']['l_act']``), by its table label:
+    'Ours 0.066<br>RGB only 0.081'; '—' where the run trained none."""
+    out = []
+    for stage, v in (doc.get("training") or {}).items():
+        method = stage[len("train_"):] if stage.startswith("train_") else None
+        if method and "l_act" in v:
+            label = METHODS[method].label if method in METHODS else method
+            out.append(f"{label} {v['l_act']:.3f}")
+    return "<br>".join(out) or "—"
+
+
 def summary(runs) -> list[str]:
+    """Two tables: the recipe of each run (what was tried, with the final stage-3 action losses and the card),
+    then each method's Clean and hardest-level rates; the full overrides are in each run's command below."""
     methods = summary_methods(runs)
-    lines = ["## Summary of the runs", "",
-             "| run | overrides | stage-3 RGB | event camera | stage-3 L_act (Ours / RGB only) | " + " | ".join(
-                 f"{m} {lv}" for m in methods for lv in ("Clean", "hardest")) + " |",
-             "|---|---|---|---|---|" + "---|" * (2 * len(methods))]
+    lines = ["## What was tried", "",
+             "| run | " + " | ".join(RECIPE_COLUMNS) + " | stage-3 final L_act | card |",
+             "|---|" + "---|" * (len(RECIPE_COLUMNS) + 2)]
+    for name, doc in runs:
+        lines.append(f"| {name} | " + " | ".join(recipe(doc)) + f" | {stage3_losses(doc)} | {doc.get('device', '?')} |")
+    lines += ["", "Stage-3 RGB: what stage 3 trained every method on (clean: the paper's recipe; low-light: the "
+              "experiment's augmentation, so its Ours / RGB only are augmented rows); a method's own augmentation is "
+              "in its name.  Card: where the evaluation ran (a run's section says where its stages were trained).", "",
+              "## Summary of the runs", "",
+              "| run | " + " | ".join(f"{m} {lv}" for m in methods for lv in ("Clean", "hardest")) + " |",
+              "|---|" + "---|" * (2 * len(methods))]
     for name, doc in runs:
         r = doc["run_config"]
-        tr = doc.get("training") or {}
-        la = " / ".join(f"{tr[k]['l_act']:.3f}" if k in tr and "l_act" in tr[k] else "—"
-                        for k in ("train_eventvla", "train_rgb_only"))
-        over = "<br>".join(f"`{x}`" for x in doc.get("overrides") or []) or "—"
         cells = [_rate(doc["counts"], m, lv, r["suites"]) if i == 0 or len(r["levels"]) > 1 else "—"
                  for m in methods for i, lv in enumerate((r["levels"][0], r["levels"][-1]))]
-        lines.append(f"| {name} | {over} | {stage3_rgb(doc)} | {event_camera(doc)} | {la} | " + " | ".join(cells) + " |")
-    return lines + ["", "Hardest: the run's last level (— where a run evaluated one level only or lacks the method). "
-                    "Stage-3 RGB: what stage 3 trained every method on (clean: the paper's recipe; low-light: the "
-                    "experiment's augmentation, so its Ours / RGB only are augmented rows); a method's own "
-                    "augmentation is in its name.", ""]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines + ["", "Hardest: the run's last level (— where a run evaluated one level only or lacks the method).",
+                    ""]
 
 
 def build(paths, *, out_dir: str = ROOT, plots: bool = True) -> str:
