@@ -132,8 +132,9 @@ def event_camera(doc: dict) -> str:
     return ((doc.get("experiment") or {}).get("policy") or {}).get("event_camera", "agentview")
 
 
-def section(name: str, doc: dict, loss_plot: Optional[str] = None) -> list[str]:
-    """The run's part of the page; ``loss_plot``: the link of its loss-curve PNG (none if None)."""
+def section(name: str, doc: dict, loss_plot: Optional[str] = None, success_plot: Optional[str] = None) -> list[str]:
+    """The run's part of the page; ``loss_plot`` / ``success_plot``: the links of its loss-curve and
+    success-vs-level PNGs (none if None)."""
     r = doc["run_config"]
     git = doc.get("git") or {}
     commit = (git.get("commit") or "?")[:10] + (" (uncommitted changes)" if git.get("dirty") else "")
@@ -159,9 +160,8 @@ def section(name: str, doc: dict, loss_plot: Optional[str] = None) -> list[str]:
                   + " (* uncommitted changes; ? not recorded).", ""]
     if doc.get("note"):
         lines += [doc["note"], ""]
-    plot = os.path.join("results", "learning", f"{name}.png")
-    if os.path.exists(os.path.join(ROOT, plot)):
-        lines += [f"![success vs level]({plot})", ""]
+    if success_plot:
+        lines += [f"![success vs level]({success_plot})", ""]
     tr = doc.get("training") or {}
     if tr:
         lines += ["| stage | steps | final loss | final L_act |", "|---|---|---|---|"]
@@ -263,8 +263,9 @@ def summary(runs) -> list[str]:
 
 
 def build(paths, *, out_dir: str = ROOT, plots: bool = True) -> str:
-    """The page's text.  For a report with ``curves``, its loss-curve PNG is (re)written beside it if ``plots``
-    and linked, relative to ``out_dir`` (the page's folder), if it exists."""
+    """The page's text.  For a report with ``curves``, its loss-curve PNG is (re)written beside it if ``plots``;
+    it and the success-vs-level PNG beside the report (``<name>.png``) are linked, relative to ``out_dir`` (the
+    page's folder), where they exist."""
     paths = sorted(paths)
     runs = load(paths)
     out = [HEAD]
@@ -272,15 +273,18 @@ def build(paths, *, out_dir: str = ROOT, plots: bool = True) -> str:
         out.append("No run has been committed yet.\n")
         return "\n".join(out)
     out += summary(runs)
+    def rel(path):
+        return os.path.relpath(path, out_dir).replace(os.sep, "/") if os.path.exists(path) else None
+
     for p, (name, doc) in zip(paths, runs):
         link = None
         if doc.get("curves"):
             png = loss_plot_path(p)
             if plots:
                 plot_loss_curves(png, name, doc["curves"])
-            if os.path.exists(png):
-                link = os.path.relpath(png, out_dir).replace(os.sep, "/")
-        out += section(name, doc, loss_plot=link)
+            link = rel(png)
+        # the success-vs-level plot is committed beside the report as <name>.png (the run's eval stage draws it)
+        out += section(name, doc, loss_plot=link, success_plot=rel(os.path.splitext(p)[0] + ".png"))
     return "\n".join(out)
 
 

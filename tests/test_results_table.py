@@ -209,3 +209,18 @@ def test_add_curves_refuses_a_step_mismatch_and_existing_curves(tmp_path, capsys
     assert set(new["curves"]) == {"train_eventvla", "train_rgb_only"} and new["curves_from"] == run
     with pytest.raises(SystemExit):
         results_table.main(["--force", "--reports", str(tmp_path), "--out", str(tmp_path / "x.md")])  # no --add-curves
+
+
+def test_success_plot_beside_the_report_is_linked_from_the_pages_folder(tmp_path):
+    """<name>.png beside a report is linked relative to where the page is written (not to the repo root);
+    a report without one gets no image line."""
+    reports = tmp_path / "results" / "learning"
+    reports.mkdir(parents=True)
+    (reports / "a.json").write_text(json.dumps(DOC))
+    (reports / "a.png").write_bytes(b"\x89PNG")
+    (reports / "b.json").write_text(json.dumps(DOC))
+    (tmp_path / "docs").mkdir()
+    assert results_table.main(["--reports", str(reports), "--out", str(tmp_path / "docs" / "R.md"), "--no-plots"]) == 0
+    text = (tmp_path / "docs" / "R.md").read_text()
+    assert "![success vs level](../results/learning/a.png)" in _section(text, "a")
+    assert not any("success vs level" in x for x in _section(text, "b"))
