@@ -557,7 +557,8 @@ class Job(StageJob):
                  + ("clean RGB (the paper's recipe)" if not self.exp.train.low_light_prob else
                     f"low-light RGB for every method (train.low_light_prob={self.exp.train.low_light_prob:g}, "
                     "a deviation from the paper)")
-                 + "".join(f"; stage 3 with train.{k}={getattr(self.exp.train, k):g} (a deviation from the paper)"
+                 + "".join(f"; stage 3 with train.{k}={getattr(self.exp.train, k):g} (a deviation from the paper"
+                           + ("; not for the blind controls" if k == "event_path_dropout" else "") + ")"
                            for k in ("event_dropout", "event_path_dropout") if getattr(self.exp.train, k))
                  + ("; a method's own augmentation is in its name." if not self.exp.train.low_light_prob else "."),
                  "",

@@ -41,7 +41,8 @@ class TrainConfig(JsonConfig):
     pass (the sample sees the "Ours w/o event" model: no routed residual / event tokens / adapter
     term, ``EventVLAPolicy.features(event_keep=)``), so the heads also learn the features they get
     with events disabled at inference; 0 = off (the paper's recipe).  Unlike ``event_dropout`` the
-    event encoder and interface are bypassed, not fed zeros.
+    event encoder and interface are bypassed, not fed zeros.  A blind policy (``PolicyConfig.blind``,
+    the events-only control) ignores it: its events are all it sees.
     """
 
     lr: float = 5e-5

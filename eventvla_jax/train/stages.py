@@ -202,7 +202,10 @@ def _policy_loss(cfg: PolicyConfig, *, use_events: bool, tcfg: Optional[TrainCon
                                        event_dropout=tcfg.event_dropout if use_events else 0.0,
                                        events_view=cfg.event_camera)
 
-    path_drop = float(tcfg.event_path_dropout) if (tcfg is not None and use_events and cfg.has_events) else 0.0
+    # Not for a blind policy (the events-only control): there the events are its only view of the scene, and
+    # dropping their pathway would train it on blind samples instead of teaching an RGB path to stand alone.
+    path_drop = (float(tcfg.event_path_dropout)
+                 if (tcfg is not None and use_events and cfg.has_events and not cfg.blind) else 0.0)
 
     def loss_fn(model, batch, step, key):
         if aug:

@@ -158,3 +158,25 @@ def test_event_path_dropout_one_trains_the_no_event_model():
     for p, want in ((1.0, off), (0.0, on)):
         got = _policy_loss(cfg, use_events=True, tcfg=TrainConfig(event_path_dropout=p))(model, batch, step, key)[0]
         np.testing.assert_allclose(float(got), float(want), rtol=1e-5)
+
+
+def test_event_path_dropout_leaves_the_events_only_control_alone():
+    """A blind policy (the events-only control) sees only its events: pathway dropout is not applied to it."""
+    from flax import nnx
+
+    from eventvla_jax.model import EventVLAPolicy
+    from eventvla_jax.train import compute_loss
+    from eventvla_jax.train.stages import _policy_loss
+
+    cfg = get_config("tiny").replace(blind=True)
+    model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
+    st = nnx.state(model, nnx.All(nnx.Param, nnx.PathContains("interface")))
+    rng = np.random.default_rng(4)
+    nnx.update(model, jax.tree.map(lambda x: jnp.asarray(0.5 * rng.normal(size=x.shape), x.dtype), st))
+    batch = synthetic_batch(cfg, jax.random.key(1), 4)
+    step, key = jnp.int32(200), jax.random.key(2)
+    on = compute_loss(model, batch, step, cfg, use_events=True)[0]
+    off = compute_loss(model, batch, step, cfg, use_events=False)[0]
+    assert abs(float(on) - float(off)) > 1e-4
+    got = _policy_loss(cfg, use_events=True, tcfg=TrainConfig(event_path_dropout=1.0))(model, batch, step, key)[0]
+    np.testing.assert_allclose(float(got), float(on), rtol=1e-5)
