@@ -19,6 +19,11 @@
 #     device run: bash experiments/device/run.sh NAME        carry: [".whl", ".carry"]
 #     here:       mkdir -p .carry && cp /work/.device/<files>/NAME.* .carry/
 #     here:       python -m eventvla_jax.pipeline.transfer import .carry/NAME.manifest.json runs/NAME
+# .carry/ and .whl/ are git-ignored: a fresh development machine has neither (wheels: bash ../shared/device/wheels.sh).
+# So finish a chain within one session, or keep what it trained: release the finished policies, params only
+# (python -m eventvla_jax.pipeline.transfer release runs/NAME/VARIANT results/policies NAME_VARIANT --config tiny
+# --set ...), and commit them; any later session evaluates them with run_all --from (on the CPU if need be).
+# STAGES=demos,pretrain_rgb,distill_events,train trains only (evaluate later, e.g. on the CPU after the import);
 # STAGES=eval,latency,report (run_all --stages) limits every run to those stages, e.g. to finish the evaluation
 # of imported checkpoints without regenerating the demos.
 # JAX's persistent compilation cache (.cache/jax) lets the variants of one call share compiled rollouts.
