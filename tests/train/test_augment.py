@@ -137,46 +137,38 @@ def test_event_path_dropout_is_recorded_only_when_set():
     assert d["event_path_dropout"] == 0.25 and TrainConfig.from_dict(d) == TrainConfig(event_path_dropout=0.25)
 
 
-def test_event_path_dropout_one_trains_the_no_event_model():
-    """Stage 3's loss with event_path_dropout=1 is the loss of the use_events=False forward; with 0 the usual one."""
+def _path_dropout_losses(cfg, seed: int, p: float):
+    """(loss with events, loss without, stage-3 loss at event_path_dropout=p) of a tiny model whose event
+    interface has random weights (at its init the routed residual is ~0 and on/off would not differ)."""
     from flax import nnx
 
     from eventvla_jax.model import EventVLAPolicy
     from eventvla_jax.train import compute_loss
     from eventvla_jax.train.stages import _policy_loss
 
-    cfg = get_config("tiny")
     model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
     st = nnx.state(model, nnx.All(nnx.Param, nnx.PathContains("interface")))
-    rng = np.random.default_rng(3)
+    rng = np.random.default_rng(seed)
     nnx.update(model, jax.tree.map(lambda x: jnp.asarray(0.5 * rng.normal(size=x.shape), x.dtype), st))
     batch = synthetic_batch(cfg, jax.random.key(1), 4)
     step, key = jnp.int32(200), jax.random.key(2)
-    on = compute_loss(model, batch, step, cfg, use_events=True)[0]
-    off = compute_loss(model, batch, step, cfg, use_events=False)[0]
-    assert abs(float(on) - float(off)) > 1e-4
-    for p, want in ((1.0, off), (0.0, on)):
-        got = _policy_loss(cfg, use_events=True, tcfg=TrainConfig(event_path_dropout=p))(model, batch, step, key)[0]
-        np.testing.assert_allclose(float(got), float(want), rtol=1e-5)
+    on = float(compute_loss(model, batch, step, cfg, use_events=True)[0])
+    off = float(compute_loss(model, batch, step, cfg, use_events=False)[0])
+    got = float(_policy_loss(cfg, use_events=True, tcfg=TrainConfig(event_path_dropout=p))(model, batch, step, key)[0])
+    return on, off, got
+
+
+def test_event_path_dropout_one_trains_the_no_event_model():
+    """Stage 3's loss with event_path_dropout=1 is the loss of the use_events=False forward; with 0 the usual one."""
+    cfg = get_config("tiny")
+    for p, pick in ((1.0, 1), (0.0, 0)):
+        on, off, got = _path_dropout_losses(cfg, 3, p)
+        assert abs(on - off) > 1e-4
+        np.testing.assert_allclose(got, (on, off)[pick], rtol=1e-5)
 
 
 def test_event_path_dropout_leaves_the_events_only_control_alone():
     """A blind policy (the events-only control) sees only its events: pathway dropout is not applied to it."""
-    from flax import nnx
-
-    from eventvla_jax.model import EventVLAPolicy
-    from eventvla_jax.train import compute_loss
-    from eventvla_jax.train.stages import _policy_loss
-
-    cfg = get_config("tiny").replace(blind=True)
-    model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
-    st = nnx.state(model, nnx.All(nnx.Param, nnx.PathContains("interface")))
-    rng = np.random.default_rng(4)
-    nnx.update(model, jax.tree.map(lambda x: jnp.asarray(0.5 * rng.normal(size=x.shape), x.dtype), st))
-    batch = synthetic_batch(cfg, jax.random.key(1), 4)
-    step, key = jnp.int32(200), jax.random.key(2)
-    on = compute_loss(model, batch, step, cfg, use_events=True)[0]
-    off = compute_loss(model, batch, step, cfg, use_events=False)[0]
-    assert abs(float(on) - float(off)) > 1e-4
-    got = _policy_loss(cfg, use_events=True, tcfg=TrainConfig(event_path_dropout=1.0))(model, batch, step, key)[0]
-    np.testing.assert_allclose(float(got), float(on), rtol=1e-5)
+    on, off, got = _path_dropout_losses(get_config("tiny").replace(blind=True), 4, 1.0)
+    assert abs(on - off) > 1e-4
+    np.testing.assert_allclose(got, on, rtol=1e-5)
