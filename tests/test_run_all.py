@@ -124,8 +124,11 @@ class Fakes:
         for i, m in enumerate(methods):
             assert read_meta(os.path.join(m.path, "checkpoints"))["meta"]["policy_config"] == m.expect.to_dict()
             counts[m.name] = {lv: {s: (min(i, trials), trials) for s in suites} for lv in levels}
+        # the paired record, matching the counts: the first min(i, trials) trials of the one task solved
+        episodes = {m: {lv: {s: {TASK: "1" * c[0] + "0" * (c[1] - c[0])} for s, c in per.items()}
+                        for lv, per in v.items()} for m, v in counts.items()}
         os.makedirs(out_dir, exist_ok=True)
-        return {"counts": counts, "markdown": None, "json": None, "plot": None, "videos": []}
+        return {"counts": counts, "episodes": episodes, "markdown": None, "json": None, "plot": None, "videos": []}
 
     def measure_latency(self, entries, *, batch, iters, warmup):
         out = []
@@ -383,6 +386,14 @@ def test_full_run_order_outputs_and_transplant(finished):
     assert by["RGB only"]["dlat_ms"] == 0.0 and by["Ours"]["dlat_ms"] == pytest.approx(0.5)
     assert by["Unified enc."]["dlat_pct"] == pytest.approx(200.0)
     assert [(r["successes"], r["n"]) for r in t3] == [(0, 1), (1, 1), (1, 1), (1, 1)]  # the fake's counts
+    # paired comparisons over the same episodes: each method light vs dark, then Ours against each other row
+    paired = doc["paired"]
+    levels = doc["run_config"]["levels"]
+    assert [(p["a"], p["level_a"], p["b"], p["level_b"]) for p in paired][:4] == [
+        (m, levels[0], m, levels[-1]) for m in ("Ours", "Ours w/o event", "RGB only", "Unified enc.")]
+    vs = [p for p in paired if p["a"] == "Ours" and p["b"] == "RGB only" and p["level_a"] == levels[-1]]
+    assert len(vs) == 1 and (vs[0]["only_a"], vs[0]["only_b"], vs[0]["diff"]) == (0, 1, -1.0)
+    assert "## Paired comparisons (same episodes)" in rep and "| Ours @ LL-Severe | RGB only @ LL-Severe | 1 | -100.0 [" in rep
     # the transplanted start of the unified variant: stage-1 weights (seed 1) + stage-2 event encoder (seed 2)
     uni = PCFG.replace(fusion="unified")
     init = EventVLAPolicy(uni, rngs=nnx.Rngs(9))

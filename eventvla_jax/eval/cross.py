@@ -182,8 +182,9 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     evaluation into ``out_dir`` finished with the same settings (``eventvla_jax.eval.units``; not with
     ``videos``, whose frames are not recorded); every finished unit is recorded either way.
     Every name, checkpoint and policy / env combination is checked before any rollout runs.  Returns ``{"counts":
-    {method: {level: {suite: (successes, n)}}}, "meta": dict, "markdown", "json", "plot": paths,
-    "videos": [paths]}``.
+    {method: {level: {suite: (successes, n)}}}, "per_task", "phases", "episodes": {method: {level: {suite:
+    {task: "0110..."}}}} (each task's episodes by trial, "1" = solved: the paired record), "meta": dict,
+    "markdown", "json", "plot": paths, "videos": [paths]}``.
     """
     suites, levels = list(suites), list(levels)
     # ---------------------------------------------------------------- validation, nothing runs yet
@@ -286,6 +287,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     counts = {name: {lv: {} for lv in levels} for name in names}
     per_task = {name: {lv: {} for lv in levels} for name in names}  # method -> level -> suite -> task -> [k, n]
     phases = {name: {lv: {} for lv in levels} for name in names}  # method -> level -> suite -> task -> {phase: n}
+    episodes = {name: {lv: {} for lv in levels} for name in names}  # method -> level -> suite -> task -> "0110..."
     video_paths = []
     # seconds compiling the rollouts (0 for those read from the persistent compilation cache but the lookup) and
     # running the episodes of the units run here (not those reused from an earlier run)
@@ -330,6 +332,8 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                                              for j, t in enumerate(res.tasks)} for i, lv in enumerate(res.levels)}}
                     if res.phases is not None:
                         rec["phases"] = res.phase_counts(env_names)
+                    if res.outcomes is not None:
+                        rec["episodes"] = res.outcome_strings(env_names)
                     store.put(unit, rec)
                     frames = res.frames if frames is None else frames  # the videos show the first group
                 elif progress is not None:
@@ -342,6 +346,8 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                         {t: [int(k), int(n)] for t, (k, n) in rec["per_task"][lv].items()})
                     if "phases" in rec:  # units evaluated before phases were recorded have none
                         phases[name][lv].setdefault(suite, {}).update(rec["phases"][lv])
+                    if "episodes" in rec:  # nor the per-episode outcomes (no paired comparison for those)
+                        episodes[name][lv].setdefault(suite, {}).update(rec["episodes"][lv])
             if videos and frames is not None:
                 os.makedirs(os.path.join(out_dir, "videos"), exist_ok=True)
                 for i, lv in enumerate(levels):
@@ -360,6 +366,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                     for n, (m, side, ue, d) in policies.items()},
         "per_task": per_task,
         "phases": phases,
+        "episodes": episodes,
         **dict(extra_meta or {}),
     }
     if used_default:
@@ -375,6 +382,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     paths["counts"] = counts
     paths["per_task"] = per_task
     paths["phases"] = phases
+    paths["episodes"] = episodes
     paths["meta"] = meta
     return paths
 

@@ -17,10 +17,11 @@ from typing import Mapping, Optional, Sequence
 import numpy as np
 
 from .. import degrade
-from .stats import Z95, pool, rate, wilson
+from .stats import Z95, paired_difference, pool, rate, wilson
 
 __all__ = ["LEVEL_DISPLAY", "SUITE_DISPLAY", "validate_counts", "table_rows", "markdown_table", "to_json",
-           "write_report", "plot_levels", "video_strip", "write_gif", "PHASE_DISPLAY", "pool_phases", "phase_note", "phase_table"]
+           "write_report", "plot_levels", "video_strip", "write_gif", "PHASE_DISPLAY", "pool_phases", "phase_note", "phase_table",
+           "paired_outcomes", "paired_comparisons", "paired_table"]
 
 LEVEL_DISPLAY = {"clean": "Clean", "ll_mild": "LL-Mild", "ll_dark": "LL-Dark", "ll_severe": "LL-Severe"}
 SUITE_DISPLAY = {"spatial": "Spatial", "object": "Object", "goal": "Goal", "long": "Long"}
@@ -177,6 +178,59 @@ def phase_table(phases: Optional[Mapping], levels: Sequence[str]) -> str:
             cells = [f"{v[lv].get(p, 0)} ({100.0 * v[lv].get(p, 0) / n:.0f} %)" for p in names]
             out.append(f"| {LEVEL_DISPLAY.get(lv, lv)} | {m} | {n} | " + " | ".join(cells) + " |")
     out += ["", phase_note()]
+    return "\n".join(out) + "\n"
+
+
+def paired_outcomes(episodes: Mapping, method: str, level: str, suites: Sequence[str]) -> Optional[dict]:
+    """``{(suite, task, trial): solved}`` of one method at one level from
+    ``episodes[method][level][suite][task] = "0110..."`` (results.json ``meta.episodes``); None when a
+    suite has no recorded episodes (units evaluated before they were recorded)."""
+    per_suite = ((episodes or {}).get(method) or {}).get(level) or {}
+    out = {}
+    for s in suites:
+        if not per_suite.get(s):
+            return None
+        for task, bits in per_suite[s].items():
+            if not isinstance(bits, str) or set(bits) - {"0", "1"}:
+                raise ValueError(f"episodes[{method!r}][{level!r}][{s!r}][{task!r}] must be a 0/1 string, got {bits!r}")
+            out.update({(s, task, j): c == "1" for j, c in enumerate(bits)})
+    return out
+
+
+def paired_comparisons(episodes: Mapping, comparisons: Sequence[tuple], suites: Sequence[str], *,
+                       z: float = Z95) -> list[dict]:
+    """Paired differences (:func:`eventvla_jax.eval.stats.paired_difference`) over the episodes two
+    cells share.  comparisons: ``(method A, level A, method B, level B)`` tuples; a comparison whose
+    cells lack recorded episodes, or share none, is left out.  Each row: the four names, ``n`` (shared
+    episodes) and the paired statistics."""
+    rows = []
+    for ma, la, mb, lb in comparisons:
+        a, b = paired_outcomes(episodes, ma, la, suites), paired_outcomes(episodes, mb, lb, suites)
+        if a is None or b is None:
+            continue
+        keys = sorted(set(a) & set(b))
+        if not keys:
+            continue
+        d = paired_difference(np.array([a[k] for k in keys]), np.array([b[k] for k in keys]), z)
+        rows.append({"a": ma, "level_a": la, "b": mb, "level_b": lb, **d})
+    return rows
+
+
+def paired_table(rows: Sequence[dict]) -> str:
+    """Markdown of :func:`paired_comparisons` rows: the difference A - B in points with its 95 %
+    interval (Bonett-Price, paired), the discordant episodes and the exact McNemar p-value; '' without rows."""
+    if not rows:
+        return ""
+    out = ["| A | B | episodes | A - B (points) [95 %] | solved by A only / B only | McNemar p |",
+           "|---|---|---|---|---|---|"]
+    for r in rows:
+        name = (lambda m, lv: f"{m} @ {LEVEL_DISPLAY.get(lv, lv)}")
+        out.append(f"| {name(r['a'], r['level_a'])} | {name(r['b'], r['level_b'])} | {r['n']} | "
+                   f"{100 * r['diff']:+.1f} [{100 * r['ci_lo']:+.1f}, {100 * r['ci_hi']:+.1f}] | "
+                   f"{r['only_a']} / {r['only_b']} | {r['p_mcnemar']:.3g} |")
+    out += ["", "Paired over the same episodes (an episode's start state depends on seed, task and trial only, so "
+            "every method and level meets the same ones): Bonett and Price's adjusted Wald interval for paired "
+            "proportions (2012) and the exact McNemar test on the discordant episodes."]
     return "\n".join(out) + "\n"
 
 

@@ -31,7 +31,10 @@ class SuiteCounts:
     (L, T) int64 counts; mean_steps: (L, T) float64 mean control steps per episode;
     phases: (L, T, len(PHASES)) int64 episodes per phase (:data:`eventvla_jax.sim.env.PHASES`:
     success or how far a failed episode got);
-    frames: the ``RolloutResult.frames`` of the first batch (None without video), host arrays.
+    frames: the ``RolloutResult.frames`` of the first batch (None without video), host arrays;
+    outcomes: (L, T, trials) bool, episode ``j`` of task ``tasks[t]`` solved at level ``l`` (the paired
+    record: episode keys depend on seed, task and trial only, so every level and every method of a
+    sweep meets the same start states; :func:`eventvla_jax.eval.stats.paired_difference`).
     """
 
     levels: list
@@ -42,6 +45,7 @@ class SuiteCounts:
     mean_steps: np.ndarray
     phases: Optional[np.ndarray] = None
     frames: Optional[dict] = None
+    outcomes: Optional[np.ndarray] = None
 
     def totals(self) -> dict:
         """``{level: (successes, n)}`` pooled over the tasks."""
@@ -52,6 +56,12 @@ class SuiteCounts:
         the env's task names, indexed by ``tasks``."""
         return {lv: {env_names[t]: {PHASES[k]: int(self.phases[i, j, k]) for k in range(len(PHASES))
                                     if self.phases[i, j, k]}
+                     for j, t in enumerate(self.tasks)} for i, lv in enumerate(self.levels)}
+
+    def outcome_strings(self, env_names: Sequence[str]) -> dict:
+        """``{level: {task name: "0110..."}}``: each task's episodes by trial index, "1" = solved (the
+        compact JSON form of ``outcomes``)."""
+        return {lv: {env_names[t]: "".join("1" if v else "0" for v in self.outcomes[i, j])
                      for j, t in enumerate(self.tasks)} for i, lv in enumerate(self.levels)}
 
 
@@ -124,6 +134,8 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
     bad = np.zeros_like(succ)
     steps = np.zeros((n_lv, len(tasks)), np.float64)
     phases = np.zeros((n_lv, len(tasks), len(PHASES)), np.int64)
+    outcomes = np.zeros((n_lv, len(tasks), trials), bool)
+    trial_of = np.tile(np.arange(trials), len(tasks))  # sweep_episodes order: task-major, trial-minor
     frames = None
     compiling = progress is not None and not isinstance(ro.fn, jax.stages.Compiled) and ro.fn._cache_size() == 0
     if compiling:  # the first batch compiles the episode: say so, it can take minutes on a CPU
@@ -143,6 +155,7 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
         for e in range(real):
             col = pos[int(t_idx[sel[e]])]
             phases[np.arange(n_lv), col, ph[:, e]] += 1
+            outcomes[:, col, trial_of[sel[e]]] = res.success[:, e]
             succ[:, col] += res.success[:, e]
             bad[:, col] += res.nonfinite[:, e]
             steps[:, col] += res.steps[:, e]
@@ -153,7 +166,8 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
             progress.write(f" {time.time() - t0:.1f} s (compile and first batch)\n")
         _progress(progress, name, start + real, n, t0)
     return SuiteCounts(levels=levels, tasks=tasks, successes=succ, trials=cnt, nonfinite=bad,
-                       mean_steps=steps / np.maximum(cnt, 1), phases=phases, frames=frames)
+                       mean_steps=steps / np.maximum(cnt, 1), phases=phases, frames=frames,
+                       outcomes=outcomes)
 
 
 def precompile(ro: Rollout, params, levels: Sequence[str], batch_envs: int) -> float:

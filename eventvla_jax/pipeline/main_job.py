@@ -447,7 +447,8 @@ class Job(StageJob):
         k = sum(c[0] for c in counts[best][hard].values())
         n = sum(c[1] for c in counts[best][hard].values())
         out = {"line": f"best at {hard}: {best} {k}/{n}", "counts": counts, "per_task": paths.get("per_task"),
-               "phases": paths.get("phases"), "files": {k2: paths.get(k2) for k2 in ("markdown", "json", "plot")}, "videos": paths.get("videos", [])}
+               "phases": paths.get("phases"), "episodes": paths.get("episodes"),
+               "files": {k2: paths.get(k2) for k2 in ("markdown", "json", "plot")}, "videos": paths.get("videos", [])}
         timing = (paths.get("meta") or {}).get("timing")
         if timing:  # compile and run apart (the stage's wall time holds both)
             out["timing"] = timing
@@ -534,6 +535,8 @@ class Job(StageJob):
                   for m, v in ev["counts"].items()}
         hard = r.levels[-1]
         table12 = report_lib.markdown_table(counts, list(r.levels), list(r.suites))
+        paired = report_lib.paired_comparisons(ev.get("episodes") or {}, paired_plan([eval_label(e) for e in r.evals],
+                                                                                    list(r.levels)), list(r.suites))
         rows3 = []
         for e, row in zip(r.evals, lat["rows"]):
             name, no_ev = split_eval(e)
@@ -566,6 +569,7 @@ class Job(StageJob):
                  *_camera_lines(ev.get("event_source")),
                  "## Success rate by level and suite (Table 1 / 2 layout)", "", table12,
                  *_phase_lines(ev.get("phases"), list(r.levels)),
+                 *_paired_lines(paired),
                  f"## Interface ablation (Table 3 layout): SR at {report_lib.LEVEL_DISPLAY.get(hard, hard)}, "
                  f"policy-call latency at batch 1 on {lat.get('device', '?')}", "",
                  f"| Row | Method | SR (%) [Wilson 95 %] | latency{plat} (ms) [p25, p75] | ΔLat (ms) | ΔLat (%) "
@@ -599,7 +603,7 @@ class Job(StageJob):
             "training": self._training_summary(train_rows),
             "curves": {k: binned_curves(v) for k, v in train_rows.items()},
             "table3": rows3, "counts": ev["counts"], "per_task": ev.get("per_task"), "phases": ev.get("phases"),
-            "latency": lat["rows"]})
+            "paired": paired, "episodes": ev.get("episodes"), "latency": lat["rows"]})
         plot = (ev.get("files") or {}).get("plot")
         if plot and os.path.exists(plot):
             shutil.copy(plot, os.path.join(d, "success_vs_level.png"))
@@ -615,6 +619,27 @@ def _phase_lines(phases: Optional[dict], levels: list) -> list[str]:
     if not table:
         return []
     return ["## How the episodes ended (failure phases)", "", table]
+
+
+def paired_plan(labels: list, levels: list) -> list[tuple]:
+    """The paired comparisons a report shows: each method at the first level against itself at the last
+    (what the dark costs it), then the first method against every other at the first and at the last
+    level.  ``(method A, level A, method B, level B)`` tuples."""
+    first, hard = levels[0], levels[-1]
+    out = [(m, first, m, hard) for m in labels] if first != hard else []
+    for lv in dict.fromkeys((first, hard)):
+        out += [(labels[0], lv, m, lv) for m in labels[1:]]
+    return out
+
+
+def _paired_lines(rows: list) -> list[str]:
+    """The report's paired-comparison table (eval.report.paired_table), none without recorded episodes."""
+    from eventvla_jax.eval import report as report_lib
+
+    table = report_lib.paired_table(rows)
+    if not table:
+        return []
+    return ["## Paired comparisons (same episodes)", "", table]
 
 
 def _tag(code: Optional[dict]) -> str:

@@ -237,8 +237,9 @@ def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt,
         n = np.full_like(succ, trials)
         ph = np.zeros(succ.shape + (len(PHASES),), np.int64)
         ph[..., 0], ph[..., 1] = succ, n - succ  # success / not reached
+        oc = np.arange(trials)[None, None, :] < succ[..., None]  # the first `succ` trials of a cell solved
         return sweep.SuiteCounts(levels=list(levels), tasks=t, successes=succ, trials=n, nonfinite=0 * n,
-                                 mean_steps=n.astype(float), phases=ph)
+                                 mean_steps=n.astype(float), phases=ph, outcomes=oc)
 
     monkeypatch.setattr(sweep, "run_suite", fake_run_suite)
     monkeypatch.setattr(sweep, "precompile", lambda *a, **k: 0.0)  # nothing is rolled out: nothing to compile
@@ -257,6 +258,10 @@ def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt,
     again = m.main(args, env_factory=factory)  # everything finished: nothing runs, same table
     assert calls == [] and again["counts"] == first["counts"] and again["per_task"] == first["per_task"]
     assert again["phases"] == first["phases"] and first["phases"]["Ours"][LEVELS[0]]["tiny"]  # kept in the units
+    assert again["episodes"] == first["episodes"]  # the per-episode outcomes too (the paired record)
+    for lv in LEVELS:  # one string per task, its solved trials matching the counts
+        per = first["episodes"]["Ours"][lv]["tiny"]
+        assert {t: [b.count("1"), len(b)] for t, b in per.items()} == first["per_task"]["Ours"][lv]["tiny"]
     assert again["meta"]["timing"] == {"compile_s": 0.0, "compiles": 0, "run_s": 0.0, "episodes": 0}  # nothing ran
     fresh = m.main(args + ["--fresh"], env_factory=factory)
     assert calls == ["Ours / tiny", "Ours w/o event / tiny"] and fresh["counts"] == first["counts"]

@@ -117,3 +117,27 @@ def test_failure_phase_table_pools_tasks_and_suites():
     assert report.phase_table(None, ["clean"]) == "" and report.phase_table({"x": {"clean": {}}}, ["clean"]) == ""
     with pytest.raises(ValueError, match="unknown failure phase 'lost'"):
         report.pool_phases({"Ours": {"clean": {"object": {"a": {"lost": 1}}}}})
+
+
+def test_paired_comparisons_align_episodes_across_methods_and_levels():
+    ep = {"Ours": {"clean": {"object": {"t0": "1111", "t1": "1101"}}, "ll_severe": {"object": {"t0": "1011", "t1": "1001"}}},
+          "RGB": {"clean": {"object": {"t1": "1100", "t0": "1110"}}, "ll_severe": {"object": {"t0": "0000", "t1": "0001"}}},
+          "Old": {"clean": {}, "ll_severe": {}}}  # units evaluated before episodes were recorded
+    a = report.paired_outcomes(ep, "Ours", "clean", ["object"])
+    assert a[("object", "t1", 2)] is False and sum(a.values()) == 7 and len(a) == 8
+    assert report.paired_outcomes(ep, "Old", "clean", ["object"]) is None
+    plan = [("Ours", "clean", "Ours", "ll_severe"), ("Ours", "ll_severe", "RGB", "ll_severe"), ("Ours", "clean", "Old", "clean")]
+    rows = report.paired_comparisons(ep, plan, ["object"])
+    assert len(rows) == 2  # the comparison with "Old" is left out
+    drop, vs = rows
+    # Ours clean vs dark: t0 trial 1 and t1 trial 1 lost, nothing gained
+    assert (drop["only_a"], drop["only_b"], drop["both"], drop["n"]) == (2, 0, 5, 8)
+    ref = stats.paired_difference(np.array([1, 1, 1, 1, 1, 1, 0, 1]), np.array([1, 0, 1, 1, 1, 0, 0, 1]))
+    assert drop["ci_lo"] == ref["ci_lo"] and drop["ci_hi"] == ref["ci_hi"]
+    # keys matched by task name, not by order: RGB's t1 comes first in its dict
+    assert (vs["only_a"], vs["only_b"], vs["rate_b"]) == (4, 0, 1 / 8)
+    md = report.paired_table(rows)
+    assert "| Ours @ Clean | Ours @ LL-Severe | 8 | +25.0 [" in md and "| 4 / 0 |" in md and "McNemar" in md
+    assert report.paired_table([]) == ""
+    with pytest.raises(ValueError, match="0/1 string"):
+        report.paired_outcomes({"X": {"clean": {"object": {"t0": "1x"}}}}, "X", "clean", ["object"])

@@ -301,6 +301,10 @@ def test_sweep_counts_padding_and_reproducibility(real):
     np.testing.assert_array_equal(ph["no_probe"], out.trials - out.successes)
     assert out.phase_counts(["timed", "never"])["clean"] == {"timed": {"success": 2}, "never": {"no_probe": 2}}
     assert out.totals() == {"clean": (2, 4), "ll_dark": (2, 4)}
+    # the paired record: (level, task, trial) outcomes, summing to the counts (the padded episode is not in it)
+    assert out.outcomes.shape == (2, 2, 2) and out.outcomes.dtype == bool
+    np.testing.assert_array_equal(out.outcomes.sum(-1), out.successes)
+    assert out.outcome_strings(["timed", "never"]) == {lv: {"timed": "11", "never": "00"} for lv in LEVELS}
     assert "tiny: 4/4 episodes" in buf.getvalue() and "ETA" in buf.getvalue()
     assert out.frames["rgb"].shape[:2] == (2, HORIZON)
     # an episode's outcome depends only on (seed, task, trial): a direct call on those keys agrees

@@ -72,3 +72,93 @@ def test_bad_counts_raise(k, n):
 def test_bad_z_raises():
     with pytest.raises(ValueError, match="z must be"):
         stats.wilson(1, 2, z=0.0)
+
+
+# --------------------------------------------------------------------------- paired comparisons
+
+
+def _table(both, only_a, only_b, neither):
+    a = np.array([1] * both + [1] * only_a + [0] * only_b + [0] * neither)
+    b = np.array([1] * both + [0] * only_a + [1] * only_b + [0] * neither)
+    return a, b
+
+
+def bonett_price_reference(a, b, conf=0.95):
+    """Bonett and Price (2012), written out from the 2x2 table in plain float64 Python, z from scipy."""
+    z = sps.norm.ppf(0.5 + conf / 2.0)
+    n = len(a)
+    n12 = sum(1 for x, y in zip(a, b) if x and not y)
+    n21 = sum(1 for x, y in zip(a, b) if y and not x)
+    p12, p21 = (n12 + 1) / (n + 2), (n21 + 1) / (n + 2)
+    se = math.sqrt((p12 + p21 - (p12 - p21) ** 2) / (n + 2))
+    return max(p12 - p21 - z * se, -1.0), min(p12 - p21 + z * se, 1.0)
+
+
+def test_paired_difference_matches_reference_on_random_outcomes():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        n = int(rng.integers(1, 120))
+        pa, pb, rho = rng.uniform(0, 1), rng.uniform(0, 1), rng.uniform(0, 1)
+        a = rng.uniform(size=n) < pa
+        b = np.where(rng.uniform(size=n) < rho, a, rng.uniform(size=n) < pb)  # correlated with a
+        d = stats.paired_difference(a, b)
+        lo, hi = bonett_price_reference(a, b)
+        assert d["n"] == n and d["both"] + d["only_a"] + d["only_b"] + d["neither"] == n
+        assert math.isclose(d["diff"], a.mean() - b.mean(), abs_tol=1e-12)
+        assert math.isclose(d["rate_a"], a.mean(), abs_tol=1e-12) and math.isclose(d["rate_b"], b.mean(), abs_tol=1e-12)
+        assert math.isclose(d["ci_lo"], lo, abs_tol=1e-9) and math.isclose(d["ci_hi"], hi, abs_tol=1e-9)
+        assert -1.0 <= d["ci_lo"] < d["ci_hi"] <= 1.0
+        m = d["only_a"] + d["only_b"]
+        ref_p = 1.0 if m == 0 else sps.binomtest(d["only_a"], m, 0.5).pvalue
+        assert math.isclose(d["p_mcnemar"], ref_p, rel_tol=1e-9, abs_tol=1e-12)
+        # A - B is the mirror of B - A
+        r = stats.paired_difference(b, a)
+        assert math.isclose(r["ci_lo"], -d["ci_hi"], abs_tol=1e-12) and math.isclose(r["ci_hi"], -d["ci_lo"], abs_tol=1e-12)
+
+
+def test_paired_interval_covers_the_true_difference():
+    """Monte Carlo coverage at a benchmark cell's size (50 paired episodes): the 95 % interval holds the
+    true difference in at least ~95 % of sweeps, for correlated and for independent outcomes (it is
+    conservative when few episodes are discordant), and is not wide to get there."""
+    rng = np.random.default_rng(0)
+    for pa, pb, rho in ((0.9, 0.5, 0.6), (0.7, 0.7, 0.0), (0.95, 0.2, 0.1), (0.5, 0.4, 0.9)):
+        hit, width, sims = 0, 0.0, 2000
+        for _ in range(sims):
+            a = rng.uniform(size=50) < pa
+            b = np.where(rng.uniform(size=50) < rho, a, rng.uniform(size=50) < pb)
+            # the true rate of b: rho * pa + (1 - rho) * pb (b copies a with probability rho)
+            true = pa - (rho * pa + (1 - rho) * pb)
+            d = stats.paired_difference(a, b)
+            hit += d["ci_lo"] <= true <= d["ci_hi"]
+            width += (d["ci_hi"] - d["ci_lo"]) / sims
+        assert hit / sims >= 0.925 and width < 0.45, (pa, pb, rho, hit / sims, width)
+
+
+def test_paired_difference_known_values():
+    # 36 both, 12 A only, 2 B only, 0 neither (Newcombe's 1998 example (a)): +20 points; Bonett-Price, worked by
+    # hand: (13/52 - 3/52) +- 1.96 sqrt((16/52 - (10/52)^2) / 52) = 0.1923 +- 0.1414
+    d = stats.paired_difference(*_table(36, 12, 2, 0))
+    assert math.isclose(d["diff"], 0.2, abs_tol=1e-12)
+    assert round(d["ci_lo"], 4) == 0.0509 and round(d["ci_hi"], 4) == 0.3337
+    assert math.isclose(d["p_mcnemar"], 2 * sum(math.comb(14, i) for i in range(3)) / 2 ** 14, rel_tol=1e-12)
+    # identical outcomes: no discordant pair, difference 0, p = 1, an interval around 0 (not a point)
+    same = stats.paired_difference(*_table(10, 0, 0, 10))
+    assert same["diff"] == 0.0 and same["p_mcnemar"] == 1.0 and same["ci_lo"] < -0.1 and same["ci_hi"] > 0.1
+    # every episode solved by A and none by B: +100 points, an upper end of exactly 1
+    full = stats.paired_difference(*_table(0, 50, 0, 0))
+    assert full["diff"] == 1.0 and full["ci_hi"] == 1.0 and 0.85 < full["ci_lo"] < 1.0 and full["p_mcnemar"] < 1e-14
+    assert stats.mcnemar_exact(0, 0) == 1.0 and stats.mcnemar_exact(3, 3) == 1.0
+
+
+@pytest.mark.parametrize("a,b,match", [
+    ([1, 0], [1], "same episodes"), ([[1, 0]], [[1, 0]], "1-D"), ([], [], "at least one"),
+    ([1, 2], [1, 0], "0/1"), (["1", "0"], [1, 0], "0/1"), ([0.5, 1], [1, 0], "0/1")])
+def test_paired_difference_bad_input(a, b, match):
+    with pytest.raises(ValueError, match=match):
+        stats.paired_difference(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("k", [-1, 1.5, True])
+def test_mcnemar_bad_counts(k):
+    with pytest.raises(ValueError, match="non-negative whole"):
+        stats.mcnemar_exact(k, 2)
