@@ -186,6 +186,9 @@ def section(name: str, doc: dict, loss_plot: Optional[str] = None, success_plot:
     phases = report_lib.phase_table(doc.get("phases"), list(r["levels"]))
     if phases:
         lines += ["How the episodes ended:", "", phases]
+    paired = report_lib.paired_table(doc.get("paired") or [])
+    if paired:  # reports evaluated before the per-episode outcomes were recorded have none
+        lines += ["Paired comparisons (same episodes):", "", paired]
     return lines
 
 

@@ -32,6 +32,12 @@ def test_results_page_holds_every_run_with_intervals(tmp_path):
     # an old record without its experiment config: the knobs it lacks are '—', the losses come from `training`
     assert "| run_a | 10 | — | — | agentview | 0 | — | — | clean | — | all | Ours 0.150<br>RGB only 0.190 | cpu |" in text
     assert "No run" in results_table.build([]) and "Stage 3 of every method saw low-light RGB" not in text
+    assert "Paired comparisons" not in text  # a report from before the per-episode outcomes has none
+    row = {"a": "Ours", "level_a": "ll_severe", "b": "RGB only", "level_b": "ll_severe", "n": 20, "diff": 0.35,
+           "ci_lo": 0.1, "ci_hi": 0.55, "only_a": 8, "only_b": 1, "p_mcnemar": 0.0391}
+    (tmp_path / "run_p.json").write_text(json.dumps({**DOC, "paired": [row]}))
+    text = results_table.build([str(tmp_path / "run_p.json")])
+    assert "| Ours @ LL-Severe | RGB only @ LL-Severe | 20 | +35.0 [+10.0, +55.0] | 8 / 1 | 0.0391 |" in text
 
 
 def test_stage3_augmentation_and_event_camera_are_read_from_the_experiment(tmp_path):
