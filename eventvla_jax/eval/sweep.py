@@ -152,14 +152,16 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
         kk = np.broadcast_to(keys[sel][None], (n_lv,) + keys[sel].shape)
         res = jax.device_get(ro(params, kk, t_idx[sel], lv))
         ph = failure_phase(res.success, res.reached, res.lifted, ro.env.has_probe[t_idx[sel]][None])  # (L, E)
-        for e in range(real):
-            col = pos[int(t_idx[sel[e]])]
-            phases[np.arange(n_lv), col, ph[:, e]] += 1
-            outcomes[:, col, trial_of[sel[e]]] = res.success[:, e]
-            succ[:, col] += res.success[:, e]
-            bad[:, col] += res.nonfinite[:, e]
-            steps[:, col] += res.steps[:, e]
-            cnt[:, col] += 1
+        # accumulate the real (unpadded) episodes per (level, task column), vectorised over the batch
+        cols = np.array([pos[int(t)] for t in t_idx[sel[:real]]], np.int64)  # (real,)
+        lv_i = np.repeat(np.arange(n_lv), real)  # (L * real,) level of each (level, episode)
+        col_i = np.tile(cols, n_lv)
+        np.add.at(phases, (lv_i, col_i, np.asarray(ph)[:, :real].reshape(-1)), 1)
+        np.add.at(succ, (lv_i, col_i), np.asarray(res.success)[:, :real].reshape(-1).astype(np.int64))
+        np.add.at(bad, (lv_i, col_i), np.asarray(res.nonfinite)[:, :real].reshape(-1).astype(np.int64))
+        np.add.at(steps, (lv_i, col_i), np.asarray(res.steps)[:, :real].reshape(-1).astype(np.float64))
+        np.add.at(cnt, (lv_i, col_i), 1)
+        outcomes[lv_i, col_i, np.tile(trial_of[sel[:real]], n_lv)] = np.asarray(res.success)[:, :real].reshape(-1)
         if frames is None and res.frames is not None:
             frames = res.frames
         if compiling and start == 0:
