@@ -223,10 +223,14 @@ def paired_table(rows: Sequence[dict]) -> str:
         return ""
     out = ["| A | B | episodes | A - B (points) [95 %] | solved by A only / B only | McNemar p |",
            "|---|---|---|---|---|---|"]
+    def pts(x: float) -> str:  # signed points, one decimal, never "-0.0"
+        v = round(100.0 * float(x), 1)
+        return f"{(0.0 if v == 0 else v):+.1f}"
+
     for r in rows:
         name = (lambda m, lv: f"{m} @ {LEVEL_DISPLAY.get(lv, lv)}")
         out.append(f"| {name(r['a'], r['level_a'])} | {name(r['b'], r['level_b'])} | {r['n']} | "
-                   f"{100 * r['diff']:+.1f} [{100 * r['ci_lo']:+.1f}, {100 * r['ci_hi']:+.1f}] | "
+                   f"{pts(r['diff'])} [{pts(r['ci_lo'])}, {pts(r['ci_hi'])}] | "
                    f"{r['only_a']} / {r['only_b']} | {r['p_mcnemar']:.3g} |")
     out += ["", "Paired over the same episodes (an episode's start state depends on seed, task and trial only, so "
             "every method and level meets the same ones): Bonett and Price's adjusted Wald interval for paired "

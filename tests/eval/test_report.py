@@ -139,5 +139,7 @@ def test_paired_comparisons_align_episodes_across_methods_and_levels():
     md = report.paired_table(rows)
     assert "| Ours @ Clean | Ours @ LL-Severe | 8 | +25.0 [" in md and "| 4 / 0 |" in md and "McNemar" in md
     assert report.paired_table([]) == ""
+    tiny_neg = {**drop, "ci_lo": -1e-17}  # a bound that rounds to zero prints as +0.0, not -0.0
+    assert "[+0.0, " in report.paired_table([tiny_neg]) and "-0.0" not in report.paired_table([tiny_neg])
     with pytest.raises(ValueError, match="0/1 string"):
         report.paired_outcomes({"X": {"clean": {"object": {"t0": "1x"}}}}, "X", "clean", ["object"])
