@@ -227,8 +227,10 @@ def paired_table(rows: Sequence[dict]) -> str:
         v = round(100.0 * float(x), 1)
         return f"{(0.0 if v == 0 else v):+.1f}"
 
+    def name(m: str, lv: str) -> str:
+        return f"{m} @ {LEVEL_DISPLAY.get(lv, lv)}"
+
     for r in rows:
-        name = (lambda m, lv: f"{m} @ {LEVEL_DISPLAY.get(lv, lv)}")
         out.append(f"| {name(r['a'], r['level_a'])} | {name(r['b'], r['level_b'])} | {r['n']} | "
                    f"{pts(r['diff'])} [{pts(r['ci_lo'])}, {pts(r['ci_hi'])}] | "
                    f"{r['only_a']} / {r['only_b']} | {r['p_mcnemar']:.3g} |")

@@ -126,12 +126,13 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
     tasks = list(range(ro.env.num_tasks)) if tasks is None else [int(t) for t in tasks]
     if not tasks or min(tasks) < 0 or max(tasks) >= ro.env.num_tasks:
         raise ValueError(f"tasks must be indices in [0, {ro.env.num_tasks}), got {tasks}")
+    if len(set(tasks)) != len(tasks):
+        raise ValueError(f"tasks must be distinct, got {tasks}")
     t_idx, keys = sweep_episodes(seed, tasks, trials, key_ids, num_tasks=ro.env.num_tasks)
     n, n_lv = len(t_idx), len(levels)
-    pos = {t: i for i, t in enumerate(tasks)}
-    succ = np.zeros((n_lv, len(tasks)), np.int64)
-    cnt = np.zeros_like(succ)
-    bad = np.zeros_like(succ)
+    col_of = np.full(ro.env.num_tasks, -1, np.int64)
+    col_of[np.asarray(tasks)] = np.arange(len(tasks))  # env task index -> column of the counts
+    bad = np.zeros((n_lv, len(tasks)), np.int64)
     steps = np.zeros((n_lv, len(tasks)), np.float64)
     phases = np.zeros((n_lv, len(tasks), len(PHASES)), np.int64)
     outcomes = np.zeros((n_lv, len(tasks), trials), bool)
@@ -153,23 +154,21 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
         res = jax.device_get(ro(params, kk, t_idx[sel], lv))
         ph = failure_phase(res.success, res.reached, res.lifted, ro.env.has_probe[t_idx[sel]][None])  # (L, E)
         # accumulate the real (unpadded) episodes per (level, task column), vectorised over the batch
-        cols = np.array([pos[int(t)] for t in t_idx[sel[:real]]], np.int64)  # (real,)
         lv_i = np.repeat(np.arange(n_lv), real)  # (L * real,) level of each (level, episode)
-        col_i = np.tile(cols, n_lv)
+        col_i = np.tile(col_of[t_idx[sel[:real]]], n_lv)
         np.add.at(phases, (lv_i, col_i, np.asarray(ph)[:, :real].reshape(-1)), 1)
-        np.add.at(succ, (lv_i, col_i), np.asarray(res.success)[:, :real].reshape(-1).astype(np.int64))
         np.add.at(bad, (lv_i, col_i), np.asarray(res.nonfinite)[:, :real].reshape(-1).astype(np.int64))
         np.add.at(steps, (lv_i, col_i), np.asarray(res.steps)[:, :real].reshape(-1).astype(np.float64))
-        np.add.at(cnt, (lv_i, col_i), 1)
         outcomes[lv_i, col_i, np.tile(trial_of[sel[:real]], n_lv)] = np.asarray(res.success)[:, :real].reshape(-1)
         if frames is None and res.frames is not None:
             frames = res.frames
         if compiling and start == 0:
             progress.write(f" {time.time() - t0:.1f} s (compile and first batch)\n")
         _progress(progress, name, start + real, n, t0)
-    return SuiteCounts(levels=levels, tasks=tasks, successes=succ, trials=cnt, nonfinite=bad,
-                       mean_steps=steps / np.maximum(cnt, 1), phases=phases, frames=frames,
-                       outcomes=outcomes)
+    # every task ran `trials` episodes; the successes are the recorded outcomes
+    cnt = np.full((n_lv, len(tasks)), trials, np.int64)
+    return SuiteCounts(levels=levels, tasks=tasks, successes=outcomes.sum(-1).astype(np.int64), trials=cnt,
+                       nonfinite=bad, mean_steps=steps / cnt, phases=phases, frames=frames, outcomes=outcomes)
 
 
 def precompile(ro: Rollout, params, levels: Sequence[str], batch_envs: int) -> float:

@@ -568,8 +568,9 @@ class Job(StageJob):
                  *_code_lines(self._stage_code(), self.code),
                  *_camera_lines(ev.get("event_source")),
                  "## Success rate by level and suite (Table 1 / 2 layout)", "", table12,
-                 *_phase_lines(ev.get("phases"), list(r.levels)),
-                 *_paired_lines(paired),
+                 *_section_lines("How the episodes ended (failure phases)",
+                                 report_lib.phase_table(ev.get("phases"), list(r.levels))),
+                 *_section_lines("Paired comparisons (same episodes)", report_lib.paired_table(paired)),
                  f"## Interface ablation (Table 3 layout): SR at {report_lib.LEVEL_DISPLAY.get(hard, hard)}, "
                  f"policy-call latency at batch 1 on {lat.get('device', '?')}", "",
                  f"| Row | Method | SR (%) [Wilson 95 %] | latency{plat} (ms) [p25, p75] | ΔLat (ms) | ΔLat (%) "
@@ -611,14 +612,10 @@ class Job(StageJob):
                 "markdown": md}
 
 
-def _phase_lines(phases: Optional[dict], levels: list) -> list[str]:
-    """The report's failure-phase table (eval.report.phase_table), none for an evaluation without phases."""
-    from eventvla_jax.eval import report as report_lib
-
-    table = report_lib.phase_table(phases, levels)
-    if not table:
-        return []
-    return ["## How the episodes ended (failure phases)", "", table]
+def _section_lines(title: str, table: str) -> list[str]:
+    """A report section: its heading and table, none when the table is empty (an evaluation that did not
+    record what it needs)."""
+    return [f"## {title}", "", table] if table else []
 
 
 def paired_plan(labels: list, levels: list) -> list[tuple]:
@@ -630,16 +627,6 @@ def paired_plan(labels: list, levels: list) -> list[tuple]:
     for lv in dict.fromkeys((first, hard)):
         out += [(labels[0], lv, m, lv) for m in labels[1:]]
     return out
-
-
-def _paired_lines(rows: list) -> list[str]:
-    """The report's paired-comparison table (eval.report.paired_table), none without recorded episodes."""
-    from eventvla_jax.eval import report as report_lib
-
-    table = report_lib.paired_table(rows)
-    if not table:
-        return []
-    return ["## Paired comparisons (same episodes)", "", table]
 
 
 def _tag(code: Optional[dict]) -> str:

@@ -320,3 +320,5 @@ def test_sweep_counts_padding_and_reproducibility(real):
         sweep.run_suite(ro, params, LEVELS, trials=1, seed=0, batch_envs=3, tasks=[2])
     with pytest.raises(ValueError, match="trials must be"):
         sweep.run_suite(ro, params, LEVELS, trials=0, seed=0, batch_envs=3)
+    with pytest.raises(ValueError, match="tasks must be distinct"):
+        sweep.run_suite(ro, params, LEVELS, trials=1, seed=0, batch_envs=3, tasks=[1, 1])
