@@ -66,10 +66,15 @@ def main(argv=None) -> dict:
     ap.add_argument("--batches", type=int, default=8)
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--seed", type=int, default=12345, help="which anchors are drawn (not the training seed)")
+    ap.add_argument("--held-out", type=int, default=0, metavar="K",
+                    help="draw the anchors from the last K demo episodes of each task only: the episodes a run "
+                         "with --set exp.val_episodes=K never trained on (0: every episode)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     if a.batches < 1 or a.batch_size < 2:
         raise SystemExit("--batches must be >= 1 and --batch-size >= 2 (a swap needs another sample)")
+    if a.held_out < 0:
+        raise SystemExit(f"--held-out must be >= 0 episodes per task, got {a.held_out}")
     for p, what in ((a.run, "--run"), (a.demos, "--demos")):
         if not os.path.isdir(p):
             raise SystemExit(f"{what} {p}: no such folder")
@@ -100,6 +105,12 @@ def main(argv=None) -> dict:
         raise SystemExit(f"--demos: {e}")
     if ds.image_size != cfg.image_size:
         raise SystemExit(f"--demos has {ds.image_size}px images; the policy expects {cfg.image_size}px")
+    pool = None
+    if a.held_out:
+        try:
+            _, pool = ds.split_episodes(a.held_out)
+        except ValueError as e:
+            raise SystemExit(f"--held-out: {e}")
     graphdef, state = nnx.split(model)
 
     @jax.jit
@@ -110,7 +121,7 @@ def main(argv=None) -> dict:
 
     sums: dict = {}
     for b in range(a.batches):
-        idx = ds.sample_indices(a.seed, b, a.batch_size)
+        idx = ds.sample_indices(a.seed, b, a.batch_size, pool)
         batch = ds.get(idx)
         for name, vb in variants(batch, cfg, use_events, a.seed + b).items():
             vb = vb.replace(**{f: (None if getattr(vb, f) is None else jnp.asarray(getattr(vb, f)))
@@ -122,13 +133,15 @@ def main(argv=None) -> dict:
     rows = [{"input": k, "l1": float(np.mean(v)), "spread": float(np.std(v))} for k, v in sums.items()]
     base = rows[0]["l1"]
     print(f"\n## Open-loop action error -- {ckpt} (step {side['step']}), demos {a.demos}, "
-          f"{a.batches} x {a.batch_size} anchors, events {'on' if use_events else 'off'}\n")
+          f"{a.batches} x {a.batch_size} anchors"
+          + (f" of the last {a.held_out} episodes of each task" if a.held_out else "")
+          + f", events {'on' if use_events else 'off'}\n")
     print("| input | L1 action error | vs as recorded | spread over batches |")
     print("|---|---|---|---|")
     for r in rows:
         print(f"| {r['input']} | {r['l1']:.4f} | {r['l1'] / base:.2f}x | {r['spread']:.4f} |")
     res = {"checkpoint": os.path.abspath(ckpt), "step": int(side["step"]), "demos": os.path.abspath(a.demos),
-           "use_events": use_events, "batches": a.batches, "batch_size": a.batch_size, "seed": a.seed, "rows": rows}
+           "use_events": use_events, "held_out": a.held_out, "batches": a.batches, "batch_size": a.batch_size, "seed": a.seed, "rows": rows}
     if a.json:
         write_json_atomic(a.json, res)
     sys.stdout.flush()

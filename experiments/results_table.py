@@ -69,6 +69,9 @@ def loss_plot_path(json_path: str) -> str:
 
 
 LOSS_LINES = (("loss", "-", "loss"), ("l_act", "--", "L_act"))  # key, line style, legend
+# the held-out episodes' open-loop errors (eventvla_jax.train.validation), at the "val_step" points
+VAL_LINES = (("val_l_act", "s-", "held-out L_act"), ("val_l_act_ll_severe", "v:", "held-out, LL-Severe RGB"),
+             ("val_l_act_no_events", "^:", "held-out, events off"))
 STAGE_ORDER = ("pretrain_rgb", "distill_events")  # panels in the job's order; the train_* stages follow
 
 
@@ -94,6 +97,9 @@ def plot_loss_curves(path: str, name: str, curves: dict) -> Optional[str]:
             if key in c:
                 y = [math.nan if v is None else v for v in c[key]]
                 ax.plot(c["step"], y, style, marker="o" if len(y) == 1 else None, label=label)
+        for key, style, label in VAL_LINES:
+            if key in c and c.get("val_step"):
+                ax.plot(c["val_step"], [math.nan if v is None else v for v in c[key]], style, ms=3, label=label)
         ax.set_yscale("log", nonpositive="mask")
         ax.set_title(st, fontsize=9)
         ax.set_xlabel("optimiser step", fontsize=8)
@@ -164,9 +170,20 @@ def section(name: str, doc: dict, loss_plot: Optional[str] = None, success_plot:
         lines += [f"![success vs level]({success_plot})", ""]
     tr = doc.get("training") or {}
     if tr:
-        lines += ["| stage | steps | final loss | final L_act |", "|---|---|---|---|"]
+        held = any(v.get("held_out") for v in tr.values())
+        head = "| stage | steps | final loss | final L_act |" + (
+            " held-out L_act (clean / LL-Severe RGB / events off) |" if held else "")
+        lines += [head, "|---|---|---|---|" + ("---|" if held else "")]
         for st, v in tr.items():
-            lines.append(f"| {st} | {v['steps']} | {v.get('loss', float('nan')):.4f} | {v.get('l_act', float('nan')):.4f} |")
+            row = f"| {st} | {v['steps']} | {v.get('loss', float('nan')):.4f} | {v.get('l_act', float('nan')):.4f} |"
+            if held:
+                h = v.get("held_out") or {}
+                row += " " + " / ".join(f"{h[k]:.4f}" if k in h else "—" for k in
+                                        ("val_l_act", "val_l_act_ll_severe", "val_l_act_no_events")) + " |"
+            lines.append(row)
+        if held:
+            lines += ["", "Held-out: the open-loop L1 action error at the end of the stage on demo episodes no "
+                      "stage trained on (`exp.val_episodes` per task; `eventvla_jax/train/validation.py`)."]
         lines.append("")
     if loss_plot:
         lines += [f"![loss curves]({loss_plot})", ""]

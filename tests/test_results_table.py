@@ -230,3 +230,28 @@ def test_success_plot_beside_the_report_is_linked_from_the_pages_folder(tmp_path
     text = (tmp_path / "docs" / "R.md").read_text()
     assert "![success vs level](../results/learning/a.png)" in _section(text, "a")
     assert not any("success vs level" in x for x in _section(text, "b"))
+
+
+def test_held_out_errors_get_their_column_and_plot_points(tmp_path):
+    """A report whose stages validated on held-out episodes shows the three open-loop errors (— where a stage
+    has no such error); the curves' held-out points are drawn."""
+    tr = {"pretrain_rgb": {"steps": 100, "loss": 0.3, "l_act": 0.3,
+                           "held_out": {"step": 100, "val_l_act": 0.41, "val_l_act_ll_severe": 0.9}},
+          "train_eventvla": {"steps": 100, "loss": 0.3, "l_act": 0.15,
+                             "held_out": {"step": 100, "val_l_act": 0.2, "val_l_act_ll_severe": 0.25,
+                                          "val_l_act_no_events": 0.5}}}
+    (tmp_path / "h.json").write_text(json.dumps({**DOC, "training": tr}))
+    text = results_table.build([str(tmp_path / "h.json")], plots=False)
+    assert "| pretrain_rgb | 100 | 0.3000 | 0.3000 | 0.4100 / 0.9000 / — |" in text
+    assert "| train_eventvla | 100 | 0.3000 | 0.1500 | 0.2000 / 0.2500 / 0.5000 |" in text
+    assert "held-out L_act" not in results_table.build([str(_write(tmp_path, "plain", DOC))], plots=False)
+    curves = {"pretrain_rgb": {"step": [0.0, 99.0], "loss": [1.0, 0.3], "l_act": [1.0, 0.3],
+                               "val_step": [50.0, 100.0], "val_l_act": [0.6, 0.41], "val_l_act_ll_severe": [1.2, 0.9]}}
+    path = results_table.plot_loss_curves(str(tmp_path / "h_loss.png"), "h", curves)
+    assert path and os.path.getsize(path) > 1000
+
+
+def _write(tmp_path, name, doc):
+    p = tmp_path / f"{name}.json"
+    p.write_text(json.dumps(doc))
+    return p

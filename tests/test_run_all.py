@@ -255,6 +255,14 @@ def test_layout_shift_and_controls_reach_the_stage_settings(tmp_path):
     jw = run_all.Job(run, str(tmp_path / "w"), experiment=wrist, progress=None, out=out)
     assert jw.by_name["demos"].settings["env_cfg"]["event_camera"] == "wrist" and jw.env_cfg.render_wrist
     assert jw.policies["rgb_only_ll"].event_camera == "wrist"
+    # held-out episodes (exp.val_episodes) reach every training stage's settings, not the demos'; absent at 0
+    assert all("val_episodes" not in st.settings for st in job.stages)
+    held = dataclasses.replace(EXP, val_episodes=3)
+    jh = run_all.Job(run, str(tmp_path / "h"), experiment=held, progress=None, out=out)
+    trained = [st.name for st in jh.stages if st.name in ("pretrain_rgb", "distill_events") or
+               st.name.startswith("train_")]
+    assert len(trained) == 6 and all(jh.by_name[n].settings["val_episodes"] == 3 for n in trained)
+    assert jh.by_name["demos"].settings == job.by_name["demos"].settings
 
 
 def test_a_forced_evaluation_keeps_its_finished_units(tmp_path):

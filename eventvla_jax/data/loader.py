@@ -22,6 +22,10 @@ rows a batch reads), so a dataset may mix shards of both encodings
 (:attr:`DemoDataset.event_encodings`); :attr:`DemoDataset.provenance` says what produced each
 event field.  Sampling is a pure function of ``(seed, step)`` so a resumed training run sees the
 same batches.
+
+Held-out episodes: :meth:`DemoDataset.split_episodes` gives the anchors of the last ``k`` episodes of each
+task (validation) and of the rest (training); ``sample_indices`` / ``batch_fn`` then draw from the training
+anchors only (``pool=``), so a stage can measure its open-loop action error on demos it never trained on.
 """
 from __future__ import annotations
 
@@ -93,7 +97,8 @@ class DemoDataset:
         self.tokenizer = tokenizer
         # per anchor: shard id, row, first and last row of its episode (rows without the anchor flag --
         # wait and no-op steps -- are history and chunk context only)
-        sid, row, first, last = [], [], [], []
+        sid, row, first, last, ep = [], [], [], [], []
+        n_ep = 0
         for i, s in enumerate(self.shards):
             flag = np.asarray(s.arrays["anchor"]) if "anchor" in s.arrays else None
             for start, length, _seed in s.episodes:
@@ -105,10 +110,16 @@ class DemoDataset:
                 row.append(r)
                 first.append(np.full(n, start))
                 last.append(np.full(n, start + length - 1))
+                ep.append(np.full(n, n_ep))
+                n_ep += 1
         self._sid = np.concatenate(sid)
         self._row = np.concatenate(row)
         self._first = np.concatenate(first)
         self._last = np.concatenate(last)
+        self._ep = np.concatenate(ep)  # per anchor: its episode's index in shard order, then episode order
+        # per episode: its task (suite/task of its shard), in the same order
+        self._ep_task = [f"{s.meta.get('suite', '?')}/{s.meta.get('task', s.meta.get('instruction', '?'))}"
+                         for s in self.shards for _ in s.episodes]
         ids, mask = self.tokenizer.encode(self.instructions, self.max_text_len)
         self._tokens, self._mask = np.asarray(ids, np.int32), np.asarray(mask, bool)
 
@@ -160,17 +171,42 @@ class DemoDataset:
         return Batch(rgb=out["rgb"], proprio=out["proprio"], tokens=tokens, token_mask=mask, events=out["events"],
                      wrist=out.get("wrist"), actions=out["actions"], future_prei=out.get("future_prei"))
 
-    def sample_indices(self, seed: int, step: int, batch_size: int) -> np.ndarray:
-        """Anchor indices of training step ``step``: a pure function of ``(seed, step)``."""
-        rng = np.random.default_rng([int(seed), int(step)])
-        return rng.integers(0, len(self), int(batch_size))
+    def split_episodes(self, per_task: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(train, val)`` sorted anchor indices: ``val`` holds every anchor of the last ``per_task`` episodes
+        of each task (in shard-path order, then the shard's episode order: the demos of the highest seeds of
+        a generator run), ``train`` the rest.  ``per_task=0``: every anchor trains, ``val`` is empty.  Raises
+        ValueError if a task would keep no training episode."""
+        if isinstance(per_task, bool) or not isinstance(per_task, (int, np.integer)) or per_task < 0:
+            raise ValueError(f"per_task must be an int >= 0 (episodes held out per task), got {per_task!r}")
+        by_task: dict[str, list[int]] = {}
+        for e, t in enumerate(self._ep_task):
+            by_task.setdefault(t, []).append(e)
+        held = []
+        for t, eps in sorted(by_task.items()):
+            if per_task and len(eps) <= per_task:
+                raise ValueError(f"{self.root}: holding out {per_task} episodes per task leaves task {t} no training "
+                                 f"episode (it has {len(eps)}); hold out fewer or make more demos")
+            held.extend(eps[len(eps) - per_task:] if per_task else [])
+        is_val = np.isin(self._ep, np.asarray(held, np.int64))
+        return np.nonzero(~is_val)[0], np.nonzero(is_val)[0]
 
-    def batch_fn(self, seed: int, batch_size: int):
+    def sample_indices(self, seed: int, step: int, batch_size: int, pool: Optional[np.ndarray] = None) -> np.ndarray:
+        """Anchor indices of training step ``step``: a pure function of ``(seed, step)`` (and ``pool``: the
+        anchors to draw from, e.g. the ``train`` half of :meth:`split_episodes`; None = all of them)."""
+        rng = np.random.default_rng([int(seed), int(step)])
+        if pool is None:
+            return rng.integers(0, len(self), int(batch_size))
+        pool = np.asarray(pool, np.int64)
+        if pool.ndim != 1 or pool.size == 0:
+            raise ValueError(f"pool must be a non-empty 1-D array of anchor indices, got shape {pool.shape}")
+        return pool[rng.integers(0, len(pool), int(batch_size))]
+
+    def batch_fn(self, seed: int, batch_size: int, pool: Optional[np.ndarray] = None):
         """``fn(step, key) -> Batch`` for :func:`eventvla_jax.train.loop.train` (the key is unused:
-        sampling derives from ``(seed, step)`` on the host)."""
+        sampling derives from ``(seed, step)`` on the host; ``pool``: as :meth:`sample_indices`)."""
 
         def fn(step, key=None):
-            return self.get(self.sample_indices(seed, int(step), batch_size))
+            return self.get(self.sample_indices(seed, int(step), batch_size, pool))
 
         return fn
 

@@ -194,9 +194,13 @@ def transplant_init(exp_m, pretrain_dir: str, distill_dir: Optional[str], out_di
 
 
 def _train_line(res) -> str:
+    from eventvla_jax.train.validation import VAL_KEYS
+
     last = res.history[-1] if res.history else {}
     loss = f", last loss {last['loss']:.4g}" if "loss" in last else ""
-    return f"steps {res.start_step}->{res.end_step}{loss}"
+    ev = res.evals[-1] if res.evals else {}
+    val = ", ".join(f"{k[4:]}={ev[k]:.4g}" for k in VAL_KEYS if k in ev)
+    return f"steps {res.start_step}->{res.end_step}{loss}" + (f" | held-out {val}" if val else "")
 
 
 class Job(StageJob):
@@ -280,15 +284,18 @@ class Job(StageJob):
         for k, default in (("event_camera", "agentview"), ("event_frames", "render")):  # likewise
             if env_rec[k] == default:
                 del env_rec[k]
+        held = {"val_episodes": exp.val_episodes} if exp.val_episodes else {}  # absent at 0: earlier runs match
         stages = [
             Stage("demos", d("demos"), (), {"suites": r.suites, "tasks": r.to_dict()["tasks"],
                                             "demos_per_task": r.demos_per_task, "seed": r.demo_seed,
                                             "env_cfg": env_rec}, self._run_demos),
             Stage("pretrain_rgb", d("pretrain_rgb"), ("demos",),
-                  {"policy": exp.policy.to_dict(), "train": exp.pretrain.to_dict(), "model_seed": exp.model_seed},
+                  {"policy": exp.policy.to_dict(), "train": exp.pretrain.to_dict(), "model_seed": exp.model_seed,
+                   **held},
                   self._run_pretrain, exp.policy, exp.pretrain.num_steps),
             Stage("distill_events", d("distill_events"), ("demos", "pretrain_rgb"),
-                  {"policy": exp.policy.to_dict(), "train": exp.distill.to_dict(), "model_seed": exp.model_seed},
+                  {"policy": exp.policy.to_dict(), "train": exp.distill.to_dict(), "model_seed": exp.model_seed,
+                   **held},
                   self._run_distill, exp.policy, exp.distill.num_steps),
         ]
         for m in r.methods:
@@ -297,7 +304,7 @@ class Job(StageJob):
             tcfg = self._train_cfg(m)
             stages.append(Stage(f"train_{m}", d(f"train_{m}"), deps,
                                 {"method": m, "policy": pol.to_dict(), "train": tcfg.to_dict(),
-                                 "model_seed": exp.model_seed},
+                                 "model_seed": exp.model_seed, **held},
                                 lambda resume, m=m: self._run_train(m, resume), pol, tcfg.num_steps))
         trained = tuple(f"train_{split_eval(e)[0]}" for e in r.evals)
         trained = tuple(dict.fromkeys(trained))
@@ -505,10 +512,22 @@ class Job(StageJob):
         ``rows_by_stage``: what ``_training_rows`` returns, read here if None)."""
         from eventvla_jax.train.curves import final_losses
 
+        from eventvla_jax.train.validation import held_out_summary
+
         out = {}
         for name, rows in (self._training_rows() if rows_by_stage is None else rows_by_stage).items():
             out[name] = {"steps": len(rows), **final_losses(rows)}
+            val = held_out_summary(self._eval_rows(name))
+            if val:  # the held-out episodes' open-loop errors (ExperimentConfig.val_episodes)
+                out[name]["held_out"] = val
         return out
+
+    def _eval_rows(self, stage: str) -> list:
+        """The ``metrics.jsonl`` rows of kind "eval" of a training stage ([] if it has none)."""
+        from eventvla_jax.train.loop import read_metrics
+
+        s = self.by_name[stage]
+        return read_metrics(s.dir, "eval") if os.path.exists(os.path.join(s.dir, "metrics.jsonl")) else []
 
     def _stage_code(self) -> dict:
         """``{stage: {"commit", "dirty"} or None}``: the code each finished stage ran with (its done.json; None
@@ -527,6 +546,7 @@ class Job(StageJob):
         from eventvla_jax.eval import report as report_lib
         from eventvla_jax.eval.stats import Z95, pool, wilson
         from eventvla_jax.train.curves import binned_curves
+        from eventvla_jax.train.validation import held_out_curve
 
         r = self.run_cfg
         ev = read_record(os.path.join(self.by_name["eval"].dir, DONE))["summary"]
@@ -598,11 +618,12 @@ class Job(StageJob):
             "run_config": r.to_dict(), "overrides": list(self.sets), "command": cmd,
             "experiment": {"name": self.exp.name, "policy": self.exp.policy.to_dict(),
                            **{k: getattr(self.exp, k).to_dict() for k in ("pretrain", "distill", "train")},
-                           "distill_pairs": self.exp.distill_pairs, "model_seed": self.exp.model_seed},
+                           "distill_pairs": self.exp.distill_pairs, "model_seed": self.exp.model_seed,
+                           "val_episodes": self.exp.val_episodes},
             "git": self.code, "stage_code": self._stage_code(), "device": lat.get("device"), "platform": lat.get("platform"),
             "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
             "training": self._training_summary(train_rows),
-            "curves": {k: binned_curves(v) for k, v in train_rows.items()},
+            "curves": {k: {**binned_curves(v), **held_out_curve(self._eval_rows(k))} for k, v in train_rows.items()},
             "table3": rows3, "counts": ev["counts"], "per_task": ev.get("per_task"), "phases": ev.get("phases"),
             "paired": paired, "episodes": ev.get("episodes"), "latency": lat["rows"]})
         plot = (ev.get("files") or {}).get("plot")

@@ -55,7 +55,7 @@ def _offsets(key: Array, b: int, pad: int) -> Array:
     return jax.random.randint(key, (b, 2), -pad, pad + 1, dtype=jnp.int32)
 
 
-def _low_light(images: Array, key: Array, on: Array, which: Array) -> Array:
+def low_light_images(images: Array, key: Array, on: Array, which: Array) -> Array:
     """Degrade the samples with ``on`` by the level ``DARK_LEVELS[which]`` (per-sample keys)."""
     levels = degrade.stack_levels(DARK_LEVELS)
     keys = jax.random.split(key, images.shape[0])
@@ -96,13 +96,13 @@ def augment_batch(batch, key: Array, *, shift_px: int = 0, low_light_prob: float
     if low_light_prob:
         on = jax.random.uniform(k_on, (b,)) < low_light_prob
         which = jax.random.randint(k_lv, (b,), 0, len(DARK_LEVELS))
-        rgb = _low_light(rgb, k_deg, on, which)
+        rgb = low_light_images(rgb, k_deg, on, which)
         if wrist is not None:
-            wrist = _low_light(wrist, k_wdeg, on, which)
+            wrist = low_light_images(wrist, k_wdeg, on, which)
     if event_dropout and events is not None:
         drop = jax.random.uniform(k_drop, (b,)) < event_dropout
         events = jnp.where(drop.reshape((-1,) + (1,) * (events.ndim - 1)), 0.0, events).astype(events.dtype)
     return batch.replace(rgb=rgb, wrist=wrist, events=events, future_prei=future)
 
 
-__all__ = ["augment_batch", "shift_images", "DARK_LEVELS"]
+__all__ = ["augment_batch", "shift_images", "low_light_images", "DARK_LEVELS"]

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Any, Optional
+from typing import TYPE_CHECKING, Any, Optional
 
 import jax
 import jax.numpy as jnp
@@ -47,6 +47,9 @@ from .loop import TrainResult, train
 from .losses import compute_loss
 from .optim import TrainConfig
 
+if TYPE_CHECKING:
+    from ..data import DemoDataset
+
 STAGE_NAMES = ("pretrain_rgb", "distill_events", "train_eventvla")
 
 
@@ -55,7 +58,10 @@ class ExperimentConfig:
     """A named experiment: the policy and one :class:`TrainConfig` per stage.
 
     distill_pairs: number of paired RGB / PREI samples of stage 2 (split 8:2 into train /
-    validation); model_seed: seed of the policy initialisation.
+    validation); model_seed: seed of the policy initialisation; val_episodes: demo episodes per task held
+    out of every stage's training (the last ones of each task, ``DemoDataset.split_episodes``); stages 1 and
+    3 log their open-loop action error on them (:mod:`.validation`) every ``eval_every`` steps and at the
+    end, stage 2 draws its pairs from the other episodes only.  0 (default): every episode trains.
     """
 
     name: str
@@ -65,6 +71,7 @@ class ExperimentConfig:
     train: TrainConfig
     distill_pairs: int = 512
     model_seed: int = 0
+    val_episodes: int = 0
 
     def __post_init__(self):
         if not isinstance(self.policy, PolicyConfig):
@@ -74,6 +81,9 @@ class ExperimentConfig:
                 raise ValueError(f"ExperimentConfig.{f} must be a TrainConfig, got {type(getattr(self, f)).__name__}")
         if self.distill_pairs < 2:
             raise ValueError(f"ExperimentConfig.distill_pairs must be >= 2, got {self.distill_pairs}")
+        v = self.val_episodes
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ValueError(f"ExperimentConfig.val_episodes must be an int >= 0 (episodes per task), got {v!r}")
 
     def stage(self, name: str) -> TrainConfig:
         if name not in STAGE_NAMES:
@@ -186,9 +196,9 @@ def _new_model(exp: ExperimentConfig) -> EventVLAPolicy:
     return EventVLAPolicy(exp.policy, rngs=nnx.Rngs(exp.model_seed))
 
 
-def _batch_fn(cfg: PolicyConfig, batch_size: int, data=None, seed: int = 0):
+def _batch_fn(cfg: PolicyConfig, batch_size: int, data=None, seed: int = 0, pool=None):
     if data is not None:
-        return data.batch_fn(seed, batch_size)
+        return data.batch_fn(seed, batch_size, pool)
     make = jax.jit(lambda key: synthetic_batch(cfg, key, batch_size))
     return lambda step, key: make(key)
 
@@ -219,15 +229,30 @@ def _policy_loss(cfg: PolicyConfig, *, use_events: bool, tcfg: Optional[TrainCon
     return loss_fn
 
 
+def _held_out(exp: ExperimentConfig, data, cfg: TrainConfig, use_events: bool):
+    """``(pool, eval_fn, meta)`` of the stage: the training anchors (None = all), the held-out validation
+    (:mod:`.validation`; None without held-out episodes or data) and the split for the checkpoint meta."""
+    if data is None or not exp.val_episodes:
+        return None, None, {}
+    from .validation import make_action_eval_fn
+
+    pool, val = data.split_episodes(exp.val_episodes)
+    fn = make_action_eval_fn(data, val, use_events=use_events, batch_size=cfg.batch_size, seed=cfg.seed)
+    return pool, fn, {"held_out": {"episodes_per_task": exp.val_episodes, "train_anchors": int(pool.size),
+                                   "val_anchors": int(val.size), "val_anchors_used": fn.anchors}}
+
+
 def pretrain_rgb(exp: ExperimentConfig, run_dir: str | os.PathLike, *, resume: bool = False,
                  steps: Optional[int] = None, progress: bool = True, data_dir=None) -> TrainResult:
     """Stage 1 (RGB-only action pretraining) into ``run_dir`` (on ``data_dir`` demos if given)."""
     cfg = _with_steps(exp.pretrain, steps)
     data = None if data_dir is None else open_dataset(exp.policy, data_dir)
+    pool, eval_fn, split = _held_out(exp, data, cfg, use_events=False)
     model = _new_model(exp)
     return train(model, _policy_loss(exp.policy, use_events=False, tcfg=cfg),
-                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed), cfg,
-                 trainable_filter("pretrain_rgb"), run_dir, resume=resume, meta=_meta(exp, "pretrain_rgb", data),
+                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed, pool), cfg,
+                 trainable_filter("pretrain_rgb"), run_dir, resume=resume,
+                 meta=_meta(exp, "pretrain_rgb", data, **split), eval_fn=eval_fn,
                  with_key=True, progress=progress, name="pretrain_rgb")
 
 
@@ -254,8 +279,13 @@ def distill_events(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_d
     side = load_params(src, model)
     _check_policy(side, exp, src)
     data = None if data_dir is None else open_dataset(exp.policy, data_dir)
-    n_pairs = exp.distill_pairs if data is None else len(data)
+    pool = None
+    if data is not None and exp.val_episodes:  # the held-out episodes stay out of every stage's training
+        pool, _ = data.split_episodes(exp.val_episodes)
+    n_pairs = exp.distill_pairs if data is None else (len(data) if pool is None else int(pool.size))
     train_idx, val_idx = train_val_split(n_pairs, cfg.seed)
+    if pool is not None:  # positions in the pool -> anchor indices
+        train_idx, val_idx = pool[train_idx], pool[val_idx]
     if data is None:
         pairs = _pair_batches(exp.policy, jax.random.fold_in(jax.random.key(cfg.seed), 7))
     else:
@@ -270,7 +300,8 @@ def distill_events(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_d
     val_batches = [pairs(jnp.asarray(val_idx[i:i + bs], jnp.int32)) for i in range(0, len(val_idx), bs)]
     eval_fn = make_distill_eval_fn(val_batches)
     meta = _meta(exp, "distill_events", data, pretrain_checkpoint={"dir": src, "step": side["step"]},
-                 split={"pairs": n_pairs, "train": len(train_idx), "val": len(val_idx)})
+                 split={"pairs": n_pairs, "train": len(train_idx), "val": len(val_idx)},
+                 **({"held_out": {"episodes_per_task": exp.val_episodes}} if pool is not None else {}))
     return train(model, make_distill_loss_fn(), batches, cfg, trainable_filter("distill_events"), run_dir,
                  resume=resume, meta=meta, eval_fn=eval_fn, progress=progress, name="distill_events")
 
@@ -295,8 +326,9 @@ def train_eventvla(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_d
         side2 = load_params(src2, model, nnx.All(nnx.Param, nnx.PathContains("event_encoder")))
         _check_policy(side2, exp, src2)
         loaded["distill_checkpoint"] = {"dir": src2, "step": side2["step"]}
+    pool, eval_fn, split = _held_out(exp, data, cfg, use_events=exp.policy.has_events)
     return train(model, _policy_loss(exp.policy, use_events=True, tcfg=cfg),
-                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed), cfg,
+                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed, pool), cfg,
                  trainable_filter("train_eventvla"), run_dir, resume=resume,
-                 meta=_meta(exp, "train_eventvla", data, **loaded),
+                 meta=_meta(exp, "train_eventvla", data, **loaded, **split), eval_fn=eval_fn,
                  with_key=True, progress=progress, name=name)

@@ -95,6 +95,53 @@ def test_sampling_is_a_function_of_seed_and_step(dataset_root):
     np.testing.assert_array_equal(ds.batch_fn(0, 6)(5).actions, ds.get(a).actions)
 
 
+def test_split_episodes_holds_out_the_last_episodes_of_each_task(dataset_root):
+    """pick_bowl has episodes of 5 and 3 steps, open_drawer one of 4: one held out per task is impossible
+    (open_drawer would keep none); with a second shard of open_drawer it is the last episode of each task."""
+    root, _ = dataset_root
+    ds = DemoDataset(root)
+    tr, va = ds.split_episodes(0)
+    np.testing.assert_array_equal(tr, np.arange(len(ds)))
+    assert va.size == 0
+    with pytest.raises(ValueError, match="open_drawer.*no training"):
+        ds.split_episodes(1)
+    with pytest.raises(ValueError, match="per_task"):
+        ds.split_episodes(-1)
+    with pytest.raises(ValueError, match="per_task"):
+        ds.split_episodes(True)
+
+
+def test_split_episodes_and_pooled_sampling(tmp_path):
+    rng = np.random.default_rng(3)
+    lengths = {"a": (3, 4, 5), "b": (2, 6)}
+    for task, ls in lengths.items():
+        for part in range(2):  # two shards per task: the held-out episodes are the last shard's last ones
+            w = ShardWriter(tmp_path, "object", task, f"do {task}", image_size=S, index=part)
+            for j, n in enumerate(ls):
+                w.add_episode(episode(rng, n), seed=100 * part + j)
+            w.close()
+    ds = DemoDataset(tmp_path)
+    tr, va = ds.split_episodes(2)
+    # reference: walk the shards in order; per task the last two episodes are validation
+    eps = [(sh.meta["task"], start, length) for sh in ds.shards for start, length, _ in sh.episodes]
+    flags, per_task_seen = [], {}
+    total = {t: 2 * len(ls) for t, ls in lengths.items()}
+    for task, _start, length in eps:
+        per_task_seen[task] = per_task_seen.get(task, 0) + 1
+        flags += [per_task_seen[task] > total[task] - 2] * length
+    flags = np.asarray(flags)
+    np.testing.assert_array_equal(va, np.nonzero(flags)[0])
+    np.testing.assert_array_equal(tr, np.nonzero(~flags)[0])
+    assert va.size == 4 + 5 + 2 + 6
+    # pooled sampling draws from the pool only and is a pure function of (seed, step)
+    draws = np.concatenate([ds.sample_indices(0, s, 32, tr) for s in range(20)])
+    assert set(draws) <= set(tr) and len(set(draws)) > len(tr) // 2
+    np.testing.assert_array_equal(ds.sample_indices(0, 3, 8, tr), ds.sample_indices(0, 3, 8, tr))
+    np.testing.assert_array_equal(ds.batch_fn(0, 8, tr)(3).actions, ds.get(ds.sample_indices(0, 3, 8, tr)).actions)
+    with pytest.raises(ValueError, match="pool"):
+        ds.sample_indices(0, 0, 4, np.zeros(0, np.int64))
+
+
 def test_writer_validates_and_never_overwrites(tmp_path):
     rng = np.random.default_rng(1)
     w = ShardWriter(tmp_path, "object", "t", "x", image_size=S)

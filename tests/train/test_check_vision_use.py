@@ -27,6 +27,11 @@ def test_rows_and_swaps(trained, tmp_path):
     again = m.main(["--run", str(trained / "s1" / "checkpoints"), "--demos", str(trained / "demos"), "--batches",
                     "2", "--batch-size", "4"])
     assert again["rows"] == res["rows"]  # a pure function of checkpoint, demos and seed
+    held = m.main(["--run", str(trained / "s1"), "--demos", str(trained / "demos"), "--batches", "2",
+                   "--batch-size", "4", "--held-out", "1"])
+    assert held["held_out"] == 1 and held["rows"][0]["l1"] != res["rows"][0]["l1"]  # other anchors
+    with pytest.raises(SystemExit, match="--held-out: .*no training episode"):
+        m.main(["--run", str(trained / "s1"), "--demos", str(trained / "demos"), "--held-out", "2"])
 
 
 def test_variants_swap_one_input_only(trained):
@@ -58,6 +63,8 @@ def test_bad_input_exits_before_loading(tmp_path, trained):
     m = load_script("check_vision_use")
     with pytest.raises(SystemExit, match="--run .*nope: no such folder"):
         m.main(["--run", str(tmp_path / "nope"), "--demos", str(trained / "demos")])
+    with pytest.raises(SystemExit, match="--held-out must be >= 0"):
+        m.main(["--run", str(trained / "s1"), "--demos", str(trained / "demos"), "--held-out", "-1"])
     with pytest.raises(SystemExit, match="--batch-size >= 2"):
         m.main(["--run", str(trained / "s1"), "--demos", str(trained / "demos"), "--batch-size", "1"])
     with pytest.raises(SystemExit, match="--run: .*checkpoint"):

@@ -237,3 +237,71 @@ def test_open_dataset_checks_the_event_camera(tmp_path):
         open_dataset(pol, tmp_path / "wrist")
     with pytest.raises(ValueError, match=r"event camera at \['agentview'\] but the policy has event_camera='wrist'"):
         open_dataset(pol.replace(event_camera="wrist"), tmp_path / "agentview")
+
+
+def _held_out_exp():
+    import dataclasses
+
+    exp = configs.get("tiny")
+    return dataclasses.replace(exp, val_episodes=1, pretrain=exp.pretrain.replace(batch_size=4),
+                               distill=exp.distill.replace(batch_size=4), train=exp.train.replace(batch_size=4))
+
+
+def test_held_out_episodes_stay_out_of_training_and_give_the_validation_error(tmp_path):
+    """exp.val_episodes=1: the last episode of each task (4 steps, of 6 + 4) is held out; stage 1 logs the
+    open-loop action error on it, equal to a direct evaluation of the final model."""
+    import dataclasses
+
+    from eventvla_jax.train.losses import action_loss
+    from eventvla_jax.train.stages import open_dataset
+
+    exp = _held_out_exp()
+    data = tmp_path / "demos"
+    _tiny_dataset(data, exp.policy.image_size)
+    ds = open_dataset(exp.policy, data)
+    tr, va = ds.split_episodes(1)
+    assert (tr.size, va.size) == (12, 8)
+    r1 = pretrain_rgb(exp, tmp_path / "s1", steps=2, progress=False, data_dir=data)
+    ev = r1.evals[-1]
+    assert set(ev) >= {"val_l_act", "val_l_act_ll_severe"} and "val_l_act_no_events" not in ev
+    b = ds.get(va)
+    ref = action_loss(r1.model(b.replace(events=None, future_prei=None), use_events=False).actions, b.actions)
+    np.testing.assert_allclose(ev["val_l_act"], float(ref), rtol=1e-5)
+    assert ev["val_l_act_ll_severe"] != ev["val_l_act"]  # the dark RGB changes the prediction
+    side = load_params(tmp_path / "s1" / "checkpoints", r1.model)
+    assert side["meta"]["held_out"] == {"episodes_per_task": 1, "train_anchors": 12, "val_anchors": 8,
+                                        "val_anchors_used": 8}
+    assert [r["step"] for r in read_metrics(tmp_path / "s1", "eval")] == [1]
+    with pytest.raises(ValueError, match="val_episodes"):
+        dataclasses.replace(exp, val_episodes=-1)
+    with pytest.raises(ValueError, match="no training episode"):
+        pretrain_rgb(dataclasses.replace(exp, val_episodes=2), tmp_path / "s9", steps=1, progress=False,
+                     data_dir=data)
+    assert not os.path.exists(tmp_path / "s9" / "checkpoints")
+
+
+@pytest.mark.slow
+def test_held_out_episodes_in_stages_2_and_3(tmp_path):
+    exp = _held_out_exp()
+    data = tmp_path / "demos"
+    _tiny_dataset(data, exp.policy.image_size)
+    pretrain_rgb(exp, tmp_path / "s1", steps=1, progress=False, data_dir=data)
+    r2 = distill_events(exp, tmp_path / "s2", tmp_path / "s1", steps=1, progress=False, data_dir=data)
+    side2 = load_params(tmp_path / "s2" / "checkpoints", r2.model)
+    assert side2["meta"]["split"]["pairs"] == 12  # the pairs come from the training episodes only
+    r3 = train_eventvla(exp, tmp_path / "s3", tmp_path / "s1", tmp_path / "s2", steps=1, progress=False,
+                        data_dir=data)
+    assert {"val_l_act", "val_l_act_ll_severe", "val_l_act_no_events"} <= set(r3.evals[-1])
+
+
+def test_pick_anchors_is_even_and_whole_batches():
+    from eventvla_jax.train.validation import pick_anchors
+
+    idx = np.arange(100, 200)
+    got = pick_anchors(idx, 50, 16)
+    assert got.size == 48 and np.all(np.diff(got) >= 2) and got[0] == 100
+    np.testing.assert_array_equal(pick_anchors(idx, 1000, 16), idx[:96 * 100 // 96][np.floor(
+        np.arange(96) * (100 / 96)).astype(int)])
+    np.testing.assert_array_equal(pick_anchors(np.arange(5), 512, 16), np.arange(5))  # fewer than a batch: all
+    with pytest.raises(ValueError, match="held-out"):
+        pick_anchors(np.zeros(0, np.int64), 8, 4)
