@@ -817,3 +817,66 @@ def test_progress_bar_announces_the_compile_and_times_the_rest_without_it(monkey
     assert lines[1].endswith("10/40 demos  1 batches  first batch 0:01:01 (compile included)")
     assert lines[2].endswith("20/40 demos  2 batches  1.00 demos/s  elapsed 0:01:11  ETA 0:00:20")
     assert lines[3].endswith("30/40 demos  3 batches  1.00 demos/s  elapsed 0:01:21  ETA 0:00:10")
+
+
+@pytest.mark.slow  # ~2 min on 2 CPU cores: the rollout of the object scene compiles
+def test_a_rollout_replaying_a_demo_feeds_the_policy_its_training_inputs(generated, monkeypatch):
+    """Train/eval consistency: a policy that replays a stored demo's actions through the closed-loop rollout
+    (replan 1, the suite's wait steps, level Clean, the demo's reset) receives at every anchor step the
+    agentview and wrist RGB, proprio and PREI history of the training batch of that anchor (DemoDataset.get):
+    same ordering of the history (oldest first, zeros before the reset), same cameras, same steps."""
+    import jax.numpy as jnp
+    from flax import nnx
+
+    from eventvla_jax.eval import rollout as R
+    from eventvla_jax.model import PolicyOutput, WordTokenizer, get_config
+
+    root = generated[0]
+    k = 4
+    pcfg = get_config("tiny", image_size=16, history_len=CFG.history, chunk_len=k, use_wrist=True)
+    ds = DemoDataset(root, history=pcfg.history_len, chunk=k, use_wrist=True)
+    sh = ds.shards[0]
+    start, length, seed = (int(x) for x in sh.episodes[0])
+    actions = np.asarray(sh.arrays["action"][start:start + length], np.float32)
+    seen, cursor = [], {"t": T.WAIT_STEPS}
+
+    def host(rgb, wrist, proprio, events):
+        seen.append((cursor["t"], np.array(rgb[0]), np.array(wrist[0]), np.array(proprio[0]), np.array(events[0])))
+        t = cursor["t"]
+        cursor["t"] += 1
+        rows = np.minimum(np.arange(t, t + k), length - 1)
+        return np.broadcast_to(actions[rows], (rgb.shape[0], k, 7)).astype(np.float32)
+
+    class Replay(nnx.Module):
+        def __init__(self, cfg):
+            self.cfg = cfg
+            self.w = nnx.Param(jnp.zeros((), jnp.float32))
+
+        def __call__(self, batch, use_events=True):
+            out = jax.ShapeDtypeStruct((batch.rgb.shape[0], k, 7), jnp.float32)
+            a = jax.pure_callback(host, out, batch.rgb, batch.wrist, batch.proprio, batch.events)
+            return PolicyOutput(actions=a + self.w[...])
+
+    env = G._collector(SUITE, CFG).env  # the demos' own env
+    reset = env.reset
+    monkeypatch.setattr(env, "reset", lambda key, task: reset(jax.random.PRNGKey(seed), task))
+    policy = Replay(pcfg)
+    tok = WordTokenizer.from_instructions([t.instruction for t in T.get_suite(SUITE)])
+    ro = R.make_rollout(env, policy, R.RolloutConfig(replan=1, wait_steps=T.WAIT_STEPS, max_steps=length + 2),
+                        tokenizer=tok)
+    res = ro(nnx.state(policy), jax.random.split(jax.random.PRNGKey(1), 1)[None], np.asarray([NAMES.index(TASK)]),
+             ["clean"])
+    assert bool(np.asarray(res.success)[0, 0])  # the replayed demo solves its task in the rollout too
+    anchors = {int(r): i for i, r in enumerate(ds._row) if ds._sid[i] == 0 and start <= r < start + length}
+    checked = 0
+    for t, rgb, wrist, proprio, events in seen:
+        i = anchors.get(start + t)
+        if i is None:  # a no-op step: context only, not a training sample
+            continue
+        b = ds.get([i])
+        np.testing.assert_allclose(rgb, b.rgb[0], atol=1 / 510 + 1e-6, rtol=0)  # uint8 storage
+        np.testing.assert_allclose(wrist, b.wrist[0], atol=1 / 510 + 1e-6, rtol=0)
+        np.testing.assert_allclose(proprio, b.proprio[0], atol=1e-5, rtol=0)
+        np.testing.assert_allclose(events, b.events[0], atol=1 / 510 + 1e-6, rtol=0)
+        checked += 1
+    assert checked == int(np.asarray(sh.arrays["anchor"][start:start + length]).sum()) > 50
