@@ -130,8 +130,10 @@ class DemoDataset:
     def num_episodes(self) -> int:
         return sum(len(s.episodes) for s in self.shards)
 
-    def get(self, indices) -> "object":
-        """The :class:`~eventvla_jax.model.Batch` of the given anchor indices (numpy arrays)."""
+    def get(self, indices, with_events: bool = True) -> "object":
+        """The :class:`~eventvla_jax.model.Batch` of the given anchor indices (numpy arrays).  ``with_events=False``
+        leaves out the event history and the future-PREI target (``events`` / ``future_prei`` None): a stage
+        that trains the RGB pathway alone (stage 1) then reads a sixth of the bytes per sample."""
         from ..model.policy import Batch
 
         idx = np.asarray(indices, np.int64).reshape(-1)
@@ -141,10 +143,11 @@ class DemoDataset:
         out = {
             "rgb": np.zeros((b, s, s, 3), np.float32),
             "proprio": np.zeros((b, 8), np.float32),
-            "events": np.zeros((b, self.history, s, s, c), np.float32),
             "actions": np.zeros((b, self.chunk, 7), np.float32),
         }
-        if self.has_future_prei:
+        if with_events:
+            out["events"] = np.zeros((b, self.history, s, s, c), np.float32)
+        if with_events and self.has_future_prei:
             out["future_prei"] = np.zeros((b, self.chunk, s, s, 3), np.float32)
         if self.use_wrist:
             out["wrist"] = np.zeros((b, s, s, 3), np.float32)
@@ -158,17 +161,18 @@ class DemoDataset:
             if self.use_wrist:
                 out["wrist"][sel] = sh["wrist"][r] / np.float32(255)
             out["proprio"][sel] = sh["proprio"][r]
-            hist = r[:, None] + np.arange(-self.history + 1, 1)[None]  # (n, h)
-            inside = hist >= first[:, None]
-            vals = self.shards[i].events(self.event_field, np.maximum(hist, first[:, None]).reshape(-1))
-            out["events"][sel] = vals.reshape(hist.shape + (s, s, c)) * inside[..., None, None, None]
+            if with_events:
+                hist = r[:, None] + np.arange(-self.history + 1, 1)[None]  # (n, h)
+                inside = hist >= first[:, None]
+                vals = self.shards[i].events(self.event_field, np.maximum(hist, first[:, None]).reshape(-1))
+                out["events"][sel] = vals.reshape(hist.shape + (s, s, c)) * inside[..., None, None, None]
             fut = np.minimum(r[:, None] + np.arange(self.chunk)[None], last[:, None])
             out["actions"][sel] = sh["action"][fut.reshape(-1)].reshape(fut.shape + (7,))
-            if self.has_future_prei:
+            if "future_prei" in out:
                 nxt = np.minimum(r[:, None] + 1 + np.arange(self.chunk)[None], last[:, None])
                 out["future_prei"][sel] = self.shards[i].events("prei", nxt.reshape(-1)).reshape(
                     nxt.shape + (s, s, 3))
-        return Batch(rgb=out["rgb"], proprio=out["proprio"], tokens=tokens, token_mask=mask, events=out["events"],
+        return Batch(rgb=out["rgb"], proprio=out["proprio"], tokens=tokens, token_mask=mask, events=out.get("events"),
                      wrist=out.get("wrist"), actions=out["actions"], future_prei=out.get("future_prei"))
 
     def split_episodes(self, per_task: int) -> tuple[np.ndarray, np.ndarray]:
@@ -201,12 +205,13 @@ class DemoDataset:
             raise ValueError(f"pool must be a non-empty 1-D array of anchor indices, got shape {pool.shape}")
         return pool[rng.integers(0, len(pool), int(batch_size))]
 
-    def batch_fn(self, seed: int, batch_size: int, pool: Optional[np.ndarray] = None):
+    def batch_fn(self, seed: int, batch_size: int, pool: Optional[np.ndarray] = None, with_events: bool = True):
         """``fn(step, key) -> Batch`` for :func:`eventvla_jax.train.loop.train` (the key is unused:
-        sampling derives from ``(seed, step)`` on the host; ``pool``: as :meth:`sample_indices`)."""
+        sampling derives from ``(seed, step)`` on the host; ``pool``: as :meth:`sample_indices`;
+        ``with_events``: as :meth:`get`)."""
 
         def fn(step, key=None):
-            return self.get(self.sample_indices(seed, int(step), batch_size, pool))
+            return self.get(self.sample_indices(seed, int(step), batch_size, pool), with_events=with_events)
 
         return fn
 

@@ -196,9 +196,9 @@ def _new_model(exp: ExperimentConfig) -> EventVLAPolicy:
     return EventVLAPolicy(exp.policy, rngs=nnx.Rngs(exp.model_seed))
 
 
-def _batch_fn(cfg: PolicyConfig, batch_size: int, data=None, seed: int = 0, pool=None):
+def _batch_fn(cfg: PolicyConfig, batch_size: int, data=None, seed: int = 0, pool=None, with_events: bool = True):
     if data is not None:
-        return data.batch_fn(seed, batch_size, pool)
+        return data.batch_fn(seed, batch_size, pool, with_events)
     make = jax.jit(lambda key: synthetic_batch(cfg, key, batch_size))
     return lambda step, key: make(key)
 
@@ -250,7 +250,7 @@ def pretrain_rgb(exp: ExperimentConfig, run_dir: str | os.PathLike, *, resume: b
     pool, eval_fn, split = _held_out(exp, data, cfg, use_events=False)
     model = _new_model(exp)
     return train(model, _policy_loss(exp.policy, use_events=False, tcfg=cfg),
-                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed, pool), cfg,
+                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed, pool, with_events=False), cfg,
                  trainable_filter("pretrain_rgb"), run_dir, resume=resume,
                  meta=_meta(exp, "pretrain_rgb", data, **split), eval_fn=eval_fn,
                  with_key=True, progress=progress, name="pretrain_rgb")

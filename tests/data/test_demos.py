@@ -142,6 +142,16 @@ def test_split_episodes_and_pooled_sampling(tmp_path):
         ds.sample_indices(0, 0, 4, np.zeros(0, np.int64))
 
 
+def test_batches_without_events_hold_the_same_rest(dataset_root):
+    ds = DemoDataset(dataset_root[0], history=3, chunk=2)
+    idx = np.array([0, 5, 3, 11])
+    full, lean = ds.get(idx), ds.get(idx, with_events=False)
+    assert lean.events is None and lean.future_prei is None and full.events is not None
+    for f in ("rgb", "proprio", "actions", "tokens", "token_mask"):
+        np.testing.assert_array_equal(getattr(lean, f), getattr(full, f))
+    assert ds.batch_fn(0, 4, with_events=False)(2).events is None
+
+
 def test_writer_validates_and_never_overwrites(tmp_path):
     rng = np.random.default_rng(1)
     w = ShardWriter(tmp_path, "object", "t", "x", image_size=S)

@@ -294,6 +294,25 @@ def test_held_out_episodes_in_stages_2_and_3(tmp_path):
     assert {"val_l_act", "val_l_act_ll_severe", "val_l_act_no_events"} <= set(r3.evals[-1])
 
 
+def test_stage1_loss_is_the_same_without_the_event_fields(tmp_path):
+    """Stage 1 reads its demo batches without the event history and future-PREI target (a sixth of the bytes):
+    its loss, augmentation included, is the same as on the full batch."""
+    from eventvla_jax.model import EventVLAPolicy
+    from eventvla_jax.train.stages import _policy_loss, open_dataset
+
+    exp = configs.get("tiny")
+    tcfg = exp.pretrain.replace(shift_px=2, low_light_prob=0.5)
+    data = tmp_path / "demos"
+    _tiny_dataset(data, exp.policy.image_size)
+    ds = open_dataset(exp.policy, data)
+    model = EventVLAPolicy(exp.policy, rngs=nnx.Rngs(0))
+    loss_fn = _policy_loss(exp.policy, use_events=False, tcfg=tcfg)
+    idx, key = np.arange(6), jax.random.PRNGKey(3)
+    a, _ = loss_fn(model, ds.get(idx), 0, key)
+    b, _ = loss_fn(model, ds.get(idx, with_events=False), 0, key)
+    assert float(a) == float(b)
+
+
 def test_pick_anchors_is_even_and_whole_batches():
     from eventvla_jax.train.validation import pick_anchors
 
