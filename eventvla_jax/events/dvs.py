@@ -12,7 +12,6 @@ The full model (every stage, its v2e differences, noise and time base) is ``docs
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import warnings
 from typing import Optional, Tuple

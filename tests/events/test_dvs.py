@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from eventvla_jax.events.dvs import (
-    NO_EVENT_US, DVSConfig, DVSState, dvs, dvs_prei, dvs_prei_history, init_sensor,
+    NO_EVENT_US, DVSConfig, dvs, dvs_prei, dvs_prei_history, init_sensor,
 )
 from eventvla_jax.events.represent import PREIConfig, prei
 

@@ -45,7 +45,7 @@ def _attention_ref(x, kv, mask, att):
         return _np(a) @ _np(m.kernel[...]) + _np(m.bias[...])
 
     q, k, v = lin(att.q, x), lin(att.k, kv), lin(att.v, kv)
-    b, tq, tk = x.shape[0], x.shape[1], kv.shape[1]
+    b, tq = x.shape[0], x.shape[1]
     out = np.zeros((b, tq, h * dh))
     for bi in range(b):
         for hi in range(h):

@@ -16,7 +16,7 @@ import pytest
 from flax import nnx
 
 from eventvla_jax.train.optim import TrainConfig, lr_schedule, make_optimizer
-from eventvla_jax.train.step import (TrainState, init_train_state, make_mesh, make_train_step, merge_model,
+from eventvla_jax.train.step import (init_train_state, make_mesh, make_train_step, merge_model,
                                      shard_batch)
 
 from .standin import DOUT, RANK, TRAINABLE, StandIn, loss_fn, make_batch
