@@ -19,7 +19,7 @@ import numpy as np
 from .. import degrade
 from .stats import Z95, paired_difference, pool, rate, wilson
 
-__all__ = ["LEVEL_DISPLAY", "SUITE_DISPLAY", "validate_counts", "table_rows", "markdown_table", "to_json",
+__all__ = ["EPISODE_FIELDS", "cross_run_paired", "LEVEL_DISPLAY", "SUITE_DISPLAY", "validate_counts", "table_rows", "markdown_table", "to_json",
            "write_report", "plot_levels", "video_strip", "write_gif", "PHASE_DISPLAY", "pool_phases", "phase_note", "phase_table",
            "paired_outcomes", "paired_comparisons", "paired_table"]
 
@@ -214,6 +214,43 @@ def paired_comparisons(episodes: Mapping, comparisons: Sequence[tuple], suites: 
         d = paired_difference(np.array([a[k] for k in keys]), np.array([b[k] for k in keys]), z)
         rows.append({"a": ma, "level_a": la, "b": mb, "level_b": lb, **d})
     return rows
+
+
+# run-config fields that fix an evaluation's episodes (start states, noise draws, horizon): two runs that agree
+# on them met the same episodes, so their per-episode outcomes pair across runs
+EPISODE_FIELDS = ("seed", "suites", "tasks", "layout_shift", "wait_steps", "max_steps")
+
+
+def cross_run_paired(doc_a: Mapping, method_a: str, doc_b: Mapping, method_b: str, *, name_a: str = "A",
+                     name_b: str = "B", z: float = Z95) -> list[dict]:
+    """Paired comparisons of one method of run A with one method of run B at every level both evaluated
+    (rows as :func:`paired_comparisons`, labelled ``"<name>: <method>"``).  doc_a / doc_b: run reports
+    (``report.json``: ``run_config`` and ``episodes``).  ValueError naming the field if the runs differ in
+    one of :data:`EPISODE_FIELDS` (their episodes are not the same; ``layout_shift`` absent = 0, a field
+    absent from both is taken as equal), if a report lacks per-episode outcomes or the method, or if they
+    share no level."""
+    ra, rb = doc_a.get("run_config") or {}, doc_b.get("run_config") or {}
+    for f in EPISODE_FIELDS:
+        va, vb = ra.get(f), rb.get(f)
+        if f == "layout_shift":
+            va, vb = float(va or 0.0), float(vb or 0.0)
+        if va != vb:
+            raise ValueError(f"runs {name_a} and {name_b} did not evaluate the same episodes: run_config.{f} is "
+                             f"{va!r} against {vb!r}")
+    eps = {}
+    for doc, m, n in ((doc_a, method_a, name_a), (doc_b, method_b, name_b)):
+        per = (doc.get("episodes") or {})
+        if not per:
+            raise ValueError(f"run {n} records no per-episode outcomes (report.json 'episodes'; re-evaluate it)")
+        if m not in per:
+            raise ValueError(f"run {n} has no episodes of method {m!r}; it has {sorted(per)}")
+        eps[f"{n}: {m}"] = per[m]
+    la, lb = eps[f"{name_a}: {method_a}"], eps[f"{name_b}: {method_b}"]
+    levels = [lv for lv in la if lv in lb]
+    if not levels:
+        raise ValueError(f"runs {name_a} and {name_b} share no evaluated level ({sorted(la)} / {sorted(lb)})")
+    plan = [(f"{name_a}: {method_a}", lv, f"{name_b}: {method_b}", lv) for lv in levels]
+    return paired_comparisons(eps, plan, list(ra.get("suites") or []), z=z)
 
 
 def paired_table(rows: Sequence[dict]) -> str:
