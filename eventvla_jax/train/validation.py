@@ -92,12 +92,10 @@ def make_action_eval_fn(data, val_idx, *, use_events: bool, batch_size: int, max
         fn = compiled(graphdef, model.cfg)
         sums: dict = {}
         for i, c in enumerate(chunks):
-            b = data.get(c)
+            b = data.get(c, with_events=use_events)
             fields = {f: (None if getattr(b, f) is None else jnp.asarray(getattr(b, f)))
                       for f in ("rgb", "proprio", "tokens", "token_mask", "events", "wrist", "actions")}
             b = b.replace(**fields, future_prei=None)
-            if not use_events:
-                b = b.replace(events=None)
             for k, v in jax.device_get(fn(state, b, jax.random.fold_in(jax.random.key(seed), i))).items():
                 sums[k] = sums.get(k, 0.0) + float(v) * len(c)
         return {k: v / idx.size for k, v in sums.items()}
