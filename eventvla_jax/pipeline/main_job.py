@@ -507,17 +507,17 @@ class Job(StageJob):
                 out[s.name] = rows
         return out
 
-    def _training_summary(self, rows_by_stage: Optional[dict] = None) -> dict:
+    def _training_summary(self, rows_by_stage: Optional[dict] = None, eval_rows: Optional[dict] = None) -> dict:
         """Per training stage: steps and the mean loss terms of its last 5 % of steps (``metrics.jsonl``;
-        ``rows_by_stage``: what ``_training_rows`` returns, read here if None)."""
+        ``rows_by_stage``: what ``_training_rows`` returns, ``eval_rows``: ``{stage: _eval_rows(stage)}``; each
+        read here if None)."""
         from eventvla_jax.train.curves import final_losses
-
         from eventvla_jax.train.validation import held_out_summary
 
         out = {}
         for name, rows in (self._training_rows() if rows_by_stage is None else rows_by_stage).items():
             out[name] = {"steps": len(rows), **final_losses(rows)}
-            val = held_out_summary(self._eval_rows(name))
+            val = held_out_summary(self._eval_rows(name) if eval_rows is None else eval_rows.get(name, []))
             if val:  # the held-out episodes' open-loop errors (ExperimentConfig.val_episodes)
                 out[name]["held_out"] = val
         return out
@@ -614,6 +614,7 @@ class Job(StageJob):
         with open(os.path.join(d, "report.md"), "w") as f:
             f.write(md)
         train_rows = self._training_rows()  # read once: the final losses and the curves
+        eval_rows = {k: self._eval_rows(k) for k in train_rows}  # likewise: the held-out validation
         write_json_atomic(os.path.join(d, "report.json"), {
             "run_config": r.to_dict(), "overrides": list(self.sets), "command": cmd,
             "experiment": {"name": self.exp.name, "policy": self.exp.policy.to_dict(),
@@ -622,8 +623,8 @@ class Job(StageJob):
                            "val_episodes": self.exp.val_episodes},
             "git": self.code, "stage_code": self._stage_code(), "device": lat.get("device"), "platform": lat.get("platform"),
             "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
-            "training": self._training_summary(train_rows),
-            "curves": {k: {**binned_curves(v), **held_out_curve(self._eval_rows(k))} for k, v in train_rows.items()},
+            "training": self._training_summary(train_rows, eval_rows),
+            "curves": {k: {**binned_curves(v), **held_out_curve(eval_rows[k])} for k, v in train_rows.items()},
             "table3": rows3, "counts": ev["counts"], "per_task": ev.get("per_task"), "phases": ev.get("phases"),
             "paired": paired, "episodes": ev.get("episodes"), "latency": lat["rows"]})
         plot = (ev.get("files") or {}).get("plot")
