@@ -243,7 +243,26 @@ def recipe(doc: dict) -> tuple[str, ...]:
     return (str(r["demos_per_task"]), get(pol, "image_size"), get(pol, "use_wrist", lambda v: "yes" if v else "no"),
             event_camera(doc), f"±{100 * shift:g}" if shift else "0", get(pre, "num_steps", lambda v: f"{v:,}"),
             get(tr, "num_steps", lambda v: f"{v:,}"), stage3_rgb(doc),
-            f"{float(tr.get('event_path_dropout') or 0.0):g}" if exp else "—", chunk)
+            path_dropout(doc), chunk)
+
+
+def has_event_pathway(method: str) -> bool:
+    """Whether stage 3 of ``method`` trains a routed event pathway that ``train.event_path_dropout`` applies to
+    (not RGB only, which has none, nor the blind controls; unknown names count as routed)."""
+    m = METHODS.get(method)
+    return m is None or (m.overrides.get("fusion", "routed") != "none" and not m.overrides.get("blind", False))
+
+
+def path_dropout(doc: dict) -> str:
+    """The event-path dropout column: ``train.event_path_dropout`` where the run trained a method it applies
+    to (:func:`has_event_pathway`), 'n/a' where it trained none, '—' where an older record lacks the config."""
+    exp = doc.get("experiment") or {}
+    if not exp:
+        return "—"
+    trained = [s[len("train_"):] for s in (doc.get("training") or {}) if s.startswith("train_")]
+    if trained and not any(has_event_pathway(m) for m in trained):
+        return "n/a"
+    return f"{float((exp.get('train') or {}).get('event_path_dropout') or 0.0):g}"
 
 
 def stage3_losses(doc: dict) -> str:

@@ -82,6 +82,19 @@ def test_what_was_tried_reads_each_knob_from_the_run_and_experiment_configs(tmp_
     assert text.index("## What was tried") < text.index("## Summary of the runs") < text.index("## r\n")
 
 
+def test_event_path_dropout_reads_n_a_for_runs_without_a_routed_event_pathway():
+    """RGB only and the blind controls have no event pathway to drop: the column says n/a, not the setting."""
+    exp = {"train": {"num_steps": 1500, "event_path_dropout": 0.3}}
+    docs = {"rgbonly": {"train_rgb_only": {"steps": 1, "loss": 0.1, "l_act": 0.1},
+                        "train_blind": {"steps": 1, "loss": 0.1, "l_act": 0.1}},
+            "mixed": {"train_rgb_only": {"steps": 1, "loss": 0.1, "l_act": 0.1},
+                      "train_eventvla": {"steps": 1, "loss": 0.1, "l_act": 0.1}}}
+    assert results_table.path_dropout({**DOC, "experiment": exp, "training": docs["rgbonly"]}) == "n/a"
+    assert results_table.path_dropout({**DOC, "experiment": exp, "training": docs["mixed"]}) == "0.3"
+    assert results_table.path_dropout({**DOC, "training": docs["mixed"]}) == "—"  # older record: no config
+    assert not results_table.has_event_pathway("events_only") and results_table.has_event_pathway("unified")
+
+
 def test_results_page_refuses_a_file_that_is_no_report(tmp_path):
     (tmp_path / "x.json").write_text("{}")
     with pytest.raises(ValueError, match="not a run_all report.json"):
