@@ -34,6 +34,7 @@ PLAN=experiments/device/campaigns/$NAME.txt
 [ -f "$PLAN" ] || { echo "no campaign file $PLAN"; exit 2; }
 t0=$(date +%s)
 source "${SETUP:-.whl/on_device.sh}"  # SETUP=/dev/null runs it on a machine that has the packages (a CPU smoke test)
+set -f  # no globbing from here: campaign lines hold unquoted lists such as run.methods=["a","b"]
 { nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null || echo "no GPU"; } | tee -a "$OUT/$NAME.log"
 export JAX_COMPILATION_CACHE_DIR=$PWD/.cache/jax JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 ROOT=runs/$NAME

@@ -1,9 +1,9 @@
 """Every device campaign (experiments/device/campaigns/*.txt) plans: its run_all arguments and --set items
-are valid, so no GPU call is spent on a typo.  A dry run writes nothing."""
+are valid, so no GPU call is spent on a typo.  A dry run writes nothing.  The lines are split as run.sh splits
+them (bash word splitting of an unquoted variable, no globbing: whitespace only, quotes stay literal)."""
 import glob
 import io
 import os
-import shlex
 
 import pytest
 
@@ -18,7 +18,8 @@ def _lines(path):
         line = raw.strip()
         if line and not line.startswith("#"):
             variant, _, args = line.partition(" ")
-            yield variant, shlex.split(args)
+            assert "'" not in args, f"{path}: {variant}: run.sh passes quotes through literally; write lists unquoted"
+            yield variant, args.split()
 
 
 def test_there_are_campaigns():
