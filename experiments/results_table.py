@@ -145,7 +145,10 @@ def section(name: str, doc: dict, loss_plot: Optional[str] = None, success_plot:
     git = doc.get("git") or {}
     commit = (git.get("commit") or "?")[:10] + (" (uncommitted changes)" if git.get("dirty") else "")
     lines = [f"## {name}", "", f"`{doc.get('command', 'experiments/run_all.py --config ' + r['name'])}`", "",
-             f"Card: {doc.get('device', '?')} ({doc.get('platform', '?')}); finished {doc.get('finished', '?')}; "
+             f"Card: {doc.get('device', '?')} ({doc.get('platform', '?')})"
+             + (f", latency timed on {doc['latency_device']}"
+                if doc.get("latency_device") and doc["latency_device"] != doc.get("device") else "")
+             + f"; finished {doc.get('finished', '?')}; "
              f"commit {commit}. Suites {', '.join(r['suites'])}"
              + ("" if r.get("tasks") is None else " (tasks: " + "; ".join(f"{s}: {', '.join(v)}"
                                                                        for s, v in r["tasks"].items()) + ")")

@@ -95,6 +95,13 @@ def test_event_path_dropout_reads_n_a_for_runs_without_a_routed_event_pathway():
     assert not results_table.has_event_pathway("events_only") and results_table.has_event_pathway("unified")
 
 
+def test_card_names_the_latency_machine_when_it_is_not_the_evaluations():
+    gpu = {**DOC, "device": "NVIDIA H200", "platform": "gpu", "latency_device": "cpu"}
+    assert "Card: NVIDIA H200 (gpu), latency timed on cpu; finished" in "\n".join(results_table.section("g", gpu))
+    same = {**gpu, "latency_device": "NVIDIA H200"}
+    assert "Card: NVIDIA H200 (gpu); finished" in "\n".join(results_table.section("g", same))
+
+
 def test_results_page_refuses_a_file_that_is_no_report(tmp_path):
     (tmp_path / "x.json").write_text("{}")
     with pytest.raises(ValueError, match="not a run_all report.json"):

@@ -382,6 +382,10 @@ def test_full_run_order_outputs_and_transplant(finished):
     assert doc["git"] and set(doc["stage_code"]) == {n for n, _ in res["plan"] if n != "report"}
     assert all(c == doc["git"] for c in doc["stage_code"].values())
     assert f"Code: commit {doc['git']['commit'][:10]}" in rep
+    # the card is where the evaluation ran, recorded by the eval stage (the latency's machine beside it)
+    ev_done = json.load(open(out / "eval" / "done.json"))["summary"]
+    assert doc["device"] == ev_done["device"] and doc["platform"] == ev_done["platform"] == "cpu"
+    assert doc["latency_device"] == json.load(open(out / "latency" / "done.json"))["summary"]["device"]
     # every training stage's final losses and its loss curve (the fakes log 2 steps and an eval row)
     trained = {"pretrain_rgb", "distill_events", "train_eventvla", "train_rgb_only", "train_unified"}
     assert set(doc["training"]) == set(doc["curves"]) == trained

@@ -455,7 +455,8 @@ class Job(StageJob):
         n = sum(c[1] for c in counts[best][hard].values())
         out = {"line": f"best at {hard}: {best} {k}/{n}", "counts": counts, "per_task": paths.get("per_task"),
                "phases": paths.get("phases"), "episodes": paths.get("episodes"),
-               "files": {k2: paths.get(k2) for k2 in ("markdown", "json", "plot")}, "videos": paths.get("videos", [])}
+               "files": {k2: paths.get(k2) for k2 in ("markdown", "json", "plot")}, "videos": paths.get("videos", []),
+               **_device_fields()}  # where the rollouts ran (the report's card; latency may run elsewhere)
         timing = (paths.get("meta") or {}).get("timing")
         if timing:  # compile and run apart (the stage's wall time holds both)
             out["timing"] = timing
@@ -484,7 +485,7 @@ class Job(StageJob):
         import jax
 
         dev = jax.devices()[0]
-        doc = {"device": dev.device_kind, "platform": dev.platform, "jax": jax.__version__, "baseline": base,
+        doc = {**_device_fields(), "jax": jax.__version__, "baseline": base,
                "rows": rows}
         write_json_atomic(os.path.join(d, "latency.json"), doc)
         with open(os.path.join(d, "latency.md"), "w") as f:
@@ -621,7 +622,10 @@ class Job(StageJob):
                            **{k: getattr(self.exp, k).to_dict() for k in ("pretrain", "distill", "train")},
                            "distill_pairs": self.exp.distill_pairs, "model_seed": self.exp.model_seed,
                            "val_episodes": self.exp.val_episodes},
-            "git": self.code, "stage_code": self._stage_code(), "device": lat.get("device"), "platform": lat.get("platform"),
+            "git": self.code, "stage_code": self._stage_code(),
+            # the card is where the evaluation ran (older eval records lack it: the latency's machine)
+            "device": ev.get("device") or lat.get("device"), "platform": ev.get("platform") or lat.get("platform"),
+            "latency_device": lat.get("device"),
             "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
             "training": self._training_summary(train_rows, eval_rows),
             "curves": {k: {**binned_curves(v), **held_out_curve(eval_rows[k])} for k, v in train_rows.items()},
@@ -632,6 +636,14 @@ class Job(StageJob):
             shutil.copy(plot, os.path.join(d, "success_vs_level.png"))
         return {"line": f"wrote {os.path.join(d, 'report.md')}", "report": os.path.join(d, "report.md"),
                 "markdown": md}
+
+
+def _device_fields() -> dict:
+    """``{"device": kind, "platform": name}`` of the first JAX device (``"NVIDIA H200"``, ``"gpu"``)."""
+    import jax
+
+    dev = jax.devices()[0]
+    return {"device": dev.device_kind, "platform": dev.platform}
 
 
 def _section_lines(title: str, table: str) -> list[str]:
