@@ -290,11 +290,11 @@ class Job(StageJob):
                                             "demos_per_task": r.demos_per_task, "seed": r.demo_seed,
                                             "env_cfg": env_rec}, self._run_demos),
             Stage("pretrain_rgb", d("pretrain_rgb"), ("demos",),
-                  {"policy": exp.policy.to_dict(), "train": exp.pretrain.to_dict(), "model_seed": exp.model_seed,
+                  {"policy": exp.policy.to_dict(), "train": _stage_train(exp.pretrain), "model_seed": exp.model_seed,
                    **held},
                   self._run_pretrain, exp.policy, exp.pretrain.num_steps),
             Stage("distill_events", d("distill_events"), ("demos", "pretrain_rgb"),
-                  {"policy": exp.policy.to_dict(), "train": exp.distill.to_dict(), "model_seed": exp.model_seed,
+                  {"policy": exp.policy.to_dict(), "train": _stage_train(exp.distill), "model_seed": exp.model_seed,
                    **held},
                   self._run_distill, exp.policy, exp.distill.num_steps),
         ]
@@ -303,7 +303,7 @@ class Job(StageJob):
             deps = ("demos", "pretrain_rgb") + (("distill_events",) if pol.has_events else ())
             tcfg = self._train_cfg(m)
             stages.append(Stage(f"train_{m}", d(f"train_{m}"), deps,
-                                {"method": m, "policy": pol.to_dict(), "train": tcfg.to_dict(),
+                                {"method": m, "policy": pol.to_dict(), "train": _stage_train(tcfg),
                                  "model_seed": exp.model_seed, **held},
                                 lambda resume, m=m: self._run_train(m, resume), pol, tcfg.num_steps))
         trained = tuple(f"train_{split_eval(e)[0]}" for e in r.evals)
@@ -636,6 +636,14 @@ class Job(StageJob):
             shutil.copy(plot, os.path.join(d, "success_vs_level.png"))
         return {"line": f"wrote {os.path.join(d, 'report.md')}", "report": os.path.join(d, "report.md"),
                 "markdown": md}
+
+
+def _stage_train(cfg) -> dict:
+    """A stage's TrainConfig as its identity holds it: ``device_batches`` (where batches are gathered, the
+    same values either way) left out, so a stage trained with host batches counts as done for device ones."""
+    d = cfg.to_dict()
+    d.pop("device_batches", None)
+    return d
 
 
 def _device_fields() -> dict:

@@ -43,6 +43,10 @@ class TrainConfig(JsonConfig):
     with events disabled at inference; 0 = off (the paper's recipe).  Unlike ``event_dropout`` the
     event encoder and interface are bypassed, not fed zeros.  A blind policy (``PolicyConfig.blind``,
     the events-only control) ignores it: its events are all it sees.
+    device_batches: the policy stages gather their demo batches on the device from a device-resident copy of
+    the demos (:class:`eventvla_jax.data.device_batches.DeviceBatches`: the same anchors and values as the
+    host loader, without building ~50 MB of float32 per step on the host at 64 px); False (default): on the
+    host.  An execution choice, not a recipe: the pipeline leaves it out of a stage's identity.
     """
 
     lr: float = 5e-5
@@ -65,6 +69,7 @@ class TrainConfig(JsonConfig):
     low_light_prob: float = 0.0
     event_dropout: float = 0.0
     event_path_dropout: float = dataclasses.field(default=0.0, metadata=OMIT_DEFAULT)
+    device_batches: bool = dataclasses.field(default=False, metadata=OMIT_DEFAULT)
 
     def __post_init__(self):
         def num(name, lo, *, strict, integer):
@@ -92,6 +97,8 @@ class TrainConfig(JsonConfig):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1.0:
                 raise ValueError(f"TrainConfig.{name} must be a probability in [0, 1], got {v!r}")
+        if not isinstance(self.device_batches, bool):
+            raise ValueError(f"TrainConfig.device_batches must be true or false, got {self.device_batches!r}")
         if self.decay_step and self.warmup_steps > self.decay_step:
             raise ValueError(f"TrainConfig.warmup_steps={self.warmup_steps} must be <= decay_step={self.decay_step}")
 

@@ -196,8 +196,15 @@ def _new_model(exp: ExperimentConfig) -> EventVLAPolicy:
     return EventVLAPolicy(exp.policy, rngs=nnx.Rngs(exp.model_seed))
 
 
-def _batch_fn(cfg: PolicyConfig, batch_size: int, data=None, seed: int = 0, pool=None, with_events: bool = True):
+def _batch_fn(cfg: PolicyConfig, batch_size: int, data=None, seed: int = 0, pool=None, with_events: bool = True,
+              device: bool = False):
+    """The stage's ``batches(step, key)``: from the demos (on the host, or gathered on the device with
+    ``device``: :class:`~eventvla_jax.data.device_batches.DeviceBatches`, same anchors and values), else synthetic."""
     if data is not None:
+        if device:
+            from ..data.device_batches import DeviceBatches
+
+            return DeviceBatches(data, with_events=with_events).batch_fn(seed, batch_size, pool, with_events)
         return data.batch_fn(seed, batch_size, pool, with_events)
     make = jax.jit(lambda key: synthetic_batch(cfg, key, batch_size))
     return lambda step, key: make(key)
@@ -250,7 +257,8 @@ def pretrain_rgb(exp: ExperimentConfig, run_dir: str | os.PathLike, *, resume: b
     pool, eval_fn, split = _held_out(exp, data, cfg, use_events=False)
     model = _new_model(exp)
     return train(model, _policy_loss(exp.policy, use_events=False, tcfg=cfg),
-                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed, pool, with_events=False), cfg,
+                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed, pool, with_events=False,
+                           device=cfg.device_batches), cfg,
                  trainable_filter("pretrain_rgb"), run_dir, resume=resume,
                  meta=_meta(exp, "pretrain_rgb", data, **split), eval_fn=eval_fn,
                  with_key=True, progress=progress, name="pretrain_rgb")
@@ -328,7 +336,7 @@ def train_eventvla(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_d
         loaded["distill_checkpoint"] = {"dir": src2, "step": side2["step"]}
     pool, eval_fn, split = _held_out(exp, data, cfg, use_events=exp.policy.has_events)
     return train(model, _policy_loss(exp.policy, use_events=True, tcfg=cfg),
-                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed, pool), cfg,
+                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed, pool, device=cfg.device_batches), cfg,
                  trainable_filter("train_eventvla"), run_dir, resume=resume,
                  meta=_meta(exp, "train_eventvla", data, **loaded, **split), eval_fn=eval_fn,
                  with_key=True, progress=progress, name=name)

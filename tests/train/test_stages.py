@@ -324,3 +324,25 @@ def test_pick_anchors_is_even_and_whole_batches():
     np.testing.assert_array_equal(pick_anchors(np.arange(5), 512, 16), np.arange(5))  # fewer than a batch: all
     with pytest.raises(ValueError, match="held-out"):
         pick_anchors(np.zeros(0, np.int64), 8, 4)
+
+
+@pytest.mark.slow
+def test_device_batches_train_stage1_exactly_as_host_batches(tmp_path):
+    """pretrain.device_batches=true gathers the same batches on the device: the same losses step for step;
+    the pipeline's stage identity leaves the switch out; a non-bool is refused."""
+    import dataclasses
+
+    from eventvla_jax.pipeline.main_job import _stage_train
+
+    exp = configs.get("tiny")
+    exp = dataclasses.replace(exp, pretrain=exp.pretrain.replace(batch_size=4))
+    data = tmp_path / "demos"
+    _tiny_dataset(data, exp.policy.image_size)
+    host = pretrain_rgb(exp, tmp_path / "host", steps=3, progress=False, data_dir=data)
+    dev_exp = dataclasses.replace(exp, pretrain=exp.pretrain.replace(device_batches=True))
+    dev = pretrain_rgb(dev_exp, tmp_path / "dev", steps=3, progress=False, data_dir=data)
+    assert [r["loss"] for r in dev.history] == [r["loss"] for r in host.history]
+    assert _stage_train(dev_exp.pretrain) == _stage_train(exp.pretrain) == exp.pretrain.to_dict()
+    assert "device_batches" in dev_exp.pretrain.to_dict() and "device_batches" not in exp.pretrain.to_dict()
+    with pytest.raises(ValueError, match="device_batches must be true or false"):
+        exp.pretrain.replace(device_batches=1)
