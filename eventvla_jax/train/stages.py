@@ -196,6 +196,12 @@ def _new_model(exp: ExperimentConfig) -> EventVLAPolicy:
     return EventVLAPolicy(exp.policy, rngs=nnx.Rngs(exp.model_seed))
 
 
+def _reads_events(cfg: PolicyConfig) -> bool:
+    """Whether a stage-3 policy reads the demos' event history or future-PREI target: not RGB only nor the blind
+    control (fusion ``none``, no event head), whose batches then skip those fields (the same loss)."""
+    return cfg.has_events or cfg.has_event_head
+
+
 def _batch_fn(cfg: PolicyConfig, batch_size: int, data=None, seed: int = 0, pool=None, with_events: bool = True,
               device: bool = False):
     """The stage's ``batches(step, key)``: from the demos (on the host, or gathered on the device with
@@ -336,7 +342,8 @@ def train_eventvla(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_d
         loaded["distill_checkpoint"] = {"dir": src2, "step": side2["step"]}
     pool, eval_fn, split = _held_out(exp, data, cfg, use_events=exp.policy.has_events)
     return train(model, _policy_loss(exp.policy, use_events=True, tcfg=cfg),
-                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed, pool, device=cfg.device_batches), cfg,
+                 _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed, pool, with_events=_reads_events(exp.policy),
+                           device=cfg.device_batches), cfg,
                  trainable_filter("train_eventvla"), run_dir, resume=resume,
                  meta=_meta(exp, "train_eventvla", data, **loaded, **split), eval_fn=eval_fn,
                  with_key=True, progress=progress, name=name)

@@ -313,6 +313,28 @@ def test_stage1_loss_is_the_same_without_the_event_fields(tmp_path):
     assert float(a) == float(b)
 
 
+def test_rgb_only_stage3_loss_is_the_same_without_the_event_fields(tmp_path):
+    """Stage 3 of RGB only (fusion none, no event head) reads its batches without the event history and the
+    future-PREI target: its loss, augmentation and event dropout included, is the same as on the full batch."""
+    from eventvla_jax.model import EventVLAPolicy
+    from eventvla_jax.train.stages import _policy_loss, _reads_events, open_dataset
+
+    exp = configs.get("tiny")
+    pol = exp.policy.replace(fusion="none", aux="none")
+    assert not _reads_events(pol) and _reads_events(exp.policy)
+    assert _reads_events(exp.policy.replace(blind=True))  # the events-only control: its events are its view
+    tcfg = exp.train.replace(shift_px=2, low_light_prob=0.5, event_dropout=0.5, event_path_dropout=0.3)
+    data = tmp_path / "demos"
+    _tiny_dataset(data, pol.image_size)
+    ds = open_dataset(pol, data)
+    model = EventVLAPolicy(pol, rngs=nnx.Rngs(0))
+    loss_fn = _policy_loss(pol, use_events=True, tcfg=tcfg)
+    idx, key = np.arange(6), jax.random.PRNGKey(4)
+    a, _ = loss_fn(model, ds.get(idx), 0, key)
+    b, _ = loss_fn(model, ds.get(idx, with_events=False), 0, key)
+    assert float(a) == float(b)
+
+
 def test_pick_anchors_is_even_and_whole_batches():
     from eventvla_jax.train.validation import pick_anchors
 
