@@ -31,9 +31,7 @@ import numpy as np
 
 from eventvla_jax.data import DemoDataset, ShardWriter
 from eventvla_jax.data.device_batches import DeviceBatches
-
-HBM_BYTES_PER_S = {"H100": 3.35e12, "H200": 4.8e12, "A100": 2.0e12}
-
+from eventvla_jax.hardware import hbm_peak
 
 def write_dataset(root, *, size: int, episodes: int, steps: int, wrist: bool, seed: int = 0) -> None:
     """``episodes`` random episodes of ``steps`` steps in one shard (uint8 event maps, ~10 % active)."""
@@ -82,14 +80,14 @@ def main(argv=None) -> int:
         if getattr(a, name) < 1:
             ap.error(f"--{name} must be >= 1, got {getattr(a, name)}")
     dev = jax.devices()[0]
-    peak = next((v for k, v in HBM_BYTES_PER_S.items() if k in dev.device_kind), None)
+    _, peak = hbm_peak()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         write_dataset(tmp, size=a.size, episodes=a.episodes, steps=a.steps, wrist=not a.no_wrist)
         ds = DemoDataset(tmp, history=a.history, chunk=a.chunk, use_wrist=not a.no_wrist)
         t0 = time.perf_counter()
         dbs = DeviceBatches(ds)
-        jax.block_until_ready(dbs._fields)
+        jax.block_until_ready(dbs.get([0]))  # the upload is asynchronous: wait for it
         upload_s = time.perf_counter() - t0
 
         def idx(i):

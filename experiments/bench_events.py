@@ -34,19 +34,10 @@ import numpy as np
 
 from eventvla_jax.events import EventStream, PREIConfig, TimeSurfaceConfig, prei, time_surface
 from eventvla_jax.events.scenes import list_capacity, moving_scene_frames
+from eventvla_jax.hardware import hbm_peak
 
 RESOLUTIONS = {"128x128": (128, 128), "346x260": (260, 346), "640x480": (480, 640)}
-# Peak HBM bandwidth in bytes/s by device kind (vendor figures).
-HBM_BYTES_PER_S = {"H100": 3.35e12, "H200": 4.8e12, "A100": 2.0e12}
 EVENT_BYTES = 4 + 4 + 4 + 1 + 1  # x, y, t int32 + p int8 + valid bool
-
-
-def hbm_peak():
-    kind = jax.devices()[0].device_kind
-    for k, v in HBM_BYTES_PER_S.items():
-        if k in kind:
-            return kind, v
-    return kind, None
 
 
 def make_events(n, h, w, seed=0, span_us=40_000):

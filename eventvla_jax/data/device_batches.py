@@ -26,15 +26,15 @@ import numpy as np
 
 from .loader import DemoDataset
 
+# q -> q / 255 as the host decodes it (np.divide(q, float32(255)) and uint8 / float32(255) alike)
+_U8_TABLE = np.divide(np.arange(256, dtype=np.uint8), np.float32(255), dtype=np.float32)
+
+
 def _decode(a: jax.Array) -> jax.Array:
     """Stored maps -> float32 in [0, 1]: uint8 through :data:`_U8_TABLE`, float16 by a cast."""
     if a.dtype == jnp.uint8:  # a table, not a division: XLA turns x / 255 into x * (1 / 255), off by an ulp
         return jnp.asarray(_U8_TABLE)[a.astype(jnp.int32)]
     return a.astype(jnp.float32)
-
-
-# q -> q / 255 as the host decodes it (np.divide(q, float32(255)) and uint8 / float32(255) alike)
-_U8_TABLE = np.divide(np.arange(256, dtype=np.uint8), np.float32(255), dtype=np.float32)
 
 
 class DeviceBatches:

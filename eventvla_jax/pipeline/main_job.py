@@ -484,16 +484,14 @@ class Job(StageJob):
         d = self.by_name["latency"].dir
         import jax
 
-        dev = jax.devices()[0]
-        doc = {**_device_fields(), "jax": jax.__version__, "baseline": base,
-               "rows": rows}
+        doc = {**_device_fields(), "jax": jax.__version__, "baseline": base, "rows": rows}
         write_json_atomic(os.path.join(d, "latency.json"), doc)
         with open(os.path.join(d, "latency.md"), "w") as f:
             f.write(latency_lib.markdown(rows))
         main = next((x for x in rows if x["name"] == "eventvla"), rows[0])
         dl = "" if main["dlat_ms"] is None else f" (ΔLat {main['dlat_ms']:+.3f} ms, {main['dlat_pct']:+.1f} %)"
-        return {"line": f"{main['label']}: {main['median_ms']:.3f} ms{dl} on {dev.device_kind}", "rows": rows,
-                "device": dev.device_kind, "platform": dev.platform}
+        return {"line": f"{main['label']}: {main['median_ms']:.3f} ms{dl} on {doc['device']}", "rows": rows,
+                "device": doc["device"], "platform": doc["platform"]}
 
     def _training_rows(self) -> dict:
         """``{stage: its training rows}`` (``metrics.jsonl``, kind "train") of every training stage that has any."""
