@@ -29,6 +29,7 @@ class ConstPolicy(nnx.Module):
         return PolicyOutput(actions=a.at[..., 6].set(-1.0))
 
 
+@pytest.mark.slow  # two concurrent rollout compiles, ~60 s on 2 CPU cores
 def test_precompile_many_in_threads_then_sweep(env_plain, tokenizer):
     pol = ConstPolicy(PCFG)
     params = nnx.state(pol)
