@@ -32,7 +32,9 @@ here, the random policy's in the rollout).  Only the first scene group of
 each suite (``tasks.scene_groups``; long has three) is measured unless ``--group-index`` says
 otherwise; the output says which.  Image size: the policy config's unless ``--image-size``.
 ``--set policy.FIELD=VALUE`` (repeatable) changes a field of the preset's policy, as in run_all.py
-(``--image-size`` applies on top).
+(``--image-size`` applies on top).  ``--collisions default coarse`` measures each suite under both collision models
+(``coarse``: the opt-in ``tasks.coarse_collisions``) and adds a table setting their physics and whole
+rollout rows side by side.
 
     python experiments/bench_breakdown.py --config small --suites spatial object goal long \\
         --envs 500 --steps 20 --json results/breakdown_<card>.json                 # GPU, sweep sizes
@@ -40,10 +42,12 @@ otherwise; the output says which.  Image size: the policy config's unless ``--im
         --config tiny --suites spatial --envs 2 --levels clean ll_severe --steps 2 --image-size 16 \\
         --repeats 1                                                                 # CPU smoke run
     python experiments/bench_breakdown.py --config small --set policy.use_wrist=true --suites goal  # GPU, + wrist
+    python experiments/bench_breakdown.py --config small --suites spatial --collisions default coarse  # GPU
 
-PREDICTIONS (not measurements; no GPU figure exists yet) for ``--config small`` (128 px, no
-wrist, K = 8, 8-frame PREI history, 10 physics sub-steps and 5 agentview frames per control
-step) at B = 500 x 4 = 2,000 on an H100 / H200, spatial, derived from BENCHMARKS.md:
+PREDICTIONS (written before the first GPU run, kept as made; BENCHMARKS.md has the H200 measurement
+of 2026-12-24 beside them: rollout 437 ms, physics 413 ms at zero actions, renders 65 ms, DVS + PREI
+59 ms, policy 13 ms per control step) for ``--config small`` (128 px, no wrist, K = 8, 8-frame PREI
+history, 10 physics sub-steps and 5 agentview frames per control step) at B = 500 x 4 = 2,000 on an H100 / H200, spatial, derived from BENCHMARKS.md:
 
 * whole rollout step (8): ~450 ms.  The split sweep ran spatial at 4,412 env control steps/s
   with 2,000 envs per call (H200): 2,000 / 4,412 = 453 ms per batch step (object 540, goal 467;
@@ -97,6 +101,7 @@ SUITES = ("spatial", "object", "goal", "long")
 COMPONENTS = (("physics", "1. physics"), ("agentview", "2. agentview renders"), ("wrist", "3. wrist render"),
               ("dvs", "4. DVS + PREI update"), ("degrade", "5. degradation"), ("policy", "6. policy"))
 WHOLE = (("env_step", "7. whole env step (zero actions)"), ("rollout", "8. whole rollout step"))
+COLLISIONS = ("default", "coarse")  # the suites' collision models (--collisions)
 SUM_LABEL, OTHER_LABEL = "sum of 1-6", "other / host (8 - sum of 1-6)"
 
 
@@ -232,15 +237,16 @@ def episode_inputs(env, envs: int, n_levels: int, seed: int, key_ids):
     return t_idx[sel], np.broadcast_to(keys[sel][None], (n_levels,) + keys[sel].shape)
 
 
-def breakdown_suite(suite: str, group, model, tok, a) -> list:
-    """Time every component for ``suite``'s scene ``group`` (None: the shared scene); returns rows
+def breakdown_suite(suite: str, group, model, tok, a, collisions: str = "default") -> list:
+    """Time every component for ``suite``'s scene ``group`` (None: the shared scene) under the collision
+    model ``collisions`` ("default" or "coarse": ``tasks.coarse_collisions``); returns rows
     ``{"component", "label", "ms_per_step", "compile_s", "ms_per_call", "calls"}`` (ms of one
     control step of the whole batch; None for a component not run)."""
     pcfg = model.cfg
     graphdef, params = nnx.split(model)
     env_cfg = EnvConfig(image_size=pcfg.image_size, history=pcfg.history_len, render_wrist=pcfg.use_wrist,
                         events=True, event_camera=pcfg.event_camera)
-    env = rollout_lib.suite_env(suite, env_cfg, tasks=group)
+    env = rollout_lib.suite_env(suite, env_cfg, coarse=collisions == "coarse", tasks=group)
     n_lv, e = len(a.levels), a.envs
     b = n_lv * e
     levels = degrade.stack_levels(a.levels)
@@ -292,7 +298,7 @@ def breakdown_suite(suite: str, group, model, tok, a) -> list:
     rows.append({"component": "rollout", "label": WHOLE[1][1], "ms_per_step": 1e3 * statistics.median(runs) / a.steps,
                  "compile_s": compile_s, "ms_per_call": None, "calls": plans})
     _progress(suite, rows[-1])
-    meta = {"suite": suite, "tasks": list(group) if group is not None else None, "B": b,
+    meta = {"suite": suite, "collisions": collisions, "tasks": list(group) if group is not None else None, "B": b,
             "replan": ro.replan, "n_substeps": env.cfg.n_substeps, "frames_per_step": env.cfg.frames_per_step}
     return [dict(meta, **r) for r in rows]
 
@@ -336,6 +342,27 @@ def format_table(rows: list) -> str:
     return "\n".join(out)
 
 
+def format_collisions(rows: list) -> str:
+    """Markdown table setting each suite's collision models side by side: physics (row 1) and the whole
+    rollout step (row 8) in ms per control step, and each one's speed-up over the suite's default model."""
+    by = {}
+    for r in rows:
+        if r["component"] in ("physics", "rollout"):
+            by.setdefault(r["suite"], {}).setdefault(r.get("collisions", "default"), {})[r["component"]] = r["ms_per_step"]
+    out = ["| suite | collisions | physics (ms / step) | speed-up | whole rollout step (ms / step) | speed-up |",
+           "|---|---|---|---|---|---|"]
+    for suite, models in by.items():
+        base = models.get("default", {})
+        for name, ms in models.items():
+            cells = []
+            for k in ("physics", "rollout"):
+                v, b0 = ms.get(k), base.get(k)
+                cells.append("—" if v is None else f"{v:.3f}")
+                cells.append(f"{b0 / v:.2f}x" if v and b0 else "—")
+            out.append(f"| {suite} | {name} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
 # ----------------------------------------------------------------------------- CLI
 
 
@@ -352,6 +379,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--image-size", type=int, default=None, help="agentview / policy image size (default: the config's)")
     ap.add_argument("--group-index", type=int, default=0,
                     help="which of each suite's scene groups (tasks.scene_groups) to measure (default: the first)")
+    ap.add_argument("--collisions", nargs="+", default=["default"],
+                    help=f"collision model(s) to measure, side by side, of {list(COLLISIONS)} (coarse: the "
+                         "suites' opt-in tasks.coarse_collisions)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="rows, rewritten after every suite")
     add_set_argument(ap, help="override a field of the --config preset's policy: policy.FIELD=VALUE, VALUE read "
@@ -364,7 +394,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     bad = [lv for lv in a.levels if lv not in degrade.LEVEL_NAMES]
     if bad:
         raise SystemExit(f"--levels: unknown level(s) {bad}; valid: {list(degrade.LEVEL_NAMES)}")
-    for name in ("suites", "levels"):
+    bad = [c for c in a.collisions if c not in COLLISIONS]
+    if bad:
+        raise SystemExit(f"--collisions: unknown collision model(s) {bad}; valid: {list(COLLISIONS)}")
+    for name in ("suites", "levels", "collisions"):
         v = getattr(a, name)
         if len(set(v)) != len(v):
             raise SystemExit(f"--{name} names one twice: {v}")
@@ -400,7 +433,7 @@ def main(argv=None) -> dict:
     b = a.envs * len(a.levels)
     settings = {"device": dev, "jax": jax.__version__, "config": a.config, "image_size": pcfg.image_size,
                 "use_wrist": pcfg.use_wrist, "envs": a.envs, "levels": list(a.levels), "B": b, "steps": a.steps,
-                "repeats": a.repeats, "group_index": a.group_index, "seed": a.seed}
+                "repeats": a.repeats, "group_index": a.group_index, "seed": a.seed, "collisions": list(a.collisions)}
     if a.sets:
         settings["sets"] = list(a.sets)
     header = (f"## Rollout step breakdown — {dev}, jax {jax.__version__}, B = {a.envs} envs x {len(a.levels)} levels "
@@ -411,14 +444,17 @@ def main(argv=None) -> dict:
     for suite in a.suites:
         group, n_groups = a.groups[suite]
         tok = WordTokenizer.from_instructions(sorted(t.instruction for t in tasks_lib.get_suite(suite)))
-        srows = breakdown_suite(suite, group, model, tok, a)
-        rows.extend(srows)
         where = ("its shared scene" if group is None else
                  f"scene group {a.group_index} of {n_groups} (tasks {', '.join(map(str, group))}); "
                  "only this group measured")
-        tables.append(f"### {suite} — {where}\n\n{format_table(srows)}")
-        if a.json:
-            write_json_atomic(a.json, {"settings": settings, "rows": rows})
+        for coll in a.collisions:
+            srows = breakdown_suite(suite, group, model, tok, a, collisions=coll)
+            rows.extend(srows)
+            tables.append(f"### {suite}, {coll} collisions — {where}\n\n{format_table(srows)}")
+            if a.json:
+                write_json_atomic(a.json, {"settings": settings, "rows": rows})
+    if len(a.collisions) > 1:
+        tables.append("### collision models side by side\n\n" + format_collisions(rows))
     print("\n" + header + "\n")
     print("\n\n".join(tables))
     return {"settings": settings, "rows": rows}
