@@ -1,5 +1,6 @@
 """Every device campaign (experiments/device/campaigns/*.txt) plans: its run_all arguments and --set items
-are valid, so no GPU call is spent on a typo.  A dry run writes nothing.  The lines are split as run.sh splits
+are valid, and so are its @check lines' for a script with ``parse_args`` (bench_breakdown), so no GPU call is
+spent on a typo.  A dry run writes nothing.  The lines are split as run.sh splits
 them (bash word splitting of an unquoted variable, no globbing: whitespace only, quotes stay literal)."""
 import glob
 import io
@@ -9,6 +10,7 @@ import pytest
 
 from eventvla_jax.pipeline import main_job
 from eventvla_jax.pipeline.paths import ROOT
+from tests._scripts import load_script
 
 CAMPAIGNS = sorted(glob.glob(os.path.join(ROOT, "experiments", "device", "campaigns", "*.txt")))
 
@@ -28,11 +30,16 @@ def test_there_are_campaigns():
 
 @pytest.mark.parametrize("path", CAMPAIGNS, ids=lambda p: os.path.basename(p))
 def test_campaign_lines_plan(path, tmp_path):
-    variants, checks = [], 0
+    variants, checks, parsers = [], 0, {}
     for variant, args in _lines(path):
         if variant == "@check":
             assert args and os.path.exists(os.path.join(ROOT, args[0])), f"{path}: check script {args[:1]} missing"
             assert "--json" not in args  # run.sh adds it
+            script = os.path.basename(args[0])[:-3]
+            if args[0].startswith("experiments/") and script not in parsers:
+                parsers[script] = getattr(load_script(script), "parse_args", None)
+            if parsers.get(script) is not None:  # a script that validates its arguments before compiling
+                parsers[script](args[1:] + ["--json", str(tmp_path / "check.json")])
             checks += 1
             continue
         variants.append(variant)
