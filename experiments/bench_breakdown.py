@@ -32,9 +32,9 @@ here, the random policy's in the rollout).  Only the first scene group of
 each suite (``tasks.scene_groups``; long has three) is measured unless ``--group-index`` says
 otherwise; the output says which.  Image size: the policy config's unless ``--image-size``.
 ``--set policy.FIELD=VALUE`` (repeatable) changes a field of the preset's policy, as in run_all.py
-(``--image-size`` applies on top).  ``--collisions default coarse`` measures each suite under both collision models
-(``coarse``: the opt-in ``tasks.coarse_collisions``) and adds a table setting their physics and whole
-rollout rows side by side.
+(``--image-size`` applies on top).  ``--collisions default coarse`` measures each suite under both
+collision models (``coarse``: the opt-in ``tasks.coarse_collisions``) and adds a table setting their
+physics and whole rollout rows side by side.
 
     python experiments/bench_breakdown.py --config small --suites spatial object goal long \\
         --envs 500 --steps 20 --json results/breakdown_<card>.json                 # GPU, sweep sizes
@@ -47,7 +47,8 @@ rollout rows side by side.
 PREDICTIONS (written before the first GPU run, kept as made; BENCHMARKS.md has the H200 measurement
 of 2026-12-24 beside them: rollout 437 ms, physics 413 ms at zero actions, renders 65 ms, DVS + PREI
 59 ms, policy 13 ms per control step) for ``--config small`` (128 px, no wrist, K = 8, 8-frame PREI
-history, 10 physics sub-steps and 5 agentview frames per control step) at B = 500 x 4 = 2,000 on an H100 / H200, spatial, derived from BENCHMARKS.md:
+history, 10 physics sub-steps and 5 agentview frames per control step) at B = 500 x 4 = 2,000 on an
+H100 / H200, spatial, derived from BENCHMARKS.md:
 
 * whole rollout step (8): ~450 ms.  The split sweep ran spatial at 4,412 env control steps/s
   with 2,000 envs per call (H200): 2,000 / 4,412 = 453 ms per batch step (object 540, goal 467;
@@ -383,7 +384,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help=f"collision model(s) to measure, side by side, of {list(COLLISIONS)} (coarse: the "
                          "suites' opt-in tasks.coarse_collisions)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--json", default=None, help="rows, rewritten after every suite")
+    ap.add_argument("--json", default=None, help="rows, rewritten after every suite and collision model")
     add_set_argument(ap, help="override a field of the --config preset's policy: policy.FIELD=VALUE, VALUE read "
                               "as JSON or else a string; repeatable (--image-size applies on top)")
     a = ap.parse_args(argv)
