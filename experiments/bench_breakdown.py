@@ -248,6 +248,7 @@ def breakdown_suite(suite: str, group, model, tok, a, collisions: str = "default
     env_cfg = EnvConfig(image_size=pcfg.image_size, history=pcfg.history_len, render_wrist=pcfg.use_wrist,
                         events=True, event_camera=pcfg.event_camera)
     env = rollout_lib.suite_env(suite, env_cfg, coarse=collisions == "coarse", tasks=group)
+    tag = suite if collisions == "default" else f"{suite} ({collisions})"  # progress lines
     n_lv, e = len(a.levels), a.envs
     b = n_lv * e
     levels = degrade.stack_levels(a.levels)
@@ -282,7 +283,7 @@ def breakdown_suite(suite: str, group, model, tok, a, collisions: str = "default
             row.update(ms_per_step=1e3 * t / a.steps, compile_s=c,
                        ms_per_call=1e3 * t / n_calls if n_calls else None, calls=n_calls)
         rows.append(row)
-        _progress(suite, row)
+        _progress(tag, row)
     # the whole rollout, compiled as the sweep does and called as run_suite calls it
     compile_s = precompile(ro, params, a.levels, e)
     run = lambda: jax.block_until_ready(ro(params, keys, task_idx, levels))  # noqa: E731
@@ -298,13 +299,13 @@ def breakdown_suite(suite: str, group, model, tok, a, collisions: str = "default
                            "(envs done early?)")
     rows.append({"component": "rollout", "label": WHOLE[1][1], "ms_per_step": 1e3 * statistics.median(runs) / a.steps,
                  "compile_s": compile_s, "ms_per_call": None, "calls": plans})
-    _progress(suite, rows[-1])
+    _progress(tag, rows[-1])
     meta = {"suite": suite, "collisions": collisions, "tasks": list(group) if group is not None else None, "B": b,
             "replan": ro.replan, "n_substeps": env.cfg.n_substeps, "frames_per_step": env.cfg.frames_per_step}
     return [dict(meta, **r) for r in rows]
 
 
-def _progress(suite, row):
+def _progress(tag, row):
     ms = "—" if row["ms_per_step"] is None else f"{row['ms_per_step']:.3f} ms / step, compile {row['compile_s']:.1f} s"
     print(f"  {suite}: {row['label']}: {ms}", file=sys.stderr, flush=True)
 
