@@ -305,7 +305,7 @@ def breakdown_suite(suite: str, group, model, tok, a, collisions: str = "default
     return [dict(meta, **r) for r in rows]
 
 
-def _progress(tag, row):
+def _progress(suite, row):
     ms = "—" if row["ms_per_step"] is None else f"{row['ms_per_step']:.3f} ms / step, compile {row['compile_s']:.1f} s"
     print(f"  {suite}: {row['label']}: {ms}", file=sys.stderr, flush=True)
 
