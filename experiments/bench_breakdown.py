@@ -32,8 +32,8 @@ here, the random policy's in the rollout).  Only the first scene group of
 each suite (``tasks.scene_groups``; long has three) is measured unless ``--group-index`` says
 otherwise; the output says which.  Image size: the policy config's unless ``--image-size``.
 ``--set policy.FIELD=VALUE`` (repeatable) changes a field of the preset's policy, as in run_all.py
-(``--image-size`` applies on top).  ``--collisions default coarse`` measures each suite under both
-collision models (``coarse``: the opt-in ``tasks.coarse_collisions``) and adds a table setting their
+(``--image-size`` applies on top).  ``--collisions full coarse`` measures each suite under both
+collision models (``coarse``: ``tasks.coarse_collisions``, the default; ``full``: every drawn geom collides) and adds a table setting their
 physics and whole rollout rows side by side.
 
     python experiments/bench_breakdown.py --config small --suites spatial object goal long \\
@@ -42,7 +42,7 @@ physics and whole rollout rows side by side.
         --config tiny --suites spatial --envs 2 --levels clean ll_severe --steps 2 --image-size 16 \\
         --repeats 1                                                                 # CPU smoke run
     python experiments/bench_breakdown.py --config small --set policy.use_wrist=true --suites goal  # GPU, + wrist
-    python experiments/bench_breakdown.py --config small --suites spatial --collisions default coarse  # GPU
+    python experiments/bench_breakdown.py --config small --suites spatial --collisions full coarse  # GPU
 
 PREDICTIONS (written before the first GPU run, kept as made; BENCHMARKS.md has the H200 measurement
 of 2026-12-24 beside them: rollout 437 ms, physics 413 ms at zero actions, renders 65 ms, DVS + PREI
@@ -102,7 +102,7 @@ SUITES = ("spatial", "object", "goal", "long")
 COMPONENTS = (("physics", "1. physics"), ("agentview", "2. agentview renders"), ("wrist", "3. wrist render"),
               ("dvs", "4. DVS + PREI update"), ("degrade", "5. degradation"), ("policy", "6. policy"))
 WHOLE = (("env_step", "7. whole env step (zero actions)"), ("rollout", "8. whole rollout step"))
-COLLISIONS = ("default", "coarse")  # the suites' collision models (--collisions)
+COLLISIONS = ("coarse", "full")  # the suites' collision models (--collisions; EnvConfig.collisions)
 SUM_LABEL, OTHER_LABEL = "sum of 1-6", "other / host (8 - sum of 1-6)"
 
 
@@ -238,17 +238,17 @@ def episode_inputs(env, envs: int, n_levels: int, seed: int, key_ids):
     return t_idx[sel], np.broadcast_to(keys[sel][None], (n_levels,) + keys[sel].shape)
 
 
-def breakdown_suite(suite: str, group, model, tok, a, collisions: str = "default") -> list:
+def breakdown_suite(suite: str, group, model, tok, a, collisions: str = "coarse") -> list:
     """Time every component for ``suite``'s scene ``group`` (None: the shared scene) under the collision
-    model ``collisions`` ("default" or "coarse": ``tasks.coarse_collisions``); returns rows
+    model ``collisions`` ("coarse", the default: ``tasks.coarse_collisions``, or "full"); returns rows
     ``{"component", "label", "ms_per_step", "compile_s", "ms_per_call", "calls"}`` (ms of one
     control step of the whole batch; None for a component not run)."""
     pcfg = model.cfg
     graphdef, params = nnx.split(model)
     env_cfg = EnvConfig(image_size=pcfg.image_size, history=pcfg.history_len, render_wrist=pcfg.use_wrist,
-                        events=True, event_camera=pcfg.event_camera)
-    env = rollout_lib.suite_env(suite, env_cfg, coarse=collisions == "coarse", tasks=group)
-    tag = suite if collisions == "default" else f"{suite} ({collisions})"  # progress lines
+                        events=True, event_camera=pcfg.event_camera, collisions=collisions)
+    env = rollout_lib.suite_env(suite, env_cfg, tasks=group)
+    tag = suite if collisions == "coarse" else f"{suite} ({collisions})"  # progress lines
     n_lv, e = len(a.levels), a.envs
     b = n_lv * e
     levels = degrade.stack_levels(a.levels)
@@ -346,15 +346,16 @@ def format_table(rows: list) -> str:
 
 def format_collisions(rows: list) -> str:
     """Markdown table setting each suite's collision models side by side: physics (row 1) and the whole
-    rollout step (row 8) in ms per control step, and each one's speed-up over the suite's default model."""
+    rollout step (row 8) in ms per control step, and each one's speed-up over the suite's full model (rows
+    without a ``collisions`` field, made before the coarse model became the default, are full)."""
     by = {}
     for r in rows:
         if r["component"] in ("physics", "rollout"):
-            by.setdefault(r["suite"], {}).setdefault(r.get("collisions", "default"), {})[r["component"]] = r["ms_per_step"]
+            by.setdefault(r["suite"], {}).setdefault(r.get("collisions", "full"), {})[r["component"]] = r["ms_per_step"]
     out = ["| suite | collisions | physics (ms / step) | speed-up | whole rollout step (ms / step) | speed-up |",
            "|---|---|---|---|---|---|"]
     for suite, models in by.items():
-        base = models.get("default", {})
+        base = models.get("full", {})
         for name, ms in models.items():
             cells = []
             for k in ("physics", "rollout"):
@@ -381,9 +382,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--image-size", type=int, default=None, help="agentview / policy image size (default: the config's)")
     ap.add_argument("--group-index", type=int, default=0,
                     help="which of each suite's scene groups (tasks.scene_groups) to measure (default: the first)")
-    ap.add_argument("--collisions", nargs="+", default=["default"],
+    ap.add_argument("--collisions", nargs="+", default=["coarse"],
                     help=f"collision model(s) to measure, side by side, of {list(COLLISIONS)} (coarse: the "
-                         "suites' opt-in tasks.coarse_collisions)")
+                         "default, tasks.coarse_collisions; full: every drawn geom collides)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="rows, rewritten after every suite and collision model")
     add_set_argument(ap, help="override a field of the --config preset's policy: policy.FIELD=VALUE, VALUE read "

@@ -65,13 +65,14 @@ def default_env(cfg: env_lib.EnvConfig) -> env_lib.Env:
     return env_lib.Env(model, info, [env_lib.TaskSpec("lift_cube", "lift the cube", init_fn, success_fn)], cfg)
 
 
-def make_env(suite, cfg, coarse=False, task_subset=None):
+def make_env(suite, cfg, collisions=None, task_subset=None):
     if suite:
         from eventvla_jax.sim import tasks
 
-        return tasks.make_suite_env(suite, cfg, coarse=coarse, tasks=task_subset)
-    if coarse or task_subset:
-        raise ValueError("--coarse and --tasks need --suite (both are derived from a suite's tasks)")
+        return tasks.make_suite_env(suite, cfg, coarse=None if collisions is None else collisions == "coarse",
+                                    tasks=task_subset)
+    if collisions is not None or task_subset:
+        raise ValueError("--collisions and --tasks need --suite (both are properties of a suite's scenes)")
     return default_env(cfg)
 
 
@@ -156,7 +157,8 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--suite", default=None)
     ap.add_argument("--pipelines", nargs="+", default=["a", "b", "c", "d", "e"], choices=["a", "b", "c", "d", "e"])
-    ap.add_argument("--coarse", action="store_true", help="the suite's opt-in coarse collision model")
+    ap.add_argument("--collisions", choices=["coarse", "full"], default=None,
+                    help="with --suite: the scene's collision model (default: EnvConfig.collisions, coarse)")
     ap.add_argument("--tasks", nargs="+", type=_task_arg, default=None,
                     help="with --suite: the scene of these tasks only (names or indices; tasks.task_groups)")
     ap.add_argument("--json", type=Path, default=None)
@@ -165,7 +167,7 @@ def main(argv=None):
                               "repeatable")
     a = ap.parse_args(argv)
     cfgs = env_configs(a.size, a.sets)  # ValueError for a bad --size or --set, before any scene is built
-    envs = {p: make_env(a.suite, cfgs[p], a.coarse, a.tasks) for p in ("b", "c", "e")}
+    envs = {p: make_env(a.suite, cfgs[p], a.collisions, a.tasks) for p in ("b", "c", "e")}
     envs["a"], envs["d"] = envs["b"], envs["c"]
     levels = degrade.stack_levels()
     names = {"a": "physics only", "b": "+ RGB agentview & wrist", "c": "+ event camera & PREI",
@@ -187,7 +189,8 @@ def main(argv=None):
     n_sub = envs["a"].cfg.n_substeps
     size = scene_size(envs["a"].mj_model)
     sub = f" tasks {a.tasks}" if a.tasks else ""
-    print(f"\nscene: {a.suite or 'default tabletop'}{sub}{' (coarse collisions)' if a.coarse else ''}: {size['ngeom']} geoms, nv {size['nv']}, {size['ncon']} contact "
+    coll = f" ({envs['a'].cfg.collisions} collisions)" if a.suite else ""
+    print(f"\nscene: {a.suite or 'default tabletop'}{sub}{coll}: {size['ngeom']} geoms, nv {size['nv']}, {size['ncon']} contact "
           f"slots, {size['nefc']} constraint rows per physics step (MJX evaluates every slot every step)")
     print(f"\n## Env control steps/s — {dev}, jax {jax.__version__}, {a.size}x{a.size}, "
           f"{n_sub} physics sub-steps / control step, {envs['c'].cfg.frames_per_step} event frames / step"

@@ -120,7 +120,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--event-frames", default="render", choices=["render", "interp"],
                     help="the DVS sub-frames: each rendered (default) or interpolated from one render per control "
                          "step (EnvConfig.event_frames, docs/env.md)")
-    ap.add_argument("--coarse", action="store_true", help="the suites' opt-in coarse collision model")
+    ap.add_argument("--collisions", default="coarse", choices=["coarse", "full"],
+                    help="the suites' collision model (EnvConfig.collisions): coarse (the default, "
+                         "tasks.coarse_collisions) or full")
     ap.add_argument("--split", action=argparse.BooleanOptionalAction, default=True,
                     help="one env per tasks.task_groups group: scenes without the other groups' parked objects "
                          "(cheaper physics; same episode starts; default); --no-split: every suite in its shared scene")
@@ -162,7 +164,7 @@ def main(argv=None) -> dict:
     dev = jax.devices()[0].device_kind
     settings = {"device": dev, "jax": jax.__version__, "config": None if a.checkpoint else a.config,
                 "checkpoint": a.checkpoint, "levels": list(a.levels), "trials": a.trials, "batch": a.batch,
-                "max_steps": a.max_steps, "seed": a.seed, "coarse": a.coarse, "split": a.split}
+                "max_steps": a.max_steps, "seed": a.seed, "collisions": a.collisions, "split": a.split}
     if a.sets:
         settings["sets"] = list(a.sets)
     if a.event_frames != "render":  # absent at the default: earlier result files still resume
@@ -179,14 +181,15 @@ def main(argv=None) -> dict:
     pcfg = model.cfg
     graphdef, params = nnx.split(model)
     env_cfg = EnvConfig(image_size=pcfg.image_size, history=pcfg.history_len, render_wrist=pcfg.use_wrist,
-                        events=pcfg.has_events, event_camera=pcfg.event_camera, event_frames=a.event_frames)
+                        events=pcfg.has_events, event_camera=pcfg.event_camera, event_frames=a.event_frames,
+                        collisions=a.collisions)
     rows, t_all, jobs = list(done_rows), time.perf_counter(), []
     todo = [u for u in units if units[u]]
     if done_rows:
         print(f"  resumed from {a.json}: " + ", ".join(_label(r, a.levels) for r in done_rows) + " already measured",
               flush=True)
     for suite, group in todo:
-        env = rollout_lib.suite_env(suite, env_cfg, coarse=a.coarse, tasks=group)
+        env = rollout_lib.suite_env(suite, env_cfg, tasks=group)
         # the suite's vocabulary either way (a split sweep's envs hold a few of its instructions)
         tok = WordTokenizer.from_json(tok_json) if tok_json else WordTokenizer.from_instructions(
             sorted(t.instruction for t in tasks_lib.get_suite(suite)))

@@ -5,7 +5,7 @@
         --method "RGB only=runs/tiny/pretrain_rgb" [--suites spatial object goal long] \\
         [--levels clean ll_mild ll_dark ll_severe] [--trials 50] [--seed 0] [--batch 50] [--max-steps N] [--videos]
         [--event-source runs/tiny/rgb2event[:learned_prei|:learned_ts]] [--layout-shift 0.05] [--event-fps 100]
-        [--event-frames render|interp]
+        [--event-frames render|interp] [--collisions coarse|full]
 
 Writes ``<out>/<run>/results.md``, ``results.json``, ``success_vs_level.png`` (and, with ``--videos``,
 one GIF per method x suite x level).  The command line of :func:`eventvla_jax.eval.cross.evaluate`;
@@ -24,7 +24,7 @@ from eventvla_jax.eval import report, rollout
 from eventvla_jax.eval.cross import DEFAULT_SUITES, MethodSpec, evaluate, parse_event_source, parse_method
 from eventvla_jax.events.source import EVENT_FRAME_MODES
 from eventvla_jax.pipeline import compile_cache
-from eventvla_jax.sim.env import EnvConfig
+from eventvla_jax.sim.env import COLLISION_MODELS, EnvConfig
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--event-frames", choices=list(EVENT_FRAME_MODES), default="render",
                     help="EnvConfig.event_frames: render every DVS sub-frame, or interpolate them in log intensity "
                          "from one render per control step (docs/env.md)")
+    ap.add_argument("--collisions", choices=list(COLLISION_MODELS), default="coarse",
+                    help="EnvConfig.collisions: the suite scenes' collision model, coarse (the default, "
+                         "sim.tasks.coarse_collisions) or full")
     ap.add_argument("--fresh", action="store_true",
                     help="run every unit again, even one an interrupted earlier run into the same folder finished")
     ap.add_argument("--out", default="results")
@@ -84,7 +87,7 @@ def main(argv=None, env_factory: Optional[Callable] = None) -> dict:
                      progress=None if a.quiet else sys.stderr, extra_meta={"argv": list(argv or sys.argv[1:])},
                      event_source=None if a.event_source is None else parse_event_source(a.event_source),
                      split=a.split, resume=not a.fresh, layout_shift=a.layout_shift, event_fps=a.event_fps,
-                     event_frames=a.event_frames)
+                     event_frames=a.event_frames, collisions=a.collisions)
     if not a.quiet:
         print(report.markdown_table(paths["counts"], a.levels, a.suites))
         print(f"wrote {paths['markdown']}, {paths['json']}" + (f", {paths['plot']}" if paths["plot"] else ""))

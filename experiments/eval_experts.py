@@ -37,7 +37,7 @@ from eventvla_jax.eval.sweep import trial_keys
 from eventvla_jax.pipeline.overrides import add_set_argument, apply_sets
 from eventvla_jax.sim import expert as expert_lib
 from eventvla_jax.sim import tasks as tasks_lib
-from eventvla_jax.sim.env import EnvConfig
+from eventvla_jax.sim.env import COLLISION_MODELS, EnvConfig
 
 
 def select_tasks(suite: str, spec: str) -> list:
@@ -75,12 +75,13 @@ def env_config(image_size: int = 16, layout_shift: float = 0.0, sets=()) -> EnvC
 
 
 def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int = 0, seed: int = 0,
-              coarse: bool = False, split: bool = False, layout_shift: float = 0.0, env_sets=()) -> dict:
+              collisions: str = "coarse", split: bool = False, layout_shift: float = 0.0, env_sets=()) -> dict:
     """Roll the suite's expert over ``seeds`` episodes of each task in ``task_ids``.
 
     split: one env per group of :func:`tasks.task_groups` (each group's scene without the other
     groups' parked objects; same episode keys, so the same starts); default: the shared scene.
-    env_sets: ``--set`` items applied to the env config (:func:`env_config`).
+    env_sets: ``--set`` items applied to the env config (:func:`env_config`).  collisions: the scene's
+    collision model ("coarse", the default, or "full"; ``EnvConfig.collisions``), over any ``--set collisions``.
     Returns {'ok': (E,) bool, 'tasks': (E,) int32 suite task indices, 'phase': (E,) int32 final
     segment index, 'steps': (E,) int32 control steps taken (a solved episode stops at its success
     step), 'horizon': control steps per episode, 'labels': {task index: labels}, 'names': task
@@ -97,7 +98,7 @@ def run_suite(suite: str, task_ids, seeds: int, image_size: int = 16, batch: int
     reported = set()
     cfg = env_config(image_size, layout_shift, env_sets)
     for gi, g in enumerate(groups):
-        env = tasks_lib.make_suite_env(suite, cfg, coarse=coarse, tasks=g)
+        env = tasks_lib.make_suite_env(suite, cfg, coarse=collisions == "coarse", tasks=g)
         ex = expert_lib.make_expert(env, suite, tasks=g)
         ids = task_ids if g is None else list(g)
         local = {i: (i if g is None else g.index(i)) for i in ids}  # suite index -> env task index
@@ -198,7 +199,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="base PRNG seed of the episodes")
     ap.add_argument("--min-rate", type=float, default=0.95, help="exit 1 if a task's rate is below this")
     ap.add_argument("--json", default="", help="write the per-task results here")
-    ap.add_argument("--coarse", action="store_true", help="the opt-in coarse collision model (tasks.coarse_collisions)")
+    ap.add_argument("--collisions", choices=list(COLLISION_MODELS), default="coarse",
+                    help="the scenes' collision model (EnvConfig.collisions): coarse (the default, "
+                         "tasks.coarse_collisions) or full")
     ap.add_argument("--split", action=argparse.BooleanOptionalAction, default=True,
                     help="one env per tasks.task_groups group (scenes without the other groups' parked objects; "
                          "default, validated at 50 seeds on the GPU); --no-split: the shared scene")
@@ -233,7 +236,7 @@ def main(argv=None) -> int:
     for s in suites:
         if not selected[s]:
             continue
-        res = run_suite(s, selected[s], args.seeds, args.image_size, args.batch, args.seed, coarse=args.coarse,
+        res = run_suite(s, selected[s], args.seeds, args.image_size, args.batch, args.seed, collisions=args.collisions,
                         split=args.split, layout_shift=args.layout_shift, env_sets=args.sets)
         rows = summarize(res, selected[s])
         print_table(s, rows, res["seconds"], res["compile_seconds"])

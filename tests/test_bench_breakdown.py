@@ -35,7 +35,7 @@ def _swap(args, flag, *values):
     ("--steps", ["100000"], "exceeds suite spatial's episode horizon"),
     ("--image-size", ["8"], "image_size"),
     ("--levels", ["clean", "clean"], "names one twice"),
-    ("--collisions", ["fine"], r"unknown collision model.*fine.*valid: \['default', 'coarse'\]"),
+    ("--collisions", ["fine"], r"unknown collision model.*fine.*valid: \['coarse', 'full'\]"),
     ("--collisions", ["coarse", "coarse"], "names one twice"),
 ])
 def test_bad_arguments_stop_before_compiling(bench, monkeypatch, flag, values, match):
@@ -51,9 +51,9 @@ def test_bad_arguments_stop_before_compiling(bench, monkeypatch, flag, values, m
 def test_each_collision_model_is_measured_and_set_side_by_side(bench, monkeypatch, capsys):
     seen = []
 
-    def fake(suite, group, model, tok, a, collisions="default"):
+    def fake(suite, group, model, tok, a, collisions="coarse"):
         seen.append(collisions)
-        ms = {"default": 400.0, "coarse": 160.0}[collisions]
+        ms = {"full": 400.0, "coarse": 160.0}[collisions]
         meta = {"suite": suite, "collisions": collisions, "tasks": None, "B": 4, "replan": 8, "n_substeps": 10,
                 "frames_per_step": 5}
         rows = [dict(meta, component=k, label=lab, ms_per_step=1.0, compile_s=0.1, ms_per_call=None, calls=None)
@@ -64,11 +64,11 @@ def test_each_collision_model_is_measured_and_set_side_by_side(bench, monkeypatc
         return rows
 
     monkeypatch.setattr(bench, "breakdown_suite", fake)
-    out = bench.main(SMALL + ["--collisions", "default", "coarse"])
+    out = bench.main(SMALL + ["--collisions", "full", "coarse"])
     text = capsys.readouterr().out
-    assert seen == ["default", "coarse"] and out["settings"]["collisions"] == ["default", "coarse"]
+    assert seen == ["full", "coarse"] and out["settings"]["collisions"] == ["full", "coarse"]
     assert "### spatial, coarse collisions" in text and "### collision models side by side" in text
-    assert "| spatial | default | 400.000 | 1.00x | 440.000 | 1.00x |" in text
+    assert "| spatial | full | 400.000 | 1.00x | 440.000 | 1.00x |" in text
     assert "| spatial | coarse | 160.000 | 2.50x | 200.000 | 2.20x |" in text
 
 
@@ -101,7 +101,7 @@ def test_tiny_cpu_breakdown(bench, tmp_path, capsys):
         assert f"| {label}" in text, label
     assert f"| **{bench.SUM_LABEL}** |" in text and f"| {bench.OTHER_LABEL} |" in text
     assert "| 3. wrist render | — | — | — |" in text  # the tiny policy does not use the wrist
-    assert "B = 2 envs x 2 levels = 4" in text and "spatial, default collisions — its shared scene" in text
+    assert "B = 2 envs x 2 levels = 4" in text and "spatial, coarse collisions — its shared scene" in text
     rows = {r["component"]: r for r in out["rows"]}
     assert set(rows) == {k for k, _ in bench.COMPONENTS + bench.WHOLE}
     assert rows["rollout"]["ms_per_step"] > 0 and rows["rollout"]["calls"] == 1

@@ -45,6 +45,16 @@ def test_runs_of_other_episodes_or_without_outcomes_are_refused():
         other["run_config"][f] = v
         with pytest.raises(ValueError, match=f"run_config.{f}"):
             report_lib.cross_run_paired(A, "Ours", other, "RGB only")
+    # the collision model: absent (reports made before coarse became the default) = "full"
+    coarse, full = copy.deepcopy(A), copy.deepcopy(B)
+    coarse["run_config"]["collisions"] = "coarse"
+    full["run_config"].pop("collisions", None)
+    with pytest.raises(ValueError, match=r"run_config.collisions is 'coarse' against 'full'"):
+        report_lib.cross_run_paired(coarse, "Ours", full, "RGB only")
+    full["run_config"]["collisions"] = "full"
+    a_full = copy.deepcopy(A)
+    a_full["run_config"].pop("collisions", None)
+    assert report_lib.cross_run_paired(a_full, "Ours", full, "RGB only")
     old = {k: v for k, v in B.items() if k != "episodes"}
     with pytest.raises(ValueError, match="no per-episode outcomes"):
         report_lib.cross_run_paired(A, "Ours", old, "RGB only")

@@ -325,6 +325,33 @@ def test_event_frames_reach_the_demos_and_the_evaluation(tmp_path):
         RunConfig(**{**RUN.to_dict(), "event_frames": "warp"})
 
 
+def test_collisions_reach_the_demos_and_the_evaluation(tmp_path):
+    """run.collisions (the suite scenes' collision model, default "coarse") reaches the demos' env and the
+    evaluation; it is part of their settings unless "full" (absent = "full": the runs made before coarse became
+    the default still match when asked for the full model)."""
+    out = io.StringIO()
+    assert RunConfig(name="r", experiment="tiny").collisions == "coarse"
+    seen = {}
+
+    def evaluate(methods, **kw):
+        seen.clear()
+        seen.update(kw)
+        return {"counts": {m.name: {lv: {s: (0, 1) for s in kw["suites"]} for lv in kw["levels"]} for m in methods}}
+
+    backend = run_all.Backend(*(None,) * 4, evaluate=evaluate, measure_latency=None)
+    for i, (model, recorded) in enumerate((("coarse", "coarse"), ("full", None))):
+        run = RunConfig(**{**RUN.to_dict(), "collisions": model})
+        job = run_all.Job(run, str(tmp_path / str(i)), experiment=EXP, progress=None, out=out, backend=backend)
+        assert job.env_cfg.collisions == model
+        assert job.by_name["demos"].settings["env_cfg"].get("collisions") == recorded
+        assert job.by_name["eval"].settings.get("collisions") == recorded
+        os.makedirs(job.by_name["eval"].dir, exist_ok=True)
+        job._run_eval(False)
+        assert seen.get("collisions", "coarse") == model  # evaluate's default is coarse
+    with pytest.raises(ValueError, match=r"RunConfig.collisions must be one of \['coarse', 'full'\], got 'fine'"):
+        RunConfig(**{**RUN.to_dict(), "collisions": "fine"})
+
+
 def test_named_run_configs_plan_everything(tmp_path):
     for name in configs.names("run"):
         res = run_all.main(["--config", name, "--out", str(tmp_path / name), "--dry-run"], out=io.StringIO())

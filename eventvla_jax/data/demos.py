@@ -288,6 +288,8 @@ class ShardWriter:
     event_provenance: Optional[dict] = None  # {event field: {"source": kind, ...}}; None = {"source": kind}
     scene_tasks: Optional[list] = None  # suite task indices of the task-group scene made in; None: the shared scene
     layout_shift: float = 0.0  # m: EnvConfig.layout_shift of the episodes (recorded only when > 0)
+    collisions: str = "full"  # EnvConfig.collisions of the episodes' scene (recorded only when not "full": the
+    # shards made before the coarse model became the default lack it and are "full")
 
     def __post_init__(self):
         self.root = Path(self.root)
@@ -344,6 +346,8 @@ class ShardWriter:
                                        for e in self._episodes)), "seeds": self._seeds}
         if self.layout_shift:
             meta["layout_shift"] = float(self.layout_shift)
+        if self.collisions != "full":
+            meta["collisions"] = str(self.collisions)
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
         os.replace(tmp, final)
         return final

@@ -355,6 +355,10 @@ def _scan_task(root: Path, suite: str, task: _Task, cfg: EnvConfig, seed: int, a
         if float(meta.get("layout_shift", 0.0)) != float(cfg.layout_shift):
             raise ValueError(f"{d}: existing shard has layout_shift={meta.get('layout_shift', 0.0)} m but this run makes "
                              f"{cfg.layout_shift} m; use another out_dir or delete the old shards")
+        if meta.get("collisions", "full") != cfg.collisions:
+            raise ValueError(f"{d}: existing shard was made on the {meta.get('collisions', 'full')!r} collision model "
+                             f"but this run makes {cfg.collisions!r} (EnvConfig.collisions); use another out_dir or "
+                             "delete the old shards")
         if ("wrist" in meta.get("fields", [])) != cfg.render_wrist:
             raise ValueError(f"{d}: existing shard {'has' if not cfg.render_wrist else 'lacks'} wrist images but this "
                              f"run has render_wrist={cfg.render_wrist}; use another out_dir or delete the old shards")
@@ -587,7 +591,7 @@ def generate_demos(suite: str, out_dir, *, demos_per_task: int, tasks: Optional[
                                                   with_wrist=cfg.render_wrist, control_hz=1.0 / cfg.control_dt,
                                                   event_sources=ev_meta, event_dtype=event_dtype,
                                                   event_provenance=ev_prov, scene_tasks=scene_of[t.index],
-                                                  layout_shift=cfg.layout_shift)
+                                                  layout_shift=cfg.layout_shift, collisions=cfg.collisions)
                 ep = {k: rec[k][j, rows] for k in fields}
                 ep["anchor"] = np.asarray(rec["keep"][j, rows], bool)
                 writers[t.name].add_episode(ep, seed=seeds[j])

@@ -37,7 +37,7 @@ from typing import Callable, Mapping, NamedTuple, Optional, Sequence, TextIO, Un
 from .. import degrade
 from ..events.source import EVENT_FRAME_MODES, LEARNED_OF_REPR
 from ..model import PolicyConfig, WordTokenizer
-from ..sim.env import EnvConfig
+from ..sim.env import COLLISION_MODELS, EnvConfig
 from . import report, rollout, sweep
 
 DEFAULT_SUITES = ("spatial", "object", "goal", "long")
@@ -165,7 +165,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
              env_factory: Optional[Callable] = None, progress: Optional[TextIO] = sys.stderr,
              extra_meta: Optional[dict] = None, event_source: Union[None, str, EventSourceSpec] = None,
              split: Optional[bool] = None, event_fps: float = EnvConfig.event_fps, resume: bool = True,
-             layout_shift: float = 0.0, event_frames: str = "render") -> dict:
+             layout_shift: float = 0.0, event_frames: str = "render", collisions: str = "coarse") -> dict:
     """Evaluate ``methods`` on every (suite, task, level), ``trials`` episodes each; write the report.
 
     tasks: None (every task of each suite), task names applied to every suite, or a mapping
@@ -178,6 +178,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     layout_shift: ``EnvConfig.layout_shift`` of every episode (m; object suite only; 0 = the fixed layouts).
     event_frames: ``EnvConfig.event_frames`` of the env's DVS ("render": every sub-frame rendered; "interp":
     interpolated from one render per control step).
+    collisions: ``EnvConfig.collisions`` of the suite scenes ("coarse", the default, or "full").
     resume: take the counts of units (one method on one suite or task group) that an earlier, interrupted
     evaluation into ``out_dir`` finished with the same settings (``eventvla_jax.eval.units``; not with
     ``videos``, whose frames are not recorded); every finished unit is recorded either way.
@@ -202,6 +203,8 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
             raise ValueError(f"{name} must be >= {lo}, got {v}")
     if event_frames not in EVENT_FRAME_MODES:
         raise ValueError(f"event_frames must be 'render' or 'interp', got {event_frames!r}")
+    if collisions not in COLLISION_MODELS:
+        raise ValueError(f"collisions must be one of {list(COLLISION_MODELS)}, got {collisions!r}")
     EnvConfig(event_fps=event_fps, layout_shift=layout_shift, event_frames=event_frames)  # bad values: ValueError here
     if not methods:
         raise ValueError("no method to evaluate")
@@ -233,7 +236,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         return EnvConfig(image_size=pc.image_size, history=pc.history_len, render_wrist=pc.use_wrist,
                          events=bool(use_events and pc.has_events and kind is None), event_fps=event_fps,
                          layout_shift=float(layout_shift), event_camera=pc.event_camera,
-                         event_frames=event_frames)
+                         event_frames=event_frames, collisions=collisions)
 
     groups = {}  # suite -> [(task group (suite indices) or None: the shared scene), ...]
     for suite in suites:
@@ -308,6 +311,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                         "max_steps": max_steps, "event_fps": event_fps,
                         **({"layout_shift": float(layout_shift)} if layout_shift else {}),
                         **({"event_frames": event_frames} if event_frames != "render" else {}),
+                        **({"collisions": collisions} if collisions != "full" else {}),
                         "event_source": None if kind is None else [kind, learned["run_dir"], learned["step"]]}
                 rec = store.get(unit)
                 if rec is None:
@@ -358,7 +362,8 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         "seed": seed, "trials_per_task": trials, "batch": batch, "suites": suites, "levels": levels,
         "tasks": tasks if not isinstance(tasks, Mapping) else {s: list(v) for s, v in tasks.items()},
         "replan": replan, "wait_steps": wait_steps, "max_steps": max_steps, "split": bool(split), "event_fps": event_fps,
-        "layout_shift": float(layout_shift), "event_frames": event_frames, "units_reused": store.reused,
+        "layout_shift": float(layout_shift), "event_frames": event_frames, "collisions": collisions,
+        "units_reused": store.reused,
         "timing": timing,
         "methods": {n: {"checkpoint": d, "step": int(side["step"]), "use_events": ue,
                         "policy_config": m.cfg.to_dict(), "tokenizer_from_checkpoint": bool(

@@ -218,7 +218,8 @@ def paired_comparisons(episodes: Mapping, comparisons: Sequence[tuple], suites: 
 
 # run-config fields that fix an evaluation's episodes (start states, noise draws, horizon): two runs that agree
 # on them met the same episodes, so their per-episode outcomes pair across runs
-EPISODE_FIELDS = ("seed", "suites", "tasks", "layout_shift", "wait_steps", "max_steps")
+# (collisions: the physics the episodes ran on; absent = "full", the model before "coarse" became the default)
+EPISODE_FIELDS = ("seed", "suites", "tasks", "layout_shift", "wait_steps", "max_steps", "collisions")
 
 
 def cross_run_paired(doc_a: Mapping, method_a: str, doc_b: Mapping, method_b: str, *, name_a: str = "A",
@@ -226,7 +227,7 @@ def cross_run_paired(doc_a: Mapping, method_a: str, doc_b: Mapping, method_b: st
     """Paired comparisons of one method of run A with one method of run B at every level both evaluated
     (rows as :func:`paired_comparisons`, labelled ``"<name>: <method>"``).  doc_a / doc_b: run reports
     (``report.json``: ``run_config`` and ``episodes``).  ValueError naming the field if the runs differ in
-    one of :data:`EPISODE_FIELDS` (their episodes are not the same; ``layout_shift`` absent = 0, a field
+    one of :data:`EPISODE_FIELDS` (their episodes are not the same; ``layout_shift`` absent = 0, ``collisions`` absent = "full", a field
     absent from both is taken as equal), if a report lacks per-episode outcomes or the method, or if they
     share no level."""
     ra, rb = doc_a.get("run_config") or {}, doc_b.get("run_config") or {}
@@ -234,6 +235,8 @@ def cross_run_paired(doc_a: Mapping, method_a: str, doc_b: Mapping, method_b: st
         va, vb = ra.get(f), rb.get(f)
         if f == "layout_shift":
             va, vb = float(va or 0.0), float(vb or 0.0)
+        if f == "collisions":
+            va, vb = va or "full", vb or "full"
         if va != vb:
             raise ValueError(f"runs {name_a} and {name_b} did not evaluate the same episodes: run_config.{f} is "
                              f"{va!r} against {vb!r}")

@@ -462,9 +462,10 @@ def check_suites(names: Sequence[str]) -> tuple[str, ...]:
     return tuple(names)
 
 
-def suite_env(suite: str, env_cfg=None, *, coarse: bool = False, tasks=None) -> Env:
+def suite_env(suite: str, env_cfg=None, *, coarse: Optional[bool] = None, tasks=None) -> Env:
     """The :class:`Env` of every task of ``suite`` (horizon = suite horizon + wait steps);
-    ``coarse``: the opt-in coarse collision model (``sim.tasks.coarse_collisions``); ``tasks``: only
+    ``coarse``: None (``env_cfg.collisions``, default the coarse model ``sim.tasks.coarse_collisions``) or a
+    bool that overrides it; ``tasks``: only
     those tasks, in a scene without the others' parked objects (``sim.tasks.task_groups``)."""
     return _tasks_module().make_suite_env(suite, env_cfg, coarse=coarse, tasks=tasks)
 

@@ -276,12 +276,13 @@ class Job(StageJob):
         env_cfg = EnvConfig(image_size=exp.policy.image_size, history=exp.policy.history_len,
                             render_wrist=exp.policy.use_wrist, events=True, event_fps=r.event_fps,
                             layout_shift=float(r.layout_shift), event_camera=exp.policy.event_camera,
-                            event_frames=r.event_frames)
+                            event_frames=r.event_frames, collisions=r.collisions)
         self.env_cfg = env_cfg
         env_rec = dataclasses.asdict(env_cfg)
         if not r.layout_shift:  # absent at the default: earlier runs' settings still match
             del env_rec["layout_shift"]
-        for k, default in (("event_camera", "agentview"), ("event_frames", "render")):  # likewise
+        # likewise (collisions: absent = "full", the model of every run made before "coarse" became the default)
+        for k, default in (("event_camera", "agentview"), ("event_frames", "render"), ("collisions", "full")):
             if env_rec[k] == default:
                 del env_rec[k]
         held = {"val_episodes": exp.val_episodes} if exp.val_episodes else {}  # absent at 0: earlier runs match
@@ -319,6 +320,8 @@ class Job(StageJob):
             eval_settings["replan"] = r.replan
         if r.event_frames != "render":  # likewise
             eval_settings["event_frames"] = r.event_frames
+        if r.collisions != "full":  # absent = "full": the runs made before "coarse" became the default
+            eval_settings["collisions"] = r.collisions
         if self.event_source is not None:  # absent without --event-source: earlier runs' settings still match
             eval_settings["event_source"] = {k: self.event_source[k] for k in ("path", "kind", "step")}
         # a forced or redone evaluation keeps its finished units: each is reused only by a unit of identical
@@ -439,6 +442,8 @@ class Job(StageJob):
             extra["replan"] = r.replan
         if r.event_frames != "render":
             extra["event_frames"] = r.event_frames
+        if r.collisions != "coarse":  # evaluate's default
+            extra["collisions"] = r.collisions
         if self.event_source is not None:
             from eventvla_jax.eval import cross as eval_cross
 

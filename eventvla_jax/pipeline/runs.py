@@ -26,6 +26,7 @@ from typing import Mapping, Optional
 
 from eventvla_jax import degrade
 from eventvla_jax.events.source import EVENT_FRAME_MODES
+from eventvla_jax.sim.env import COLLISION_MODELS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,7 +104,10 @@ class RunConfig:
     replan: control steps of each predicted action chunk the evaluation executes before it calls the policy
     again (``RolloutConfig.replan``; None = the whole chunk, K; 1..K: more often, closer to closed loop);
     event_frames: the DVS sub-frames of demos and evaluation, ``"render"`` (each rendered) or ``"interp"``
-    (interpolated in log intensity from one render per control step; ``EnvConfig.event_frames``, docs/env.md).
+    (interpolated in log intensity from one render per control step; ``EnvConfig.event_frames``, docs/env.md);
+    collisions: the suite scenes' collision model of demos and evaluation, ``"coarse"`` (the default,
+    ``sim.tasks.coarse_collisions``) or ``"full"`` (``EnvConfig.collisions``; runs made before coarse became
+    the default were ``"full"``: pass it to resume or pair with them).
     """
 
     name: str
@@ -128,6 +132,7 @@ class RunConfig:
     layout_shift: float = 0.0
     replan: Optional[int] = None
     event_frames: str = "render"
+    collisions: str = "coarse"
 
     def __post_init__(self):
         own = "RunConfig"
@@ -189,6 +194,8 @@ class RunConfig:
             raise ValueError(f"{own}.replan must be None (the whole chunk) or an int >= 1, got {self.replan!r}")
         if self.event_frames not in EVENT_FRAME_MODES:
             raise ValueError(f"{own}.event_frames must be 'render' or 'interp', got {self.event_frames!r}")
+        if self.collisions not in COLLISION_MODELS:
+            raise ValueError(f"{own}.collisions must be one of {list(COLLISION_MODELS)}, got {self.collisions!r}")
         v = self.layout_shift
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 0.1:
             raise ValueError(f"{own}.layout_shift must be a number of metres in [0, 0.1], got {v!r}")

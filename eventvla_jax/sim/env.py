@@ -59,6 +59,11 @@ class TaskSpec:
 
 
 MAX_LAYOUT_SHIFT = 0.1  # m: the largest EnvConfig.layout_shift (a task's Task.init_fn shift)
+# Collision models of the suite scenes (EnvConfig.collisions): "coarse" (the default; sim.tasks.coarse_collisions:
+# free containers meet what no task puts inside them through one hull box, far fewer MJX contact slots) or "full"
+# (every drawn geom collides, pairs no task brings together excluded). The scripted experts solve every task of
+# every suite on both (BENCHMARKS.md "Scripted experts").
+COLLISION_MODELS = ("coarse", "full")
 
 # An episode's progress on its task's probe object (TaskSpec.probe), recorded in State.info:
 REACH_MARGIN = 0.02  # m: 'reached' once the TCP is within this margin of the probe's bounding box
@@ -103,8 +108,13 @@ class EnvConfig:
     # the DVS's sub-frames: "render" (each one rendered) or "interp" (one render per control step, the others
     # interpolated in log intensity from the previous step's; events.upsample, docs/env.md "Timing")
     event_frames: str = "render"
+    # the suite scenes' collision model, one of COLLISION_MODELS (sim.tasks.make_suite_env builds it; the
+    # default tabletop of make_env has one model and ignores it)
+    collisions: str = "coarse"
 
     def __post_init__(self):
+        if self.collisions not in COLLISION_MODELS:
+            raise ValueError(f"EnvConfig.collisions must be one of {list(COLLISION_MODELS)}, got {self.collisions!r}")
         if self.event_frames not in EVENT_FRAME_MODES:
             raise ValueError(f"EnvConfig.event_frames must be one of {list(EVENT_FRAME_MODES)}, got "
                              f"{self.event_frames!r}")

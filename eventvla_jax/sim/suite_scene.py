@@ -5,9 +5,10 @@ fixtures (cabinet, stove, microwave, wine rack) sit at one place for the whole s
 task does not use are parked on the floor behind the camera (``PARK_X``), so :func:`make_suite_env`
 gives one :class:`~.env.Env` (one ``jit``) with the task index in the state.  Collision pairs that no
 task can bring together (objects never on the table at once, a drawer's inside and the objects of
-tasks that never use it) are excluded (:func:`suite_exclusions`).  ``make_suite_env(suite, cfg,
-coarse=True)`` (opt-in, default off) builds a coarser collision model with far fewer MJX contact
-slots (:func:`coarse_collisions`); ``make_suite_env(suite, cfg, tasks=group)`` the scene of a task
+tasks that never use it) are excluded (:func:`suite_exclusions`): the ``"full"`` collision model.
+``make_suite_env`` builds by default (``EnvConfig.collisions="coarse"``) a coarser one with far fewer MJX
+contact slots (:func:`coarse_collisions`; ``build_suite_scene(suite, coarse=True)``); ``make_suite_env(suite,
+cfg, tasks=group)`` the scene of a task
 group only (:func:`task_groups`, :func:`scene_groups`).
 """
 from __future__ import annotations
@@ -137,7 +138,7 @@ class CoarseCollisions:
 
 
 def coarse_collisions(objects, tasks) -> CoarseCollisions:
-    """A coarser (opt-in) collision model of a scene of ``objects`` shared by ``tasks``: fewer MJX
+    """The coarse collision model (``EnvConfig.collisions``'s default) of a scene of ``objects`` shared by ``tasks``: fewer MJX
     contact slots and constraint rows, the same free joints, masses and drawn geoms.
 
     On top of :func:`exclusions` (whose pairs stay excluded):
@@ -242,7 +243,7 @@ def suite_scene_xml(suite: str, *, coarse: bool = False, tasks: Optional[Sequenc
 
 def build_suite_scene(suite: str, *, coarse: bool = False, tasks: Optional[Sequence[Union[int, str]]] = None):
     """(mujoco.MjModel, SceneInfo) of the suite's shared scene (pairs that never meet excluded,
-    see :func:`suite_exclusions`).  coarse=True (opt-in): the coarser collision model of
+    see :func:`suite_exclusions`): the full collision model.  coarse=True: the coarser model of
     :func:`coarse_collisions` (fewer MJX contact slots / constraint rows; same bodies with joints,
     masses and drawn geoms; extra hidden hull bodies and geoms).  tasks: the scene of those tasks
     only (:func:`scene_objects`; exclusions from those tasks)."""
@@ -251,13 +252,15 @@ def build_suite_scene(suite: str, *, coarse: bool = False, tasks: Optional[Seque
     return m, scene_lib.scene_info(m, list(scene_objects(suite, tasks)))
 
 
-def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None, *, coarse: bool = False,
+def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None, *, coarse: Optional[bool] = None,
                    tasks: Optional[Sequence[Union[int, str]]] = None) -> Env:
     """One :class:`Env` over all 10 tasks of ``suite`` (task index = position in ``SUITES[suite]``).
 
     cfg: env settings (default ``EnvConfig()``); its horizon is replaced by :func:`suite_horizon`;
-    ``cfg.layout_shift`` > 0 moves each episode's layout by a common random offset (object suite only).
-    coarse: opt-in coarser collision model (:func:`coarse_collisions`); default off.
+    ``cfg.layout_shift`` > 0 moves each episode's layout by a common random offset (object suite only);
+    ``cfg.collisions`` picks the collision model: ``"coarse"`` (the default, :func:`coarse_collisions`) or
+    ``"full"``.  coarse: None (``cfg.collisions``) or a bool that overrides it (the env's cfg records the
+    model it got).
     tasks: opt-in, a subset of the suite's tasks (names or indices; e.g. a group of
     :func:`task_groups`): the env holds only those (task index = position in ``tasks``) in a scene
     without the other tasks' parked objects (fewer dofs and contact rows: cheaper physics).  A key
@@ -270,12 +273,16 @@ def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None, *, coarse: bool 
     cfg = EnvConfig() if cfg is None else cfg
     if not isinstance(cfg, EnvConfig):
         raise ValueError(f"cfg must be an EnvConfig, got {type(cfg).__name__}")
+    if coarse is not None:
+        if not isinstance(coarse, bool):
+            raise ValueError(f"coarse must be None or a bool, got {coarse!r}")
+        cfg = dataclasses.replace(cfg, collisions="coarse" if coarse else "full")
     if cfg.layout_shift > 0 and suite not in SHIFTABLE_SUITES:
         raise ValueError(f"EnvConfig.layout_shift={cfg.layout_shift} is defined for the {list(SHIFTABLE_SUITES)} "
                          f"suite(s) only (their objects stand on the bare table); suite {suite!r} places objects on "
                          "fixtures: use layout_shift=0")
     cfg = dataclasses.replace(cfg, horizon=suite_horizon(suite))
-    m, info = build_suite_scene(suite, coarse=coarse, tasks=tasks)
+    m, info = build_suite_scene(suite, coarse=cfg.collisions == "coarse", tasks=tasks)
     # the jitter is drawn over the suite's free objects (the shared scene's own list), so a key
     # starts a task alike in the shared scene and in any subset scene
     draw = [n for n in SUITE_OBJECTS[suite] if scene_lib.OBJECTS[n].kind == "free"]

@@ -288,6 +288,11 @@ def test_existing_shards_of_another_config_or_seed_raise(generated, tmp_path):
                          env_cfg=EnvConfig(image_size=16, history=2, render_wrist=False), batch_envs=B, progress=None)
     with pytest.raises(ValueError, match="another seed"):
         G.generate_demos(SUITE, root, demos_per_task=2, tasks=[TASK], env_cfg=CFG, seed=1, batch_envs=B, progress=None)
+    # the collision model is recorded (absent = "full", the shards made before coarse became the default)
+    assert json.loads((shard_dir(root, SUITE, TASK, 0) / "meta.json").read_text())["collisions"] == CFG.collisions
+    with pytest.raises(ValueError, match="made on the 'coarse' collision model but this run makes 'full'"):
+        G.generate_demos(SUITE, root, demos_per_task=2, tasks=[TASK], env_cfg=dataclasses.replace(CFG, collisions="full"),
+                         batch_envs=B, progress=None)
     assert len(generated[3].calls) == n  # nothing ran
     # a shard of another format version is not "half written": it raises and stays
     copy = tmp_path / "demos"

@@ -23,7 +23,7 @@ ARGS = ["--config", "tiny", "--levels", "clean", "ll_dark", "--trials", "2", "--
 
 def _settings(**kw):
     s = {"device": jax.devices()[0].device_kind, "jax": jax.__version__, "config": "tiny", "checkpoint": None, "levels": ["clean", "ll_dark"],
-         "trials": 2, "batch": None, "max_steps": 12, "seed": 0, "coarse": False, "split": True}
+         "trials": 2, "batch": None, "max_steps": 12, "seed": 0, "collisions": "coarse", "split": True}
     s.update(kw)
     return s
 
@@ -44,8 +44,8 @@ def test_resume_keeps_finished_suites_without_compiling(bench, tmp_path, capsys)
 
 def test_resume_refuses_other_settings_and_bad_files(bench, tmp_path):
     p = tmp_path / "sweep.json"
-    p.write_text(json.dumps({"settings": _settings(coarse=True), "rows": [ROW]}))
-    with pytest.raises(SystemExit, match="other settings.*coarse"):
+    p.write_text(json.dumps({"settings": _settings(collisions="full"), "rows": [ROW]}))
+    with pytest.raises(SystemExit, match="other settings.*collisions"):
         bench.main(ARGS + ["--suites", "object", "--json", str(p), "--resume"])
     # a shared-scene sweep (written with --no-split) is another experiment than the default split one
     p.write_text(json.dumps({"settings": _settings(split=False), "rows": [ROW]}))

@@ -88,6 +88,11 @@ def test_bad_event_frames_fail_before_running(tmp_path, ckpt):
         m.main(base + ["--event-fps", "33"])
     with pytest.raises(SystemExit):
         m.main(base + ["--event-frames", "warp"])
+    with pytest.raises(SystemExit):
+        m.main(base + ["--collisions", "fine"])
+    with pytest.raises(ValueError, match=r"collisions must be one of \['coarse', 'full'\], got 'fine'"):
+        cross.evaluate([cross.MethodSpec("A", str(ckpt), True)], out_dir=tmp_path / "r", suites=["object"],
+                       levels=["clean"], trials=1, collisions="fine")
     assert not os.path.exists(tmp_path / "r")
 
 

@@ -1,6 +1,7 @@
 """Opt-in coarse collision model of the suite scenes (``build_suite_scene(suite, coarse=True)``):
 MJX compatibility, fewer contact slots, the same drawn geoms / masses / joints, the default path
 unchanged, the task-geometry justification of its exclusions, and resting physics (C MuJoCo)."""
+import dataclasses
 import collections
 import hashlib
 
@@ -239,11 +240,23 @@ def test_objects_come_to_rest_at_the_same_place(models, suite, task, onto, lift)
 def test_make_suite_env_takes_the_option():
     from eventvla_jax.sim.env import EnvConfig
 
+    def hull(env):
+        return mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_BODY, "black_bowl/hull") >= 0
+
     cfg = EnvConfig(image_size=16, render_wrist=False, events=False)
-    env = T.make_suite_env("spatial", cfg, coarse=True)
-    assert mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_BODY, "black_bowl/hull") >= 0
-    with pytest.raises(ValueError, match="coarse must be a bool"):
+    assert cfg.collisions == "coarse"  # the default model
+    env = T.make_suite_env("spatial", cfg)
+    assert hull(env) and env.cfg.collisions == "coarse"
+    full = T.make_suite_env("spatial", dataclasses.replace(cfg, collisions="full"))
+    assert not hull(full) and full.cfg.collisions == "full"
+    # the keyword overrides the config, and the env's config records the model it got
+    over = T.make_suite_env("spatial", cfg, coarse=False)
+    assert not hull(over) and over.cfg.collisions == "full"
+    assert over.mj_model.ngeom == full.mj_model.ngeom and env.mj_model.ngeom > full.mj_model.ngeom
+    with pytest.raises(ValueError, match="coarse must be None or a bool"):
         T.make_suite_env("spatial", cfg, coarse=1)
+    with pytest.raises(ValueError, match=r"EnvConfig.collisions must be one of \['coarse', 'full'\], got 'fine'"):
+        EnvConfig(collisions="fine")
 
 
 def test_coarse_arguments_are_validated():

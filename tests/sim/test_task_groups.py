@@ -171,6 +171,6 @@ def test_check_split_scene_set_reaches_the_env_config(monkeypatch):
     with pytest.raises(Stop):
         mod.main(["--suite", "long", "--task", "6", "--set", "horizon=120"])
     assert built == [EnvConfig(image_size=16, render_wrist=False, events=False, horizon=120)]
-    with pytest.raises(SystemExit, match=r"unknown field 'horizn'; valid EnvConfig fields are \['control_dt'"):
+    with pytest.raises(SystemExit, match=r"unknown field 'horizn'; valid EnvConfig fields are \['collisions', 'control_dt'"):
         mod.main(["--suite", "long", "--task", "6", "--set", "horizn=120"])
     assert len(built) == 1
