@@ -818,6 +818,66 @@ def test_real_micro_run_end_to_end(tmp_path):
     assert all(a == "skip" for _, a in res["plan"])
 
 
+def test_export_packs_finished_stages_params_only_and_keeps_unfinished_ones_whole(finished, tmp_path):
+    """A finished stage's checkpoint travels with the model parameters only (equal to the saved ones; the run
+    folder itself is untouched), an unfinished stage's with its optimiser state (to resume it), variants sharing a
+    stage pack it once, and resuming a params-only checkpoint is refused with a clear error."""
+    from eventvla_jax.pipeline import transfer
+    from eventvla_jax.train.checkpoint import CheckpointError, read_leaves
+
+    out = _copy(finished, tmp_path)
+
+    def with_opt(stage, step):  # a checkpoint as the train loop writes it: parameters and optimiser moments
+        ck = out / stage / "checkpoints"
+        shutil.rmtree(ck)
+        p = params_of(PCFG, 0)
+        c = Checkpointer(str(ck), keep=1)
+        c.save({"params": p, "opt_state": {"mu": p, "nu": p}}, step=step, meta={"policy_config": PCFG.to_dict()},
+               force=True)
+        c.close()
+        return ck
+
+    done_ck = with_opt("pretrain_rgb", 5)
+    open_ck = with_opt("train_unified", 3)
+    os.remove(out / "train_unified" / "done.json")  # unfinished: it must stay resumable
+    before = sorted(p.name for p in (done_ck / "5").rglob("*"))
+    man = transfer.export_run(out, tmp_path / "exp", name="micro")
+    assert "pretrain_rgb/checkpoints" in man["params_only"] and "train_unified/checkpoints" not in man["params_only"]
+    assert sorted(p.name for p in (done_ck / "5").rglob("*")) == before  # the source is not changed
+    full = transfer.export_run(out, tmp_path / "full", name="micro", params_only_done=False)
+    assert full["params_only"] == [] and full["total_bytes"] > man["total_bytes"]
+    dst = tmp_path / "dst"
+    transfer.import_run(tmp_path / "exp" / "micro.manifest.json", dst)
+    _, _, orig = read_leaves(done_ck)
+    side, _, got = read_leaves(dst / "pretrain_rgb" / "checkpoints")
+    assert side["step"] == 5 and side["meta"]["policy_config"] == PCFG.to_dict()
+    want = {k: v for k, v in orig.items() if k.startswith("params/")}
+    assert want and got.keys() == want.keys()
+    for k in want:
+        np.testing.assert_array_equal(np.asarray(got[k]), np.asarray(want[k]), err_msg=k)
+    _, _, still = read_leaves(dst / "train_unified" / "checkpoints")
+    assert any(k.startswith("opt_state/") for k in still)
+    p = params_of(PCFG, 0)
+    reader = Checkpointer(str(dst / "pretrain_rgb" / "checkpoints"), read_only=True)
+    try:
+        with pytest.raises(CheckpointError, match="holds the model parameters only.*cannot be resumed"):
+            reader.restore({"params": p, "opt_state": {"mu": p, "nu": p}})
+    finally:
+        reader.close()
+    # a stage shared by two variants (hard links, run_all --reuse) is re-saved once and packed once
+    camp = tmp_path / "camp"
+    camp.mkdir()
+    shutil.copytree(out, camp / "a")
+    shutil.copytree(camp / "a", camp / "b", copy_function=os.link)
+    m2 = transfer.export_run(camp, tmp_path / "exp2", name="camp")
+    assert {"a/pretrain_rgb/checkpoints", "b/pretrain_rgb/checkpoints"} <= set(m2["params_only"])
+    assert m2["total_bytes"] < 1.2 * man["total_bytes"]
+    transfer.import_run(tmp_path / "exp2" / "camp.manifest.json", tmp_path / "dst2")
+    fa = sorted(f for f in (tmp_path / "dst2" / "a" / "pretrain_rgb" / "checkpoints").rglob("*") if f.is_file())
+    fb = tmp_path / "dst2" / "b" / fa[0].relative_to(tmp_path / "dst2" / "a")
+    assert os.stat(fa[0]).st_ino == os.stat(fb).st_ino
+
+
 def test_export_keeps_only_the_newest_checkpoint_of_each_stage(finished, tmp_path):
     from eventvla_jax.pipeline import transfer
 

@@ -2,8 +2,9 @@
 
 A GPU machine here lives for minutes and returns at most 8 files of 16 MiB, so a long job is a
 chain of short calls.  :func:`export_run` packs a ``run_all`` output folder -- stage records
-(``stage.json`` / ``done.json``), the newest checkpoint of each stage, metrics, evaluation counts and
-reports -- into
+(``stage.json`` / ``done.json``), the newest checkpoint of each stage (of a finished stage the model
+parameters only: nothing resumes a finished stage, and its optimiser moments are two thirds of its size),
+metrics, evaluation counts and reports -- into
 ``<name>.part00.tgz``, ``<name>.part01.tgz``, ... (one gzip'd tar stream cut into parts of at most
 ``part_bytes``), plus ``<name>.manifest.json`` (the parts' sizes and SHA-256, the files inside and
 the run's stage records).  The demo shards are left out: they are regenerated from their seeds by
@@ -75,20 +76,81 @@ def run_files(run_dir) -> list[Path]:
     return out
 
 
+def done_stage_checkpoints(root, files) -> list[Path]:
+    """The ``checkpoints`` folders (relative to ``root``) among ``files`` that belong to a finished stage: the
+    nearest folder above one that holds a ``stage.json`` also holds its ``done.json`` (a stage's own
+    ``checkpoints`` and nested ones such as ``train_*/init/checkpoints``)."""
+    root = Path(root)
+    dirs = {Path(*r.parts[:r.parts.index("checkpoints") + 1]) for r in files if "checkpoints" in r.parts[:-1]}
+    out = []
+    for d in sorted(dirs):
+        for anc in d.parents:
+            if (root / anc / "stage.json").is_file():
+                if (root / anc / "done.json").is_file():
+                    out.append(d)
+                break
+    return out
+
+
+def _under(rel: Path, folder: Path) -> bool:
+    return rel.parts[:len(folder.parts)] == folder.parts
+
+
+def _slim_sources(root: Path, files: list, tmp: Path) -> tuple[dict, list]:
+    """``({relative path: file to pack}, [slimmed checkpoints folders])``: every file of ``files`` from ``root``,
+    but each finished stage's checkpoint re-saved under ``tmp`` with the parameters only
+    (:func:`_params_only_checkpoint`).  Folders that are hard links of one another (variants sharing a stage,
+    ``run_all --reuse``) are re-saved once and linked, so the export packs them once."""
+    sources = {rel: root / rel for rel in files}
+    slimmed, made = [], {}
+    for d in done_stage_checkpoints(root, files):
+        mine = sorted(r for r in sources if _under(r, d))
+        if not mine:
+            continue
+        st = os.stat(root / mine[0])
+        key = (st.st_dev, st.st_ino)
+        dst = tmp / d
+        if key in made:  # the same checkpoint, reached through another variant's hard links
+            for f in sorted(made[key].rglob("*")):
+                if f.is_file():
+                    (dst / f.relative_to(made[key])).parent.mkdir(parents=True, exist_ok=True)
+                    os.link(f, dst / f.relative_to(made[key]))
+        else:
+            _params_only_checkpoint(root / d, dst)
+            made[key] = dst
+        for r in mine:
+            del sources[r]
+        for f in sorted(dst.rglob("*")):
+            if f.is_file():
+                sources[f.relative_to(tmp)] = f
+        slimmed.append(str(d))
+    return sources, slimmed
+
+
 def export_run(run_dir, out_dir, name: Optional[str] = None, *, part_bytes: int = PART_BYTES,
-               max_parts: int = MAX_PARTS) -> dict:
+               max_parts: int = MAX_PARTS, params_only_done: bool = True) -> dict:
     """Pack ``run_dir`` (module doc) into ``out_dir``; returns the manifest (also written as JSON).
 
-    Raises :class:`TransferError` if the packed run needs more than ``max_parts`` parts."""
+    params_only_done: each finished stage's checkpoint goes with the model parameters only (``run_dir`` itself
+    is not changed; the manifest's ``params_only`` lists those folders); False packs every newest checkpoint
+    as it is.  Raises :class:`TransferError` if the packed run needs more than ``max_parts`` parts."""
+    import tempfile
+
     root = Path(run_dir)
     if not root.is_dir():
         raise TransferError(f"{root}: no run folder to export")
     name = name or root.name
-    files = run_files(root)
     buf = io.BytesIO()
-    with tarfile.open(fileobj=buf, mode="w:gz", compresslevel=6) as tar:
-        for rel in files:
-            tar.add(root / rel, arcname=str(rel), recursive=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        files = run_files(root)
+        if params_only_done:
+            sources, slimmed = _slim_sources(root, files, Path(tmp))
+        else:
+            sources, slimmed = {rel: root / rel for rel in files}, []
+        files = sorted(sources)
+        with tarfile.open(fileobj=buf, mode="w:gz", compresslevel=6) as tar:
+            for rel in files:
+                tar.add(sources[rel], arcname=str(rel), recursive=False)
     data = buf.getvalue()
     n = max(1, -(-len(data) // part_bytes))
     if n > max_parts:
@@ -109,7 +171,7 @@ def export_run(run_dir, out_dir, name: Optional[str] = None, *, part_bytes: int 
         elif rel.name == "stage.json" and len(rel.parts) == 2:
             stages.setdefault(rel.parts[0], "started")
     manifest = {"format": FORMAT, "name": name, "parts": parts, "files": [str(r) for r in files],
-                "stages": stages, "total_bytes": len(data)}
+                "stages": stages, "total_bytes": len(data), "params_only": slimmed}
     write_json_atomic(os.path.join(out_dir, f"{name}.manifest.json"), manifest)
     return manifest
 
@@ -165,9 +227,10 @@ def import_run(manifest_path, run_dir) -> dict:
 RELEASE_DROP = ("eval", "latency", "results")  # redone by whoever evaluates a release
 
 
-def _params_only_checkpoint(src_ckpts: Path, dst_ckpts: Path) -> int:
+def _params_only_checkpoint(src_ckpts: Path, dst_ckpts: Path, released: bool = False) -> int:
     """Re-save the newest checkpoint of ``src_ckpts`` with the model parameters only (no optimiser state,
-    no RNG; ``params/...`` and ``rest/...`` leaves), same step and side-car meta; returns the step."""
+    no RNG; ``params/...`` and ``rest/...`` leaves), same step and side-car meta (``released``: plus
+    ``released_from``); returns the step."""
     import numpy as np
 
     from ..train.checkpoint import Checkpointer, read_leaves
@@ -182,7 +245,10 @@ def _params_only_checkpoint(src_ckpts: Path, dst_ckpts: Path) -> int:
         raise TransferError(f"{src_ckpts}: step {step} holds no model parameters")
     out = Checkpointer(dst_ckpts, keep=1)
     try:
-        out.save(tree, step=step, meta=dict(side.get("meta") or {}, released_from=str(src_ckpts)), force=True)
+        meta = dict(side.get("meta") or {})
+        if released:
+            meta["released_from"] = str(src_ckpts)
+        out.save(tree, step=step, meta=meta, force=True)
         out.wait()
     finally:
         out.close()
@@ -228,8 +294,8 @@ def release_run(run_dir, out_dir, name: str, *, config: str, sets=(), note: str 
                 (stage / rel).parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(root / rel, stage / rel)
         for t in trained:
-            _params_only_checkpoint(root / t / "checkpoints", stage / t / "checkpoints")
-        man = export_run(stage, out_dir, name)
+            _params_only_checkpoint(root / t / "checkpoints", stage / t / "checkpoints", released=True)
+        man = export_run(stage, out_dir, name, params_only_done=False)  # already params only
     man["run_all"] = {"config": config, "sets": list(sets)}
     man["released_stages"] = trained
     man["note"] = note
@@ -237,7 +303,7 @@ def release_run(run_dir, out_dir, name: str, *, config: str, sets=(), note: str 
     return man
 
 
-__all__ = ["export_run", "import_run", "read_manifest", "read_release", "release_run", "run_files", "TransferError", "PART_BYTES",
+__all__ = ["done_stage_checkpoints", "export_run", "import_run", "read_manifest", "read_release", "release_run", "run_files", "TransferError", "PART_BYTES",
            "MAX_PARTS"]
 
 

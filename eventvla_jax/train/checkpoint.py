@@ -320,6 +320,11 @@ class Checkpointer:
                 raise CheckpointError(f"{where}: meta/config mismatch with the running run: " + "; ".join(diff))
         leaves, treedef, tmpl_manifest, abstract = _template_manifest(template)
         saved_manifest = side.get("manifest") or []
+        heads = {str(e.get("path", "")).split("/", 1)[0] for e in saved_manifest}
+        if saved_manifest and heads <= {"params", "rest"} and len(saved_manifest) < len(tmpl_manifest):
+            raise CheckpointError(f"{where}: holds the model parameters only (a finished stage of an export, or a "
+                                  "release), no optimiser state: it cannot be resumed; evaluate it, start a later "
+                                  "stage from it, or train this stage again in a new folder")
         if len(saved_manifest) != len(tmpl_manifest):
             raise CheckpointError(f"{where}: state structure mismatch: checkpoint has {len(saved_manifest)} arrays, "
                                   f"the running model/optimiser has {len(tmpl_manifest)}")

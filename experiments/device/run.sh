@@ -12,7 +12,7 @@
 #      steps since the last checkpoint; variants with the same demo settings share the first one's demos
 #      (hard links, same stage id), and every later variant takes the first one's finished stages whose
 #      settings and inputs are its own (run_all --reuse: stages 1-2 are trained once per campaign),
-#   4. exports everything but the demo shards to $OUT (NAME.partNN.tgz, at most 6, + NAME.manifest.json) and
+#   4. exports everything but the demo shards (a finished stage's checkpoint with its parameters only) to $OUT (NAME.partNN.tgz, at most 6, + NAME.manifest.json) and
 #      appends each run's report to the call's log $OUT/NAME.log: at most the 8 files a call returns.
 # On the development machine, after a call: copy the returned files into .carry/ (git-ignored) and call
 # again with carry [".whl", ".carry"] until every run prints its report:
