@@ -149,7 +149,9 @@ def timed(fn, key, repeats):
     return compile_s, best
 
 
-def main(argv=None):
+def parse_args(argv=None) -> argparse.Namespace:
+    """Parse and check every argument (an error naming the bad one) before any scene is built; adds ``cfgs``
+    (each pipeline's EnvConfig)."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--envs", type=int, nargs="+", default=[256, 1024, 4096])
     ap.add_argument("--size", type=int, default=128, help="image size (agentview and wrist)")
@@ -166,7 +168,15 @@ def main(argv=None):
                               "SECTION.FIELD=VALUE (e.g. dvs.threshold_on=0.3), VALUE read as JSON or else a string; "
                               "repeatable")
     a = ap.parse_args(argv)
-    cfgs = env_configs(a.size, a.sets)  # ValueError for a bad --size or --set, before any scene is built
+    a.cfgs = env_configs(a.size, a.sets)  # ValueError for a bad --size or --set, before any scene is built
+    if not a.suite and (a.collisions is not None or a.tasks):
+        raise ValueError("--collisions and --tasks need --suite (both are properties of a suite's scenes)")
+    return a
+
+
+def main(argv=None):
+    a = parse_args(argv)
+    cfgs = a.cfgs
     envs = {p: make_env(a.suite, cfgs[p], a.collisions, a.tasks) for p in ("b", "c", "e")}
     envs["a"], envs["d"] = envs["b"], envs["c"]
     levels = degrade.stack_levels()

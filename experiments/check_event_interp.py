@@ -64,7 +64,9 @@ def pool(rows: list) -> dict:
             "iou": avg("iou")}
 
 
-def main(argv=None) -> dict:
+def parse_args(argv=None) -> argparse.Namespace:
+    """Parse and check every argument (SystemExit naming the bad one) before anything compiles; adds ``base``
+    (the EnvConfig) and ``ids`` (the suite's task indices)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--suite", default="object")
     ap.add_argument("--tasks", default="", help="comma-separated task indices or names ('' = all)")
@@ -94,6 +96,13 @@ def main(argv=None) -> dict:
         ids = tasks_lib.task_indices_of(a.suite, items)
     except ValueError as e:
         raise SystemExit(f"--tasks: {a.tasks!r} are not tasks of suite {a.suite!r}: {e}")
+    a.base, a.ids, a.names = base, ids, names
+    return a
+
+
+def main(argv=None) -> dict:
+    a = parse_args(argv)
+    base, ids, names = a.base, a.ids, a.names
     from eventvla_jax.data.generate import rollout_batch
 
     task_ids = np.repeat(np.asarray(ids, np.int64), a.seeds)

@@ -45,3 +45,14 @@ def test_compare_refuses_different_physics_and_the_cli_checks_its_arguments():
         m.main(["--suite", "object", "--tasks", "nope"])
     with pytest.raises(SystemExit, match="event_camera"):
         m.main(["--camera", "ceiling"])
+
+
+def test_arguments_are_checked_before_any_rollout():
+    a = m.parse_args(["--suite", "object", "--tasks", "0,1", "--seeds", "2", "--image-size", "16"])
+    assert a.ids == [0, 1] and a.base.image_size == 16 and a.base.events and len(a.names) == 10
+    for argv, match in ((["--seeds", "0"], "--seeds must be >= 1"), (["--active", "1.5"], "--active must be in"),
+                        (["--suite", "nope"], "nope"), (["--tasks", "lift"], "are not tasks of suite 'object'"),
+                        (["--camera", "top"], "event_camera must be one of")):
+        with pytest.raises(SystemExit, match=match):
+            m.parse_args(argv)
+

@@ -1,5 +1,5 @@
 """Every device campaign (experiments/device/campaigns/*.txt) plans: its run_all arguments and --set items
-are valid, and so are its @check lines' for a script with ``parse_args`` (bench_breakdown), so no GPU call is
+are valid, and so are its @check lines' for a script with ``parse_args`` (bench_breakdown, bench_env, check_event_interp), so no GPU call is
 spent on a typo.  A dry run writes nothing.  The lines are split as run.sh splits
 them (bash word splitting of an unquoted variable, no globbing: whitespace only, quotes stay literal)."""
 import glob

@@ -85,3 +85,17 @@ def test_bench_render_set_reaches_the_tiling(monkeypatch):
                         ("tile=128", "Tiling.tile must be <= 64"), ("tile", "expected FIELD=VALUE")]:
         with pytest.raises(ValueError, match=match):
             mod.main(["--suite", "goal", "--set", item])
+
+
+def test_bench_env_checks_its_arguments_before_building_a_scene():
+    mod = load_script("bench_env")
+    a = mod.parse_args(["--suite", "object", "--collisions", "full", "--size", "16"])
+    assert a.collisions == "full" and a.cfgs["c"].image_size == 16
+    assert mod.parse_args(["--suite", "object"]).collisions is None  # the env config's default (coarse)
+    with pytest.raises(ValueError, match="--collisions and --tasks need --suite"):
+        mod.parse_args(["--collisions", "coarse"])
+    with pytest.raises(SystemExit):
+        mod.parse_args(["--suite", "object", "--collisions", "fine"])
+    with pytest.raises(ValueError, match="image_size must be an int in"):
+        mod.parse_args(["--size", "8"])
+
