@@ -6,7 +6,7 @@ training losses (final values; with the report's ``curves``, a loss-curve plot `
 written beside the JSON unless ``--no-plots``, needs matplotlib), the Table 1/2 layout (success
 rate with its Wilson 95 % interval per level and suite) and the Table 3 rows; and, first, two
 summary tables: what was tried (each run's recipe knobs -- demos, image size, cameras, layout shift, steps,
-stage-3 RGB, event-path dropout, how much of each chunk runs -- with its final stage-3 action losses) and
+stage-3 RGB, event-path dropout, how much of each chunk runs, the collision model -- with its final stage-3 action losses) and
 each method's Clean and hardest-level rates.  Every number
 comes from those files; the page says which commit made each.
 
@@ -227,12 +227,13 @@ def summary_methods(runs) -> list[str]:
 
 
 RECIPE_COLUMNS = ("demos / task", "px", "wrist RGB", "event camera", "layout shift (cm)", "stage-1 steps",
-                  "stage-3 steps", "stage-3 RGB", "event-path dropout", "chunk steps run")
+                  "stage-3 steps", "stage-3 RGB", "event-path dropout", "chunk steps run", "collisions")
 
 
 def recipe(doc: dict) -> tuple[str, ...]:
     """The run's recipe knobs (:data:`RECIPE_COLUMNS`), read from its run and experiment configs; '—' where an
-    older record lacks the field.  Chunk steps run: ``run.replan`` (None = the whole chunk, K)."""
+    older record lacks the field.  Chunk steps run: ``run.replan`` (None = the whole chunk, K); collisions:
+    ``run.collisions`` (absent: "full", the model of every run made before "coarse" became the default)."""
     r = doc["run_config"]
     exp = doc.get("experiment") or {}
     pol, pre, tr = exp.get("policy") or {}, exp.get("pretrain") or {}, exp.get("train") or {}
@@ -246,7 +247,7 @@ def recipe(doc: dict) -> tuple[str, ...]:
     return (str(r["demos_per_task"]), get(pol, "image_size"), get(pol, "use_wrist", lambda v: "yes" if v else "no"),
             event_camera(doc), f"±{100 * shift:g}" if shift else "0", get(pre, "num_steps", lambda v: f"{v:,}"),
             get(tr, "num_steps", lambda v: f"{v:,}"), stage3_rgb(doc),
-            path_dropout(doc), chunk)
+            path_dropout(doc), chunk, str(r.get("collisions") or "full"))
 
 
 def has_event_pathway(method: str) -> bool:

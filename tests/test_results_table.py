@@ -30,7 +30,7 @@ def test_results_page_holds_every_run_with_intervals(tmp_path):
     assert "60.0 [38.7, 78.1]" in text  # 12/20 with its Wilson interval, in the Table 1/2 layout
     assert "| run_a | 60 [39, 78] | 50 [30, 70] | 45 [26, 66] | 0 [0, 16] | 55 [34, 74] | 15 [5, 36] |" in text
     # an old record without its experiment config: the knobs it lacks are '—', the losses come from `training`
-    assert "| run_a | 10 | — | — | agentview | 0 | — | — | clean | — | all | Ours 0.150<br>RGB only 0.190 | cpu |" in text
+    assert "| run_a | 10 | — | — | agentview | 0 | — | — | clean | — | all | full | Ours 0.150<br>RGB only 0.190 | cpu |" in text
     assert "No run" in results_table.build([]) and "Stage 3 of every method saw low-light RGB" not in text
     assert "Paired comparisons" not in text  # a report from before the per-episode outcomes has none
     row = {"a": "Ours", "level_a": "ll_severe", "b": "RGB only", "level_b": "ll_severe", "n": 20, "diff": 0.35,
@@ -46,7 +46,7 @@ def test_stage3_augmentation_and_event_camera_are_read_from_the_experiment(tmp_p
     aug = {**DOC, "experiment": {"train": {"low_light_prob": 0.5}, "policy": {"event_camera": "wrist"}}}
     (tmp_path / "aug.json").write_text(json.dumps(aug))
     text = results_table.build([str(tmp_path / "aug.json")])
-    assert "| aug | 10 | — | — | wrist | 0 | — | — | low-light p=0.5 | 0 | all |" in text
+    assert "| aug | 10 | — | — | wrist | 0 | — | — | low-light p=0.5 | 0 | all | full |" in text
     assert "**Stage 3 of every method saw low-light RGB** (low-light p=0.5" in text and "event camera: wrist." in text
 
 
@@ -67,8 +67,10 @@ def test_summary_gets_a_column_pair_for_each_control(tmp_path):
 
 def test_what_was_tried_reads_each_knob_from_the_run_and_experiment_configs(tmp_path):
     """The recipe table: demos, image size, cameras, layout shift, stage-1/3 steps, stage-3 RGB, event-path
-    dropout and the chunk steps run (run.replan of the chunk length), and every stage-3 method's final L_act."""
-    doc = {**DOC, "run_config": {**DOC["run_config"], "demos_per_task": 25, "layout_shift": 0.05, "replan": 4},
+    dropout, the chunk steps run (run.replan of the chunk length) and the collision model (absent: full), and every
+    stage-3 method's final L_act."""
+    doc = {**DOC, "run_config": {**DOC["run_config"], "demos_per_task": 25, "layout_shift": 0.05, "replan": 4,
+                                 "collisions": "coarse"},
            "experiment": {"policy": {"image_size": 32, "use_wrist": True, "event_camera": "wrist", "chunk_len": 8},
                           "pretrain": {"num_steps": 4000},
                           "train": {"num_steps": 1500, "low_light_prob": 0.5, "event_path_dropout": 0.3}},
@@ -77,7 +79,7 @@ def test_what_was_tried_reads_each_knob_from_the_run_and_experiment_configs(tmp_
                         "pretrain_rgb": {"steps": 4000, "loss": 0.09, "l_act": 0.09}}}
     (tmp_path / "r.json").write_text(json.dumps(doc))
     text = results_table.build([str(tmp_path / "r.json")], plots=False)
-    assert ("| r | 25 | 32 | yes | wrist | ±5 | 4,000 | 1,500 | low-light p=0.5 | 0.3 | 4 of 8 "
+    assert ("| r | 25 | 32 | yes | wrist | ±5 | 4,000 | 1,500 | low-light p=0.5 | 0.3 | 4 of 8 | coarse "
             "| Ours 0.110<br>Events only 0.117 | cpu |") in text
     assert text.index("## What was tried") < text.index("## Summary of the runs") < text.index("## r\n")
 
