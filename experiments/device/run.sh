@@ -4,7 +4,8 @@
 #     VARIANT  run_all arguments (--config, --set ...)
 # Runs go to runs/NAME/VARIANT.  Each call:
 # A line `@check SCRIPT ARGS` runs a check script once per campaign (e.g. experiments/eval_experts.py, which must
-# take --json): its record goes to runs/NAME/checks/ and travels with the export, so a later call skips it.
+# take --json): its record goes to runs/NAME/checks/ and travels with the export, so a later call skips it; a check
+# cut short by the time limit keeps no record (its partial one stays as .part) and runs again in the next call.
 #   1. installs the carried wheels (source .whl/on_device.sh; see ../shared/device/README.md),
 #   2. imports the progress of earlier calls if this machine has none (.carry/NAME.manifest.json),
 #   3. runs the campaign's runs in order under one time budget (LIMIT s, default 540); run_all skips
@@ -55,8 +56,16 @@ while read -r variant args; do
     f="$ROOT/checks/$(printf %s "$args" | md5sum | cut -c1-10).json"
     if [ ! -f "$f" ]; then
       mkdir -p "$ROOT/checks"; echo "[run.sh] check ($left s left): $args" | tee -a "$OUT/$NAME.log"
+      # the record is written as $f.part and kept as $f only if the check was not cut short (timeout: 124, killed:
+      # 137), so a check that ran out of time runs again in the next call (a partial record travels as .part)
       # shellcheck disable=SC2086
-      timeout "$left" python3 $args --json "$f" 2>&1 | grep -v -i warp | tee -a "$OUT/$NAME.log"
+      timeout "$left" python3 $args --json "$f.part" 2>&1 | grep -v -i warp | tee -a "$OUT/$NAME.log"
+      rc=${PIPESTATUS[0]}
+      if [ "$rc" -ne 124 ] && [ "$rc" -ne 137 ] && [ -f "$f.part" ]; then
+        mv "$f.part" "$f"
+      else
+        echo "[run.sh] check cut short or without a record (exit $rc): it runs again in the next call" | tee -a "$OUT/$NAME.log"
+      fi
     fi
     continue
   fi

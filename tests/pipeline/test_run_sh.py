@@ -1,0 +1,50 @@
+"""experiments/device/run.sh on the CPU (SETUP=/dev/null: no wheels to install): a campaign's @check lines keep
+their record only when the check was not cut short, so a check that ran out of time runs again next call."""
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+CHECK = """import json, sys
+rc = int(sys.argv[1])
+path = sys.argv[sys.argv.index("--json") + 1]
+json.dump({"rc": rc}, open(path, "w"))
+print("check ran with exit", rc)
+sys.exit(rc)
+"""
+
+
+def _call(work: Path, out: Path) -> str:
+    out.mkdir(exist_ok=True)
+    env = dict(os.environ, SETUP="/dev/null", OUT=str(out), LIMIT="120", PYTHONPATH=str(ROOT),
+               PATH=os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""))
+    res = subprocess.run(["bash", "experiments/device/run.sh", "t"], cwd=work, env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    return res.stdout
+
+
+def test_a_check_cut_short_keeps_no_record_and_runs_again(tmp_path):
+    work = tmp_path / "w"
+    (work / "experiments" / "device" / "campaigns").mkdir(parents=True)
+    shutil.copy(ROOT / "experiments" / "device" / "run.sh", work / "experiments" / "device" / "run.sh")
+    (work / "chk.py").write_text(CHECK)
+    lines = {"cut": "chk.py 124", "ok": "chk.py 0", "below": "chk.py 1"}  # 124: what `timeout` exits with
+    (work / "experiments" / "device" / "campaigns" / "t.txt").write_text(
+        "# checks only\n" + "".join(f"@check {a}\n" for a in lines.values()))
+    rec = {k: work / "runs" / "t" / "checks" / f"{hashlib.md5(a.encode()).hexdigest()[:10]}.json"
+           for k, a in lines.items()}
+    log = _call(work, tmp_path / "o1")
+    assert not rec["cut"].exists() and rec["cut"].with_suffix(".json.part").exists()
+    assert "cut short or without a record (exit 124)" in log
+    assert json.loads(rec["ok"].read_text()) == {"rc": 0}
+    assert json.loads(rec["below"].read_text()) == {"rc": 1}  # a finished check's own verdict is a record
+    man = json.loads((tmp_path / "o1" / "t.manifest.json").read_text())
+    assert {f"checks/{p.name}" for p in rec.values() if p.exists()} <= set(man["files"])
+    log = _call(work, tmp_path / "o2")  # the next call runs only the cut check again
+    assert log.count("[run.sh] check (") == 1 and "chk.py 124" in log
