@@ -518,6 +518,13 @@ def test_release_is_params_only_and_evaluates_without_the_training_inputs(finish
     man = transfer.release_run(out, tmp_path / "rel", "micro_rel", config="micro", sets=["run.trials=1"],
                                note="test")
     assert man["released_stages"] == ["train_eventvla", "train_rgb_only", "train_unified"]
+    # the collision model of its demos travels with it, so --from evaluates under the physics it was trained on
+    assert man["run_all"]["collisions"] == "coarse"
+    assert transfer.release_sets(man) == ["run.collisions=coarse", "run.trials=1"]
+    old = {**man, "run_all": {"config": "micro", "sets": ["run.trials=1"]}}  # a release from before the field
+    assert transfer.release_sets(old) == ["run.collisions=full", "run.trials=1"]
+    own = {**man, "run_all": {"config": "micro", "sets": ["run.collisions=full"], "collisions": "coarse"}}
+    assert transfer.release_sets(own) == ["run.collisions=full"]
     tops = {f.split("/")[0] for f in man["files"]}
     assert not tops & {"eval", "latency", "results"}
     assert not any(f.startswith(("pretrain_rgb/checkpoints", "distill_events/checkpoints", "demos/"))
@@ -967,6 +974,12 @@ def test_readme_main_command_plans_to_evaluate_the_shipped_release(tmp_path):
     assert [k for k, a in acts.items() if a != "skip"] == ["eval", "latency", "report"], acts
     assert {"train_eventvla", "train_rgb_only"} <= set(acts)
     assert not os.path.exists(tmp_path / "main")  # a dry run writes nothing into --out
+    # the shipped release was trained on the full collision model (before coarse became the default): --from
+    # evaluates it there
+    from eventvla_jax.pipeline import transfer
+
+    rel = transfer.read_release(os.path.join(os.path.dirname(__file__), "..", args[args.index("--from") + 1]))
+    assert transfer.release_sets(rel)[0] == "run.collisions=full"
 
 
 def test_report_says_when_stages_ran_at_different_commits():

@@ -777,7 +777,8 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
             if a.import_from:
                 raise ValueError("--from and --import both bring a run folder; give one")
             a.config = release["run_all"]["config"]
-            a.sets = list(release["run_all"]["sets"]) + list(a.sets)
+            rel_sets = transfer.release_sets(release)
+            a.sets = rel_sets + list(a.sets)
             if a.stages is None:
                 a.stages = ",".join(RELEASE_STAGES)
         run = configs.get(a.config, "run") if run_config is None else run_config
@@ -786,8 +787,8 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
                 run, configs.get(run.experiment) if experiment is None else experiment, a.sets)
         folder = run.name + (f"-{_overrides.overrides_tag(a.sets)}" if a.sets else "")
         if release is not None:
-            folder = release["name"] + (f"-{_overrides.overrides_tag(a.sets[len(release['run_all']['sets']):])}"
-                                        if len(a.sets) > len(release["run_all"]["sets"]) else "")
+            folder = release["name"] + (f"-{_overrides.overrides_tag(a.sets[len(rel_sets):])}"
+                                        if len(a.sets) > len(rel_sets) else "")
         out_dir = a.out or os.path.join(ROOT, "runs", folder)
         check_out_dir(out_dir)
         if release is not None and not os.path.exists(os.path.join(out_dir, "demos", START)):

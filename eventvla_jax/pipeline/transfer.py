@@ -266,6 +266,16 @@ def read_release(path) -> dict:
     return man
 
 
+def release_sets(man: dict) -> list:
+    """The ``--set`` items that rebuild a release's stage settings (``run_all --from``): its recorded ones, led by
+    ``run.collisions=<the model its demos were made on>`` unless they name it (``run_all.collisions``; a
+    release made before the coarse collision model became the default records none and was ``full``)."""
+    sets = list(man["run_all"]["sets"])
+    if any(str(s).split("=", 1)[0].strip() in ("run.collisions", "collisions") for s in sets):
+        return sets
+    return [f"run.collisions={man['run_all'].get('collisions', 'full')}"] + sets
+
+
 def release_run(run_dir, out_dir, name: str, *, config: str, sets=(), note: str = "") -> dict:
     """Pack the *trained policies* of a finished ``run_all`` folder for others to evaluate: every stage's record
     (so the stages count as done), each ``train_*`` stage's metrics and its final checkpoint re-saved with the
@@ -296,14 +306,16 @@ def release_run(run_dir, out_dir, name: str, *, config: str, sets=(), note: str 
         for t in trained:
             _params_only_checkpoint(root / t / "checkpoints", stage / t / "checkpoints", released=True)
         man = export_run(stage, out_dir, name, params_only_done=False)  # already params only
-    man["run_all"] = {"config": config, "sets": list(sets)}
+    demos = root / "demos" / "stage.json"
+    env_rec = (json.loads(demos.read_text()).get("settings") or {}).get("env_cfg") or {} if demos.is_file() else {}
+    man["run_all"] = {"config": config, "sets": list(sets), "collisions": env_rec.get("collisions", "full")}
     man["released_stages"] = trained
     man["note"] = note
     write_json_atomic(os.path.join(out_dir, f"{name}.manifest.json"), man)
     return man
 
 
-__all__ = ["done_stage_checkpoints", "export_run", "import_run", "read_manifest", "read_release", "release_run", "run_files", "TransferError", "PART_BYTES",
+__all__ = ["done_stage_checkpoints", "export_run", "release_sets", "import_run", "read_manifest", "read_release", "release_run", "run_files", "TransferError", "PART_BYTES",
            "MAX_PARTS"]
 
 
