@@ -483,6 +483,7 @@ def test_capacity_overflow_is_reported_in_the_state_and_warned():
     assert int(st_j.n_overflow) == n - 100
 
 
+@pytest.mark.slow  # ~30-40 s on 2 cores; overlapping coverage stays in the default run
 def test_bench_sizes_the_event_list_to_hold_every_event():
     from eventvla_jax.events.scenes import list_capacity, moving_scene_frames
 

@@ -59,6 +59,7 @@ def scripted_lift(st, cube_adr, t):
     return np.clip(a, -1, 1)
 
 
+@pytest.mark.slow  # ~30-40 s on 2 cores; overlapping coverage stays in the default run
 def test_scripted_grasp_lifts_the_cube_by_contact(cube_env, reset_state):
     info = cube_env.info
     adr = info.qpos_adr["cube"]
