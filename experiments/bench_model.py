@@ -42,7 +42,7 @@ from flax import nnx
 import configs
 from eventvla_jax.model import EventVLAPolicy, synthetic_batch, trainable_filter
 from eventvla_jax.model.config import ATTENTION_IMPLS
-from eventvla_jax.model.flops import forward_flops, train_flops
+from eventvla_jax.model.flops import forward_flops, matmul_ceiling, train_flops
 from eventvla_jax.pipeline.overrides import add_set_argument, apply_experiment_overrides
 from eventvla_jax.train.losses import compute_loss
 from eventvla_jax.train.optim import TrainConfig, make_optimizer
@@ -53,21 +53,6 @@ VENDOR_BF16_DENSE = {"H100": 989e12, "H200": 989e12}  # SXM dense bf16, FLOP/s
 
 def block(tree):
     jax.tree.map(lambda x: x.block_until_ready() if hasattr(x, "block_until_ready") else x, tree)
-
-
-def matmul_ceiling(n=8192, repeats=10):
-    """Measured bf16 matmul rate (FLOP/s) on the default device."""
-    if jax.devices()[0].platform == "cpu":
-        n = 1024
-    a = jnp.ones((n, n), jnp.bfloat16)
-    f = jax.jit(lambda x, y: x @ y)
-    f(a, a).block_until_ready()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        f(a, a).block_until_ready()
-        ts.append(time.perf_counter() - t0)
-    return 2 * n**3 / statistics.median(ts)
 
 
 def time_call(fn, args, repeats, donate_first=False):

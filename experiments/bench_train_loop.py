@@ -34,7 +34,7 @@ from flax import nnx
 
 import configs
 from eventvla_jax.model import EventVLAPolicy, synthetic_batch, trainable_filter
-from eventvla_jax.model.flops import train_flops
+from eventvla_jax.model.flops import matmul_ceiling, train_flops
 from eventvla_jax.pipeline.overrides import add_set_argument, apply_experiment_overrides
 from eventvla_jax.train import loop as loop_lib
 from eventvla_jax.train.optim import lr_schedule, make_optimizer
@@ -65,26 +65,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     return a
 
 
-def _block(tree):
-    jax.tree.map(lambda x: x.block_until_ready() if hasattr(x, "block_until_ready") else x, tree)
-
-
-def matmul_rate(n: int = 8192, repeats: int = 10) -> float:
-    """Measured bf16 matmul rate (FLOP/s) of the default device (n = 1024 on the CPU)."""
-    import jax.numpy as jnp
-
-    n = 1024 if jax.devices()[0].platform == "cpu" else n
-    x = jnp.ones((n, n), jnp.bfloat16)
-    f = jax.jit(lambda u, v: u @ v)
-    f(x, x).block_until_ready()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        f(x, x).block_until_ready()
-        ts.append(time.perf_counter() - t0)
-    return 2 * n ** 3 / statistics.median(ts)
-
-
 def measure(a: argparse.Namespace) -> dict:
     """The rows of the three variants and the roofline (ms per step)."""
     pol = a.exp.policy
@@ -100,13 +80,13 @@ def measure(a: argparse.Namespace) -> dict:
     t0 = time.perf_counter()
     for _ in range(a.warmup):
         state, m = step(state, batch)
-    _block(m)
+    jax.block_until_ready(m)
     compile_s = time.perf_counter() - t0
     rows = []
     t0 = time.perf_counter()
     for _ in range(a.steps):
         state, m = step(state, batch)
-    _block(m)
+    jax.block_until_ready(m)
     rows.append({"variant": VARIANTS[0], "ms_per_step": (time.perf_counter() - t0) / a.steps * 1e3})
     t0 = time.perf_counter()
     for _ in range(a.steps):
@@ -123,7 +103,7 @@ def measure(a: argparse.Namespace) -> dict:
     diffs = [t1 - t0_ for t0_, t1 in zip(times[a.warmup:], times[a.warmup + 1:])]
     rows.append({"variant": VARIANTS[2], "ms_per_step": statistics.median(diffs) * 1e3})
     flops = float(train_flops(pol, a.batch))
-    rate = matmul_rate()
+    rate = matmul_ceiling()
     for r in rows:
         r["steps_per_s"] = 1e3 / r["ms_per_step"]
         r["x_bare"] = r["ms_per_step"] / rows[0]["ms_per_step"]

@@ -103,3 +103,26 @@ def forward_flops(cfg: PolicyConfig, batch_size: int, text_len: int | None = Non
 def train_flops(cfg: PolicyConfig, batch_size: int, text_len: int | None = None) -> int:
     """Model FLOPs of one training step: 3 x :func:`forward_flops` ``["total"]`` (see module doc)."""
     return 3 * forward_flops(cfg, batch_size, text_len)["total"]
+
+
+def matmul_ceiling(n: int = 8192, repeats: int = 10) -> float:
+    """Measured bf16 matmul rate (FLOP/s) of the default device: median of ``repeats`` jitted ``n x n`` products
+    after one warm-up (n = 1024 on the CPU); the roofline the benchmarks set model FLOPs against."""
+    import statistics
+    import time
+
+    import jax
+    import jax.numpy as jnp
+
+    if jax.devices()[0].platform == "cpu":
+        n = 1024
+    a = jnp.ones((n, n), jnp.bfloat16)
+    f = jax.jit(lambda x, y: x @ y)
+    f(a, a).block_until_ready()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f(a, a).block_until_ready()
+        ts.append(time.perf_counter() - t0)
+    return 2 * n ** 3 / statistics.median(ts)
+

@@ -99,13 +99,19 @@ def _under(rel: Path, folder: Path) -> bool:
 def _slim_sources(root: Path, files: list, tmp: Path) -> tuple[dict, list]:
     """``({relative path: file to pack}, [slimmed checkpoints folders])``: every file of ``files`` from ``root``,
     but each finished stage's checkpoint re-saved under ``tmp`` with the parameters only
-    (:func:`_params_only_checkpoint`).  Folders that are hard links of one another (variants sharing a stage,
+    (:func:`_params_only_checkpoint`; one that holds them only already, e.g. imported from an earlier export,
+    is packed as it is).  Folders that are hard links of one another (variants sharing a stage,
     ``run_all --reuse``) are re-saved once and linked, so the export packs them once."""
+    from ..train.checkpoint import params_only, read_meta
+
     sources = {rel: root / rel for rel in files}
     slimmed, made = [], {}
     for d in done_stage_checkpoints(root, files):
         mine = sorted(r for r in sources if _under(r, d))
         if not mine:
+            continue
+        if params_only(read_meta(root / d)):
+            slimmed.append(str(d))
             continue
         st = os.stat(root / mine[0])
         key = (st.st_dev, st.st_ino)

@@ -320,8 +320,7 @@ class Checkpointer:
                 raise CheckpointError(f"{where}: meta/config mismatch with the running run: " + "; ".join(diff))
         leaves, treedef, tmpl_manifest, abstract = _template_manifest(template)
         saved_manifest = side.get("manifest") or []
-        heads = {str(e.get("path", "")).split("/", 1)[0] for e in saved_manifest}
-        if saved_manifest and heads <= {"params", "rest"} and len(saved_manifest) < len(tmpl_manifest):
+        if params_only(side) and len(saved_manifest) < len(tmpl_manifest):
             raise CheckpointError(f"{where}: holds the model parameters only (a finished stage of an export, or a "
                                   "release), no optimiser state: it cannot be resumed; evaluate it, start a later "
                                   "stage from it, or train this stage again in a new folder")
@@ -363,6 +362,14 @@ class Checkpointer:
         if int(step) not in steps:
             raise CheckpointError(f"checkpoint step {step} is missing in {self.directory}; available steps: {steps}")
         return int(step)
+
+
+def params_only(side: dict) -> bool:
+    """Whether a checkpoint's side car (:meth:`Checkpointer.read_meta`) lists model parameters only
+    (``params/...`` and ``rest/...`` leaves: no optimiser state, no PRNG key), as a release or an export's
+    finished stage holds them."""
+    manifest = side.get("manifest") or []
+    return bool(manifest) and {str(e.get("path", "")).split("/", 1)[0] for e in manifest} <= {"params", "rest"}
 
 
 def read_meta(directory: str | os.PathLike, step: Optional[int] = None) -> dict:
