@@ -266,7 +266,9 @@ def path_dropout(doc: dict) -> str:
     trained = [s[len("train_"):] for s in (doc.get("training") or {}) if s.startswith("train_")]
     if trained and not any(has_event_pathway(m) for m in trained):
         return "n/a"
-    return f"{float((exp.get('train') or {}).get('event_path_dropout') or 0.0):g}"
+    tr = exp.get("train") or {}
+    img = float(tr.get("image_dropout") or 0.0)  # TrainConfig.image_dropout, event policies only
+    return f"{float(tr.get('event_path_dropout') or 0.0):g}" + (f", image {img:g}" if img else "")
 
 
 def stage3_losses(doc: dict) -> str:

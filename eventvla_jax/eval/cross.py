@@ -165,7 +165,8 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
              env_factory: Optional[Callable] = None, progress: Optional[TextIO] = sys.stderr,
              extra_meta: Optional[dict] = None, event_source: Union[None, str, EventSourceSpec] = None,
              split: Optional[bool] = None, event_fps: float = EnvConfig.event_fps, resume: bool = True,
-             layout_shift: float = 0.0, event_frames: str = "render", collisions: str = "coarse") -> dict:
+             layout_shift: float = 0.0, event_frames: str = "render", collisions: str = "coarse",
+             compile_threads: Optional[int] = None) -> dict:
     """Evaluate ``methods`` on every (suite, task, level), ``trials`` episodes each; write the report.
 
     tasks: None (every task of each suite), task names applied to every suite, or a mapping
@@ -179,6 +180,9 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     event_frames: ``EnvConfig.event_frames`` of the env's DVS ("render": every sub-frame rendered; "interp":
     interpolated from one render per control step).
     collisions: ``EnvConfig.collisions`` of the suite scenes ("coarse", the default, or "full").
+    compile_threads: the distinct rollouts that have episodes to run are compiled before any runs, this many
+    at a time (:func:`.sweep.precompile_many`: XLA compiles outside the GIL, so on a many-core host the
+    methods' rollouts compile side by side); None (default): ``min(4, os.cpu_count())``; 1: one after another.
     resume: take the counts of units (one method on one suite or task group) that an earlier, interrupted
     evaluation into ``out_dir`` finished with the same settings (``eventvla_jax.eval.units``; not with
     ``videos``, whose frames are not recorded); every finished unit is recorded either way.
@@ -205,6 +209,10 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         raise ValueError(f"event_frames must be 'render' or 'interp', got {event_frames!r}")
     if collisions not in COLLISION_MODELS:
         raise ValueError(f"collisions must be one of {list(COLLISION_MODELS)}, got {collisions!r}")
+    if compile_threads is None:
+        compile_threads = max(1, min(4, os.cpu_count() or 1))
+    if not isinstance(compile_threads, int) or isinstance(compile_threads, bool) or compile_threads < 1:
+        raise ValueError(f"compile_threads must be an int >= 1, got {compile_threads!r}")
     EnvConfig(event_fps=event_fps, layout_shift=layout_shift, event_frames=event_frames)  # bad values: ValueError here
     if not methods:
         raise ValueError("no method to evaluate")
@@ -295,6 +303,42 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     # seconds compiling the rollouts (0 for those read from the persistent compilation cache but the lookup) and
     # running the episodes of the units run here (not those reused from an earlier run)
     timing = {"compile_s": 0.0, "compiles": 0, "run_s": 0.0, "episodes": 0}
+
+    def unit_of(suite, name, ro, task_idx, g, tok_json) -> dict:
+        """The evaluation unit (one method on one suite or task group): its settings, the key of its record."""
+        model, side, use_events, ckpt = policies[name]
+        env_names = [t.name for t in ro.env.tasks]
+        kind = kind_of.get(name)
+        return {"suite": suite, "method": name, "group": None if g is None else list(g),
+                "tasks": [env_names[int(t)] for t in task_idx], "checkpoint": os.path.abspath(ckpt),
+                "step": int(side["step"]), "params_sha256": digests[name], "use_events": bool(use_events),
+                "policy_config": model.cfg.to_dict(), "tokenizer": tok_json, "levels": levels,
+                "trials": trials, "seed": seed, "batch": batch, "replan": replan, "wait_steps": wait_steps,
+                "max_steps": max_steps, "event_fps": event_fps,
+                **({"layout_shift": float(layout_shift)} if layout_shift else {}),
+                **({"event_frames": event_frames} if event_frames != "render" else {}),
+                **({"collisions": collisions} if collisions != "full" else {}),
+                "event_source": None if kind is None else [kind, learned["run_dir"], learned["step"]]}
+
+    # every distinct rollout with episodes left to run, compiled up front, compile_threads at a time
+    jobs, seen = [], set()
+    for suite in suites:
+        for name in names:
+            for ro, task_idx, g, tok_json in rollouts[(suite, name)]:
+                if (id(ro) not in seen and not isinstance(ro.fn, jax.stages.Compiled)
+                        and not store.has(unit_of(suite, name, ro, task_idx, g, tok_json))):
+                    seen.add(id(ro))
+                    jobs.append((ro, nnx.state(policies[name][0]), levels, batch))
+    if jobs:
+        if progress is not None:
+            progress.write(f"compiling {len(jobs)} rollout(s) ({len(levels)} levels x {batch} envs), "
+                           f"{min(compile_threads, len(jobs))} at a time ...")
+            progress.flush()
+        each, wall = sweep.precompile_many(jobs, threads=compile_threads)
+        timing["compile_s"] += wall
+        timing["compiles"] += len(jobs)
+        if progress is not None:
+            progress.write(f" {wall:.1f} s (each: {', '.join(f'{x:.1f}' for x in each)} s)\n")
     for suite in suites:
         for name in names:
             model, side, use_events, ckpt = policies[name]
@@ -302,21 +346,12 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
             for ro, task_idx, g, tok_json in rollouts[(suite, name)]:
                 env_names = [t.name for t in ro.env.tasks]
                 label = f"{name} / {suite}" + ("" if g is None else f" tasks {','.join(map(str, g))}")
-                kind = kind_of.get(name)
-                unit = {"suite": suite, "method": name, "group": None if g is None else list(g),
-                        "tasks": [env_names[int(t)] for t in task_idx], "checkpoint": os.path.abspath(ckpt),
-                        "step": int(side["step"]), "params_sha256": digests[name], "use_events": bool(use_events),
-                        "policy_config": model.cfg.to_dict(), "tokenizer": tok_json, "levels": levels,
-                        "trials": trials, "seed": seed, "batch": batch, "replan": replan, "wait_steps": wait_steps,
-                        "max_steps": max_steps, "event_fps": event_fps,
-                        **({"layout_shift": float(layout_shift)} if layout_shift else {}),
-                        **({"event_frames": event_frames} if event_frames != "render" else {}),
-                        **({"collisions": collisions} if collisions != "full" else {}),
-                        "event_source": None if kind is None else [kind, learned["run_dir"], learned["step"]]}
+                unit = unit_of(suite, name, ro, task_idx, g, tok_json)
                 rec = store.get(unit)
                 if rec is None:
                     params = nnx.state(model)
-                    if not isinstance(ro.fn, jax.stages.Compiled):  # compile apart, so its time is reported apart
+                    # (compiled up front above; this is for a rollout the pre-pass did not see)
+                    if id(ro) not in seen and not isinstance(ro.fn, jax.stages.Compiled):
                         if progress is not None:
                             progress.write(f"{label}: compiling the rollout ({len(levels)} levels x {batch} envs x "
                                            f"{ro.steps} steps) ...")

@@ -53,7 +53,7 @@ class UnitStore:
     def _path(self, settings: dict) -> str:
         return os.path.join(self.dir, unit_key(settings) + ".json")
 
-    def get(self, settings: dict) -> Optional[dict]:
+    def _read(self, settings: dict) -> Optional[dict]:
         if not self.enabled:
             return None
         path = self._path(settings)
@@ -63,8 +63,18 @@ class UnitStore:
         if not isinstance(doc, dict) or doc.get("settings") != normal(settings) or "result" not in doc:
             raise ValueError(f"{path} is not the record of this evaluation unit (settings differ or it is damaged); "
                              "delete it to run the unit again")
-        self.reused += 1
         return doc["result"]
+
+    def has(self, settings: dict) -> bool:
+        """Whether a finished record of this unit would be reused (not counted in ``reused``)."""
+        return self._read(settings) is not None
+
+    def get(self, settings: dict) -> Optional[dict]:
+        """The unit's recorded result (counted in ``reused``), or None where it has to run."""
+        rec = self._read(settings)
+        if rec is not None:
+            self.reused += 1
+        return rec
 
     def put(self, settings: dict, result: dict) -> str:
         os.makedirs(self.dir, exist_ok=True)

@@ -585,8 +585,10 @@ class Job(StageJob):
                     f"low-light RGB for every method (train.low_light_prob={self.exp.train.low_light_prob:g}, "
                     "a deviation from the paper)")
                  + "".join(f"; stage 3 with train.{k}={getattr(self.exp.train, k):g} (a deviation from the paper"
-                           + ("; not for the blind controls" if k == "event_path_dropout" else "") + ")"
-                           for k in ("event_dropout", "event_path_dropout") if getattr(self.exp.train, k))
+                           + ("; not for the blind controls" if k == "event_path_dropout" else
+                              "; event policies only" if k == "image_dropout" else "") + ")"
+                           for k in ("event_dropout", "event_path_dropout", "image_dropout")
+                           if getattr(self.exp.train, k))
                  + ("; a method's own augmentation is in its name." if not self.exp.train.low_light_prob else "."),
                  "",
                  *_code_lines(self._stage_code(), self.code),

@@ -17,6 +17,9 @@ Three switchable transforms, set per stage by :class:`~eventvla_jax.train.optim.
 * ``event_dropout`` -- with this probability per sample the whole event history is set to zero
   (the future-PREI target is kept), so the policy cannot lean on the event stream alone.
 
+and :func:`drop_images`, the stage loss's image dropout (``TrainConfig.image_dropout``): the RGB of a share of
+the samples zeroed, so an event policy also learns to act from its events alone.
+
 Every draw comes from the step key, so a resumed run sees the same augmented batches.
 """
 from __future__ import annotations
@@ -105,4 +108,19 @@ def augment_batch(batch, key: Array, *, shift_px: int = 0, low_light_prob: float
     return batch.replace(rgb=rgb, wrist=wrist, events=events, future_prei=future)
 
 
-__all__ = ["augment_batch", "shift_images", "low_light_images", "DARK_LEVELS"]
+def drop_images(batch, key: Array, prob: float):
+    """``(batch, dropped (B,) bool)``: with probability ``prob`` per sample the agentview RGB and the wrist view
+    (if any) set to zeros, the constant a blind policy's vision encoder sees (``PolicyConfig.blind``); the event
+    history, proprio, language and targets untouched.  Traceable; ``prob`` a static Python number in [0, 1]."""
+    if not isinstance(prob, (int, float)) or isinstance(prob, bool) or not 0.0 <= prob <= 1.0:
+        raise ValueError(f"image dropout must be a probability in [0, 1], got {prob!r}")
+    b = batch.rgb.shape[0]
+    dropped = jax.random.uniform(key, (b,)) < prob
+
+    def zero(x):
+        return None if x is None else jnp.where(dropped.reshape((-1,) + (1,) * (x.ndim - 1)), 0, x).astype(x.dtype)
+
+    return batch.replace(rgb=zero(batch.rgb), wrist=zero(batch.wrist)), dropped
+
+
+__all__ = ["augment_batch", "drop_images", "shift_images", "low_light_images", "DARK_LEVELS"]

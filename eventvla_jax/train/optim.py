@@ -43,6 +43,12 @@ class TrainConfig(JsonConfig):
     with events disabled at inference; 0 = off (the paper's recipe).  Unlike ``event_dropout`` the
     event encoder and interface are bypassed, not fed zeros.  A blind policy (``PolicyConfig.blind``,
     the events-only control) ignores it: its events are all it sees.
+    image_dropout: with this probability per sample the agentview (and wrist) RGB is replaced by zeros -- the
+    constant the blind control's vision encoder sees -- and the sample keeps its event pathway (it is exempt from
+    ``event_path_dropout``), so the fused policy also learns to act from its events alone, the solution the
+    events-only control finds, for the inputs where its RGB says nothing (modality dropout; after the low-light
+    augmentation).  Only for policies with an event pathway (not RGB only, whose dropped samples would be
+    blind, nor the blind controls); 0 = off (the paper's recipe).
     device_batches: the policy stages gather their demo batches on the device from a device-resident copy of
     the demos (:class:`eventvla_jax.data.device_batches.DeviceBatches`: the same anchors and values as the
     host loader, without building ~50 MB of float32 per step on the host at 64 px); False (default): on the
@@ -69,6 +75,7 @@ class TrainConfig(JsonConfig):
     low_light_prob: float = 0.0
     event_dropout: float = 0.0
     event_path_dropout: float = dataclasses.field(default=0.0, metadata=OMIT_DEFAULT)
+    image_dropout: float = dataclasses.field(default=0.0, metadata=OMIT_DEFAULT)
     device_batches: bool = dataclasses.field(default=False, metadata=OMIT_DEFAULT)
 
     def __post_init__(self):
@@ -93,7 +100,7 @@ class TrainConfig(JsonConfig):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v < 1.0:
                 raise ValueError(f"TrainConfig.{name} must be in [0, 1), got {v!r}")
-        for name in ("low_light_prob", "event_dropout", "event_path_dropout"):
+        for name in ("low_light_prob", "event_dropout", "event_path_dropout", "image_dropout"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1.0:
                 raise ValueError(f"TrainConfig.{name} must be a probability in [0, 1], got {v!r}")

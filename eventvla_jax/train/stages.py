@@ -42,7 +42,7 @@ from ..events.source import sources_of_repr
 from ..model import EventVLAPolicy, PolicyConfig, synthetic_batch, trainable_filter
 from .checkpoint import CheckpointError, load_params
 from .distill import make_distill_eval_fn, make_distill_loss_fn, train_val_split
-from .augment import augment_batch
+from .augment import augment_batch, drop_images
 from .loop import TrainResult, train
 from .losses import compute_loss
 from .optim import TrainConfig
@@ -227,8 +227,10 @@ def _policy_loss(cfg: PolicyConfig, *, use_events: bool, tcfg: Optional[TrainCon
 
     # Not for a blind policy (the events-only control): there the events are its only view of the scene, and
     # dropping their pathway would train it on blind samples instead of teaching an RGB path to stand alone.
-    path_drop = (float(tcfg.event_path_dropout)
-                 if (tcfg is not None and use_events and cfg.has_events and not cfg.blind) else 0.0)
+    routed = tcfg is not None and use_events and cfg.has_events and not cfg.blind
+    path_drop = float(tcfg.event_path_dropout) if routed else 0.0
+    # Image dropout (TrainConfig.image_dropout) likewise only where an event pathway can stand in for the image.
+    img_drop = float(tcfg.image_dropout) if routed else 0.0
 
     def loss_fn(model, batch, step, key):
         if aug:
@@ -236,6 +238,9 @@ def _policy_loss(cfg: PolicyConfig, *, use_events: bool, tcfg: Optional[TrainCon
         keep = None
         if path_drop:  # per-sample event-pathway dropout (TrainConfig.event_path_dropout), from the step key
             keep = jax.random.uniform(jax.random.fold_in(key, 0xE0F), (batch.rgb.shape[0],)) >= path_drop
+        if img_drop:  # per-sample image dropout: the RGB zeroed, the event pathway kept on for that sample
+            batch, dropped = drop_images(batch, jax.random.fold_in(key, 0x1D0), img_drop)
+            keep = None if keep is None else keep | dropped
         return compute_loss(model, batch, step, loss_cfg, key=key if drop else None, use_events=use_events,
                             event_keep=keep)
 

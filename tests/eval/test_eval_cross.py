@@ -93,6 +93,9 @@ def test_bad_event_frames_fail_before_running(tmp_path, ckpt):
     with pytest.raises(ValueError, match=r"collisions must be one of \['coarse', 'full'\], got 'fine'"):
         cross.evaluate([cross.MethodSpec("A", str(ckpt), True)], out_dir=tmp_path / "r", suites=["object"],
                        levels=["clean"], trials=1, collisions="fine")
+    with pytest.raises(ValueError, match="compile_threads must be an int >= 1, got 0"):
+        cross.evaluate([cross.MethodSpec("A", str(ckpt), True)], out_dir=tmp_path / "r", suites=["object"],
+                       levels=["clean"], trials=1, compile_threads=0)
     assert not os.path.exists(tmp_path / "r")
 
 
@@ -247,18 +250,23 @@ def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt,
                                  mean_steps=n.astype(float), phases=ph, outcomes=oc)
 
     monkeypatch.setattr(sweep, "run_suite", fake_run_suite)
-    monkeypatch.setattr(sweep, "precompile", lambda *a, **k: 0.0)  # nothing is rolled out: nothing to compile
+    compiled = []  # nothing is rolled out: nothing to compile, but which rollouts would be is recorded
+    monkeypatch.setattr(sweep, "precompile", lambda ro, *a, **k: compiled.append(ro.cfg.use_events) or 0.0)
     factory = lambda suite, ecfg: env_ev if ecfg.events else env_plain  # noqa: E731
     args = _args(tmp_path, ckpt, "--method", f"Ours w/o event={ckpt}:no_events")
     crash = {"on": True}
     with pytest.raises(KeyboardInterrupt):
         m.main(args, env_factory=factory)
     assert calls == ["Ours / tiny", "Ours w/o event / tiny"]
+    assert sorted(compiled) == [False, True]  # both rollouts compiled up front, once each, before any ran
     assert len(os.listdir(tmp_path / "r" / "units")) == 1  # Ours finished; w/o event did not
     crash["on"] = False
     calls.clear()
+    compiled.clear()
     first = m.main(args, env_factory=factory)
     assert calls == ["Ours w/o event / tiny"] and first["meta"]["units_reused"] == 1
+    assert compiled == [False]  # only the rollout with episodes left to run
+    assert first["meta"]["timing"]["compiles"] == 1
     calls.clear()
     again = m.main(args, env_factory=factory)  # everything finished: nothing runs, same table
     assert calls == [] and again["counts"] == first["counts"] and again["per_task"] == first["per_task"]

@@ -172,3 +172,65 @@ def test_event_path_dropout_leaves_the_events_only_control_alone():
     on, off, got = _path_dropout_losses(get_config("tiny").replace(blind=True), 4, 1.0)
     assert abs(on - off) > 1e-4
     np.testing.assert_allclose(got, on, rtol=1e-5)
+
+
+# ---------------------------------------------------------------------------------------------- image dropout
+def test_drop_images_zeroes_the_chosen_samples_rgb_only():
+    """drop_images: the dropped samples' agentview and wrist RGB are zeros, everything else (the other samples,
+    events, proprio, targets) is untouched; p = 0 drops nothing, p = 1 every sample."""
+    from eventvla_jax.train.augment import drop_images
+
+    cfg = CFG.replace(use_wrist=True)
+    batch = synthetic_batch(cfg, jax.random.key(3), 16)
+    out, dropped = drop_images(batch, jax.random.key(4), 0.5)
+    d = np.asarray(dropped)
+    assert d.shape == (16,) and 0 < d.sum() < 16
+    for f in ("rgb", "wrist"):
+        got, ref = np.asarray(getattr(out, f), np.float64), np.asarray(getattr(batch, f), np.float64)
+        assert (got[d] == 0).all() and np.array_equal(got[~d], ref[~d]) and np.abs(ref[d]).sum() > 0
+    for f in ("events", "proprio", "actions", "future_prei"):
+        np.testing.assert_array_equal(np.asarray(getattr(out, f)), np.asarray(getattr(batch, f)))
+    assert not np.asarray(drop_images(batch, jax.random.key(4), 0.0)[1]).any()
+    assert np.asarray(drop_images(batch, jax.random.key(4), 1.0)[1]).all()
+    with pytest.raises(ValueError, match="probability"):
+        drop_images(batch, jax.random.key(4), 1.5)
+
+
+def test_image_dropout_config_is_checked_and_recorded_only_when_set():
+    with pytest.raises(ValueError, match="image_dropout"):
+        TrainConfig(image_dropout=-0.1)
+    assert "image_dropout" not in TrainConfig().to_dict()  # earlier stage ids still match
+    assert TrainConfig.from_dict(TrainConfig(image_dropout=0.25).to_dict()) == TrainConfig(image_dropout=0.25)
+
+
+def test_image_dropout_one_trains_the_event_policy_on_blank_images_with_its_events():
+    """Stage 3's loss at image_dropout=1 is the loss of the batch with zeroed RGB and the event pathway on --
+    even at event_path_dropout=1 (an image-dropped sample keeps its events); RGB only ignores it."""
+    from eventvla_jax.train import compute_loss
+    from eventvla_jax.train.augment import drop_images
+    from eventvla_jax.train.stages import _policy_loss
+
+    from flax import nnx
+
+    from eventvla_jax.model import EventVLAPolicy
+
+    cfg = get_config("tiny")
+
+    model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
+    st = nnx.state(model, nnx.All(nnx.Param, nnx.PathContains("interface")))
+    rng = np.random.default_rng(5)
+    nnx.update(model, jax.tree.map(lambda x: jnp.asarray(0.5 * rng.normal(size=x.shape), x.dtype), st))
+    batch = synthetic_batch(cfg, jax.random.key(1), 4)
+    step, key = jnp.int32(200), jax.random.key(2)
+    blank = drop_images(batch, key, 1.0)[0]
+    want = float(compute_loss(model, blank, step, cfg, use_events=True)[0])
+    want_off = float(compute_loss(model, blank, step, cfg, use_events=False)[0])
+    assert abs(want - want_off) > 1e-4 and abs(want - float(compute_loss(model, batch, step, cfg)[0])) > 1e-4
+    for tc in (TrainConfig(image_dropout=1.0), TrainConfig(image_dropout=1.0, event_path_dropout=1.0)):
+        got = float(_policy_loss(cfg, use_events=True, tcfg=tc)(model, batch, step, key)[0])
+        np.testing.assert_allclose(got, want, rtol=1e-5)
+    rgb = cfg.replace(fusion="none", aux="none")
+    m2 = EventVLAPolicy(rgb, rngs=nnx.Rngs(0))
+    plain = float(compute_loss(m2, batch, step, rgb, use_events=True)[0])
+    got = float(_policy_loss(rgb, use_events=True, tcfg=TrainConfig(image_dropout=1.0))(m2, batch, step, key)[0])
+    np.testing.assert_allclose(got, plain, rtol=1e-5)
