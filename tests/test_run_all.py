@@ -1018,7 +1018,7 @@ def test_reuse_takes_the_matching_stages_of_another_variant(finished, tmp_path):
     # a folder that already holds a stage keeps it; the source is untouched throughout
     f = Fakes()
     res = _main(tmp_path / "b", f, "--reuse", str(src), "--set", "train.lr=3e-4")
-    assert "nothing (no stage matches)" in res["text"] and f.stages_run() == []
+    assert "nothing (no stage matches, or this folder holds its own already)" in res["text"] and f.stages_run() == []
     assert {p: os.stat(p).st_mtime_ns for p in glob.glob(str(src / "**"), recursive=True)} == before
     for bad, msg in [(tmp_path / "nowhere", "no such run folder"), (tmp_path / "b", "this run's own folder")]:
         with pytest.raises(run_all.PlanError, match=msg):

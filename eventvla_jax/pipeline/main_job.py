@@ -817,7 +817,9 @@ def main(argv=None, *, run_config: Optional[RunConfig] = None, experiment=None,
         if a.reuse and not a.dry_run:
             os.makedirs(out_dir, exist_ok=True)
             taken = job.adopt(a.reuse, REUSABLE_STAGES)
-            job.say(f"[run_all] reused from {a.reuse}: {', '.join(taken) if taken else 'nothing (no stage matches)'}")
+            job.say(f"[run_all] reused from {a.reuse}: "
+                    + (', '.join(taken) if taken else
+                       'nothing (no stage matches, or this folder holds its own already)'))
         elif a.reuse:
             job.say(f"[run_all] dry run: --reuse {a.reuse} not applied (the plan is without it)")
         plan = job.plan(stages, force)
