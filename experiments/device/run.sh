@@ -7,7 +7,9 @@
 # take --json): its record goes to runs/NAME/checks/ and travels with the export, so a later call skips it; a check
 # cut short by the time limit keeps no record (its partial one stays as .part) and runs again in the next call.
 #   1. installs the carried wheels (source .whl/on_device.sh; see ../shared/device/README.md),
-#   2. imports the progress of earlier calls if this machine has none (.carry/NAME.manifest.json),
+#   2. imports the progress of earlier calls if this machine has none (.carry/NAME.manifest.json), or else the
+#      campaign's committed seed if it has one (experiments/device/seeds/NAME.manifest.json: e.g. stages 1-2 of an
+#      earlier campaign, params only, so a fresh machine trains only the new stage-3 variants),
 #   3. runs the campaign's runs in order under one time budget (LIMIT s, default 540); run_all skips
 #      finished stages and resumes a stage from its latest checkpoint, so a cut call loses at most the
 #      steps since the last checkpoint; variants with the same demo settings share the first one's demos
@@ -45,6 +47,10 @@ export JAX_COMPILATION_CACHE_DIR=$PWD/.cache/jax JAX_PERSISTENT_CACHE_MIN_COMPIL
 ROOT=runs/$NAME
 if [ ! -d "$ROOT" ] && [ -f ".carry/$NAME.manifest.json" ]; then
   python3 -m eventvla_jax.pipeline.transfer import ".carry/$NAME.manifest.json" "$ROOT" || exit 1
+elif [ ! -d "$ROOT" ] && [ -f "experiments/device/seeds/$NAME.manifest.json" ]; then
+  # a campaign's committed starting point (e.g. an earlier campaign's stages 1-2, params only): a fresh machine
+  # starts from it; the progress of this campaign's own calls (.carry/) takes precedence
+  python3 -m eventvla_jax.pipeline.transfer import "experiments/device/seeds/$NAME.manifest.json" "$ROOT" || exit 1
 fi
 mkdir -p "$ROOT"
 first=""

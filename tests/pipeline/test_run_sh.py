@@ -48,3 +48,31 @@ def test_a_check_cut_short_keeps_no_record_and_runs_again(tmp_path):
     assert {f"checks/{p.name}" for p in rec.values() if p.exists()} <= set(man["files"])
     log = _call(work, tmp_path / "o2")  # the next call runs only the cut check again
     assert log.count("[run.sh] check (") == 1 and "chk.py 124" in log
+
+
+def test_a_fresh_machine_starts_from_the_campaigns_seed_unless_it_carries_progress(tmp_path):
+    """run.sh imports experiments/device/seeds/NAME.* where the machine has no runs/NAME and no .carry/NAME.*;
+    the progress of the campaign's own calls (.carry/) takes precedence; an existing runs/NAME is kept."""
+    from eventvla_jax.pipeline.transfer import export_run
+
+    work = tmp_path / "w"
+    (work / "experiments" / "device" / "campaigns").mkdir(parents=True)
+    shutil.copy(ROOT / "experiments" / "device" / "run.sh", work / "experiments" / "device" / "run.sh")
+    (work / "chk.py").write_text(CHECK)
+    (work / "experiments" / "device" / "campaigns" / "t.txt").write_text("@check chk.py 0\n")
+    for what, dest in (("seed", work / "experiments" / "device" / "seeds"), ("carry", tmp_path / "carry_files")):
+        src = tmp_path / what / "t"
+        (src / "v").mkdir(parents=True)
+        (src / "v" / f"{what}.json").write_text(json.dumps({"from": what}))
+        export_run(src, dest, "t")
+    carry = tmp_path / "carry_files"
+    _call(work, tmp_path / "o1")  # fresh: the seed
+    assert (work / "runs" / "t" / "v" / "seed.json").exists()
+    assert not (work / "runs" / "t" / "v" / "carry.json").exists()
+    _call(work, tmp_path / "o2")  # runs/t exists: nothing imported over it
+    assert sorted(p.name for p in (work / "runs" / "t" / "v").iterdir()) == ["seed.json"]
+    shutil.rmtree(work / "runs")
+    shutil.copytree(carry, work / ".carry")
+    _call(work, tmp_path / "o3")  # carried progress wins over the seed
+    assert (work / "runs" / "t" / "v" / "carry.json").exists()
+    assert not (work / "runs" / "t" / "v" / "seed.json").exists()
