@@ -23,10 +23,11 @@
 #     here:       mkdir -p .carry && cp /work/.device/<files>/NAME.* .carry/
 #     here:       python -m eventvla_jax.pipeline.transfer import .carry/NAME.manifest.json runs/NAME
 # .carry/ and .whl/ are git-ignored: a fresh development machine has neither (wheels: bash ../shared/device/wheels.sh).
-# A call carries at most 64 MiB (the tracked tree, ~19 MiB, + .whl + .carry): after wheels.sh, drop the wheels MJX
+# A call carries at most 64 MiB (the tracked tree, ~23 MiB, + .whl + .carry): after wheels.sh, drop the wheels MJX
 # does not import (rm .whl/mujoco_studio-*.whl .whl/glfw-*.whl .whl/pyopengl-*.whl: 29 -> 17 MiB; the viewer's,
 # checked with them blocked from import), or a chain's second call with a ~25 MiB export does not fit; on a machine
-# still warm from the previous call, carry [".carry"] alone (its .whl/ and runs/ are still there).
+# still warm from the previous call, carry [".carry"] alone (its .whl/ and runs/ are still there).  Keep only the
+# running campaign's files in .carry/ (another campaign's export there is carried too and can push a call over).
 # So finish a chain within one session, or keep what it trained: release the finished policies, params only
 # (python -m eventvla_jax.pipeline.transfer release runs/NAME/VARIANT results/policies NAME_VARIANT --config tiny
 # --set ...), and commit them; any later session evaluates them with run_all --from (on the CPU if need be).
