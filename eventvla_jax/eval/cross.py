@@ -350,17 +350,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                 rec = store.get(unit)
                 if rec is None:
                     params = nnx.state(model)
-                    # (compiled up front above; this is for a rollout the pre-pass did not see)
-                    if id(ro) not in seen and not isinstance(ro.fn, jax.stages.Compiled):
-                        if progress is not None:
-                            progress.write(f"{label}: compiling the rollout ({len(levels)} levels x {batch} envs x "
-                                           f"{ro.steps} steps) ...")
-                            progress.flush()
-                        secs = sweep.precompile(ro, params, levels, batch)
-                        timing["compile_s"] += secs
-                        timing["compiles"] += 1
-                        if progress is not None:
-                            progress.write(f" {secs:.1f} s\n")
+                    # its rollout was compiled up front (every unit without a record is in the pre-pass)
                     t_run = time.perf_counter()
                     res = sweep.run_suite(ro, params, levels, trials=trials, seed=seed, batch_envs=batch,
                                           tasks=task_idx, key_ids=g, name=label, progress=progress)

@@ -137,19 +137,27 @@ def test_event_path_dropout_is_recorded_only_when_set():
     assert d["event_path_dropout"] == 0.25 and TrainConfig.from_dict(d) == TrainConfig(event_path_dropout=0.25)
 
 
-def _path_dropout_losses(cfg, seed: int, p: float):
-    """(loss with events, loss without, stage-3 loss at event_path_dropout=p) of a tiny model whose event
-    interface has random weights (at its init the routed residual is ~0 and on/off would not differ)."""
+def _model_with_live_interface(cfg, seed: int):
+    """A tiny model whose event interface has random weights (at its init the routed residual is ~0 and events
+    on / off would not differ)."""
     from flax import nnx
 
     from eventvla_jax.model import EventVLAPolicy
-    from eventvla_jax.train import compute_loss
-    from eventvla_jax.train.stages import _policy_loss
 
     model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
     st = nnx.state(model, nnx.All(nnx.Param, nnx.PathContains("interface")))
     rng = np.random.default_rng(seed)
     nnx.update(model, jax.tree.map(lambda x: jnp.asarray(0.5 * rng.normal(size=x.shape), x.dtype), st))
+    return model
+
+
+def _path_dropout_losses(cfg, seed: int, p: float):
+    """(loss with events, loss without, stage-3 loss at event_path_dropout=p) of
+    :func:`_model_with_live_interface`."""
+    from eventvla_jax.train import compute_loss
+    from eventvla_jax.train.stages import _policy_loss
+
+    model = _model_with_live_interface(cfg, seed)
     batch = synthetic_batch(cfg, jax.random.key(1), 4)
     step, key = jnp.int32(200), jax.random.key(2)
     on = float(compute_loss(model, batch, step, cfg, use_events=True)[0])
@@ -215,11 +223,7 @@ def test_image_dropout_one_trains_the_event_policy_on_blank_images_with_its_even
     from eventvla_jax.model import EventVLAPolicy
 
     cfg = get_config("tiny")
-
-    model = EventVLAPolicy(cfg, rngs=nnx.Rngs(0))
-    st = nnx.state(model, nnx.All(nnx.Param, nnx.PathContains("interface")))
-    rng = np.random.default_rng(5)
-    nnx.update(model, jax.tree.map(lambda x: jnp.asarray(0.5 * rng.normal(size=x.shape), x.dtype), st))
+    model = _model_with_live_interface(cfg, 5)
     batch = synthetic_batch(cfg, jax.random.key(1), 4)
     step, key = jnp.int32(200), jax.random.key(2)
     blank = drop_images(batch, key, 1.0)[0]
