@@ -285,7 +285,7 @@ def breakdown_suite(suite: str, group, model, tok, a, collisions: str = "coarse"
         rows.append(row)
         _progress(tag, row)
     # the whole rollout, compiled as the sweep does and called as run_suite calls it
-    compile_s = precompile(ro, params, a.levels, e)
+    compile_s = precompile(ro, params, a.levels, e).total
     run = lambda: jax.block_until_ready(ro(params, keys, task_idx, levels))  # noqa: E731
     run()  # warm-up
     runs = []

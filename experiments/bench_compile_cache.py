@@ -7,7 +7,8 @@ run_all and eval_cross): the evaluation rollouts of one sweep compiled three way
   of a device campaign).
 
 Each row is one ``experiments/bench_sweep.py`` process with ``--json`` (its compile time, measured by
-``eval.sweep.precompile``, its run time and the process's wall time), so the rows differ only in the cache;
+``eval.sweep.precompile`` and split into tracing, lowering and XLA, whether the executable came from the
+cache, its run time and the process's wall time), so the rows differ only in the cache;
 the success counts must agree (a cached executable changes no result: checked).  Prints a table.
 
     python experiments/bench_compile_cache.py                                  # CPU: object suite, tiny policy
@@ -68,6 +69,8 @@ def main(argv=None) -> dict:
             doc = json.load(open(out))
             r = doc["rows"]
             rows.append({"mode": mode, "compile_s": sum(x["compile_s"] for x in r), "run_s": sum(x["run_s"] for x in r),
+                         **{k: sum(x.get(k, 0.0) for x in r) for k in ("trace_s", "lower_s", "xla_s")},
+                         "cache_hits": [x.get("cache_hit") for x in r if "cache_hit" in x],
                          "process_wall_s": wall, "successes": [x["successes"] for x in r],
                          "cache_bytes": _folder_bytes(cache), "device": doc["settings"]["device"]})
             print(f"  {mode}: compile {rows[-1]['compile_s']:.1f} s, process {wall:.1f} s", flush=True)
@@ -78,10 +81,13 @@ def main(argv=None) -> dict:
     off = rows[0]
     print(f"\n## Persistent compilation cache -- {off['device']}, policy {a.config}, suites {' '.join(a.suites)}, "
           f"{len(a.levels)} levels, {a.max_steps} steps\n")
-    print("| cache | rollout compile (s) | vs off | process wall (s) | vs off | cache folder (MiB) |")
-    print("|---|---|---|---|---|---|")
+    print("| cache | rollout compile (s) | trace / lower / XLA (s) | from the cache | vs off | process wall (s) | vs off "
+          "| cache folder (MiB) |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['mode']} | {r['compile_s']:.1f} | {r['compile_s'] / off['compile_s']:.2f}x | "
+        hits = f"{sum(bool(h) for h in r['cache_hits'])} of {len(r['cache_hits'])}"
+        print(f"| {r['mode']} | {r['compile_s']:.1f} | {r['trace_s']:.1f} / {r['lower_s']:.1f} / {r['xla_s']:.1f} | "
+              f"{hits} | {r['compile_s'] / off['compile_s']:.2f}x | "
               f"{r['process_wall_s']:.1f} | {r['process_wall_s'] / off['process_wall_s']:.2f}x | "
               f"{r['cache_bytes'] / 2 ** 20:.1f} |")
     res = {"settings": vars(a), "rows": rows}

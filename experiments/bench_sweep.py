@@ -201,10 +201,13 @@ def main(argv=None) -> dict:
     compile_each, compile_wall = precompile_many(jobs, threads=a.compile_threads)
     call = 1 + max((r.get("call", 0) for r in done_rows), default=0)
     if jobs:
-        print(f"  compiled {len(jobs)} env(s) in {compile_wall:.1f} s wall ({a.compile_threads} thread(s); "
-              + ", ".join(f"{_label({'suite': s, 'tasks': g}, a.levels)} {c:.1f} s"
-                          for (s, g), c in zip(todo, compile_each)) + ")", flush=True)
-    for (suite, tgroup), (ro, _, _, batch), compile_s in zip(todo, jobs, compile_each):
+        print(f"  compiled {len(jobs)} env(s) in {compile_wall:.1f} s wall ({a.compile_threads} thread(s))",
+              flush=True)
+        for (s, g), c in zip(todo, compile_each):
+            print(f"    {_label({'suite': s, 'tasks': g}, a.levels)}: {c.describe()}", flush=True)
+    for (suite, tgroup), (ro, _, _, batch), ct in zip(todo, jobs, compile_each):
+        compile_s, phases = ct.total, {"trace_s": ct.trace_s, "lower_s": ct.lower_s, "xla_s": ct.compile_s,
+                                       "cache_hit": ct.cache_hit}
         n_ep = ro.env.num_tasks * a.trials
         for group in units[(suite, tgroup)]:
             t0 = time.perf_counter()
@@ -215,11 +218,11 @@ def main(argv=None) -> dict:
             steps = float((counts.mean_steps * counts.trials).sum())
             rows.append({"suite": suite, "tasks": list(tgroup) if tgroup is not None else None,
                          "levels": list(group), "episodes": episodes,
-                         "envs_per_call": batch * len(group), "compile_s": compile_s, "run_s": run_s,
+                         "envs_per_call": batch * len(group), "compile_s": compile_s, **phases, "run_s": run_s,
                          "episodes_s": episodes / run_s, "control_steps_s": steps / run_s,
                          "successes": int(counts.successes.sum()), "compile_wall_s": compile_wall,
                          "compile_threads": a.compile_threads, "call": call})
-            compile_s = 0.0  # the suite's later level groups reuse its executable
+            compile_s, phases = 0.0, {}  # the suite's later level groups reuse its executable
             if a.json:  # after every suite / level group, so a time limit keeps what finished
                 write_json_atomic(a.json, {"settings": settings, "rows": rows})
             print(f"  {_label(rows[-1], a.levels)}: {episodes} episodes in {run_s:.1f} s, "

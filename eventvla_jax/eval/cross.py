@@ -302,7 +302,10 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     video_paths = []
     # seconds compiling the rollouts (0 for those read from the persistent compilation cache but the lookup) and
     # running the episodes of the units run here (not those reused from an earlier run)
-    timing = {"compile_s": 0.0, "compiles": 0, "run_s": 0.0, "episodes": 0}
+    # trace_s / lower_s / xla_s: the compiles' phases summed over rollouts (they overlap when compile_threads > 1);
+    # cache_hits: rollouts whose executable came from the persistent compilation cache
+    timing = {"compile_s": 0.0, "compiles": 0, "trace_s": 0.0, "lower_s": 0.0, "xla_s": 0.0, "cache_hits": 0,
+              "run_s": 0.0, "episodes": 0}
 
     def unit_of(suite, name, ro, task_idx, g, tok_json) -> dict:
         """The evaluation unit (one method on one suite or task group): its settings, the key of its record."""
@@ -337,8 +340,12 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         each, wall = sweep.precompile_many(jobs, threads=compile_threads)
         timing["compile_s"] += wall
         timing["compiles"] += len(jobs)
+        timing["trace_s"] += sum(c.trace_s for c in each)
+        timing["lower_s"] += sum(c.lower_s for c in each)
+        timing["xla_s"] += sum(c.compile_s for c in each)
+        timing["cache_hits"] += sum(bool(c.cache_hit) for c in each)
         if progress is not None:
-            progress.write(f" {wall:.1f} s (each: {', '.join(f'{x:.1f}' for x in each)} s)\n")
+            progress.write(f" {wall:.1f} s; each: {'; '.join(c.describe() for c in each)}\n")
     for suite in suites:
         for name in names:
             model, side, use_events, ckpt = policies[name]

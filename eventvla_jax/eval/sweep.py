@@ -17,10 +17,12 @@ from typing import Optional, Sequence, TextIO
 import jax
 import numpy as np
 
+from ..pipeline.compile_cache import CompileTime, timed_compile
 from ..sim.env import PHASES, failure_phase
 from .rollout import Rollout, as_levels
 
-__all__ = ["SuiteCounts", "trial_keys", "sweep_episodes", "run_suite", "precompile", "precompile_many"]
+__all__ = ["SuiteCounts", "CompileTime", "trial_keys", "sweep_episodes", "run_suite", "precompile",
+           "precompile_many"]
 
 
 @dataclasses.dataclass
@@ -171,32 +173,31 @@ def run_suite(ro: Rollout, params, levels: Sequence[str], *, trials: int, seed: 
                        nonfinite=bad, mean_steps=steps / cnt, phases=phases, frames=frames, outcomes=outcomes)
 
 
-def precompile(ro: Rollout, params, levels: Sequence[str], batch_envs: int) -> float:
+def precompile(ro: Rollout, params, levels: Sequence[str], batch_envs: int) -> CompileTime:
     """Compile ``ro``'s jitted episode ahead of time for ``len(levels)`` levels x ``batch_envs``
     envs (the shapes :func:`run_suite` calls it with) and install the executable as ``ro.fn``.
 
-    Returns the seconds spent tracing, lowering and compiling.  A later call with other shapes
-    raises (an AOT executable does not retrace), so use the same ``levels`` / ``batch_envs``."""
+    Returns the seconds spent tracing, lowering and compiling (:class:`CompileTime`).  A later call with
+    other shapes raises (an AOT executable does not retrace), so use the same ``levels`` / ``batch_envs``."""
     ro.check_params(params)
     lv = as_levels(list(levels))
     if not isinstance(batch_envs, int) or batch_envs < 1:
         raise ValueError(f"batch_envs must be an int >= 1, got {batch_envs!r}")
     keys = jax.ShapeDtypeStruct((len(levels), batch_envs, 2), np.uint32)
     tasks = jax.ShapeDtypeStruct((batch_envs,), np.int32)
-    t0 = time.perf_counter()
-    ro.fn = ro.fn.lower(params, keys, tasks, lv).compile()
-    return time.perf_counter() - t0
+    ro.fn, took = timed_compile(ro.fn, params, keys, tasks, lv)
+    return took
 
 
 def precompile_many(jobs: Sequence[tuple], *, threads: int = 4) -> tuple[list, float]:
     """:func:`precompile` several rollouts, ``threads`` at a time (XLA compiles outside the GIL,
-    so suites of a sweep compile concurrently on a many-core host).
+    so suites of a sweep compile concurrently on a many-core host; tracing holds it).
 
-    jobs: ``(ro, params, levels, batch_envs)`` tuples.  Returns ``(seconds per job, wall seconds)``;
+    jobs: ``(ro, params, levels, batch_envs)`` tuples.  Returns ``(CompileTime per job, wall seconds)``;
     the per-job times overlap when ``threads > 1``.  The first failure is re-raised."""
     if not isinstance(threads, int) or threads < 1:
         raise ValueError(f"threads must be an int >= 1, got {threads!r}")
     t0 = time.perf_counter()
     with ThreadPoolExecutor(max_workers=max(1, min(threads, len(jobs)))) as pool:
-        secs = list(pool.map(lambda j: precompile(*j), jobs))
-    return secs, time.perf_counter() - t0
+        each = list(pool.map(lambda j: precompile(*j), jobs))
+    return each, time.perf_counter() - t0

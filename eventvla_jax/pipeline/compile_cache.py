@@ -10,11 +10,18 @@ over the default and ``JAX_ENABLE_COMPILATION_CACHE=false`` turns the default of
 ``tests/conftest.py``); ``--compile-cache off`` turns it off; ``--compile-cache DIR`` picks another folder.  Only
 programs that took at least ``MIN_COMPILE_S`` to compile are cached (the many small helper jits are not
 worth a file each).  Delete the folder to reclaim its space; JAX rebuilds what it needs.
+
+:func:`timed_compile` compiles a jitted function ahead of time and says where the seconds went
+(:class:`CompileTime`: tracing, lowering, XLA or the cache's load) and whether the cache served it: tracing
+and lowering are paid on every start, cached or not (the evaluation reports them per rollout).
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
+import threading
+import time
 from typing import Optional
 
 from .paths import ROOT
@@ -72,3 +79,75 @@ def enable(choice: Optional[str] = None) -> Optional[str]:
     if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_S)
     return path
+
+
+@dataclasses.dataclass(frozen=True)
+class CompileTime:
+    """Where :func:`timed_compile`'s seconds went: ``trace_s`` (Python tracing of the function to a jaxpr),
+    ``lower_s`` (jaxpr -> StableHLO), ``compile_s`` (XLA, or the persistent cache's lookup and load) and
+    ``cache_hit``: True if the executable came from JAX's persistent compilation cache, False if XLA built it
+    (and the cache was consulted), None if the cache was not used.  Tracing and lowering are paid on every
+    start, cache or not."""
+    trace_s: float
+    lower_s: float
+    compile_s: float
+    cache_hit: Optional[bool]
+
+    @property
+    def total(self) -> float:
+        return self.trace_s + self.lower_s + self.compile_s
+
+    def describe(self) -> str:
+        """e.g. ``"61.2 s (trace 20.1, lower 3.0, compile 38.1, cache miss)"``."""
+        cache = {True: "cache hit", False: "cache miss", None: "no cache"}[self.cache_hit]
+        return (f"{self.total:.1f} s (trace {self.trace_s:.1f}, lower {self.lower_s:.1f}, "
+                f"compile {self.compile_s:.1f}, {cache})")
+
+
+# persistent-cache events of the compile running in this thread (jax.monitoring calls its listeners in the
+# thread that compiles, so the concurrent compiles of precompile_many are told apart)
+_CACHE_EVENTS = {"/jax/compilation_cache/compile_requests_use_cache": "asked",
+                 "/jax/compilation_cache/cache_hits": "hits",
+                 "/jax/compilation_cache/cache_misses": "misses"}
+_local = threading.local()
+_listening = threading.Lock()
+_listener_on = False
+
+
+def _on_event(event: str, *args, **kwargs) -> None:
+    name = _CACHE_EVENTS.get(event)
+    counts = getattr(_local, "counts", None)
+    if name is not None and counts is not None:
+        counts[name] += 1
+
+
+def _listen() -> None:
+    import jax
+
+    global _listener_on
+    with _listening:
+        if not _listener_on:
+            jax.monitoring.register_event_listener(_on_event)
+            _listener_on = True
+
+
+def timed_compile(fn, *args):
+    """Ahead-of-time compile the jitted ``fn`` for ``args`` (arrays or ``jax.ShapeDtypeStruct``):
+    returns ``(jax.stages.Compiled, CompileTime)``, the seconds split into tracing, lowering and XLA (or
+    the persistent cache's load) and whether the cache served the executable."""
+    _listen()
+    t0 = time.perf_counter()
+    traced = fn.trace(*args)
+    t1 = time.perf_counter()
+    lowered = traced.lower()
+    t2 = time.perf_counter()
+    # counted from here only: tracing may run (and cache-check) small eager computations of its own
+    _local.counts = {"asked": 0, "hits": 0, "misses": 0}
+    try:
+        compiled = lowered.compile()
+        t3 = time.perf_counter()
+        c = _local.counts
+    finally:
+        _local.counts = None
+    hit = None if not c["asked"] else (c["hits"] > 0 and not c["misses"])
+    return compiled, CompileTime(t1 - t0, t2 - t1, t3 - t2, hit)

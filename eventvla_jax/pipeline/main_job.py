@@ -465,7 +465,11 @@ class Job(StageJob):
         timing = (paths.get("meta") or {}).get("timing")
         if timing:  # compile and run apart (the stage's wall time holds both)
             out["timing"] = timing
-            out["line"] += (f"; {timing['compiles']} rollout compile(s) {timing['compile_s']:.1f} s, "
+            phases = ""
+            if "trace_s" in timing:  # recorded since the compiles were split into their phases
+                phases = (f" (trace {timing['trace_s']:.1f} + lower {timing['lower_s']:.1f} + XLA "
+                          f"{timing['xla_s']:.1f} s summed, {timing['cache_hits']} from the cache)")
+            out["line"] += (f"; {timing['compiles']} rollout compile(s) {timing['compile_s']:.1f} s{phases}, "
                             f"{timing['episodes']} episodes in {timing['run_s']:.1f} s")
         if self.event_source is not None:
             out["event_source"] = dict(self.event_source)

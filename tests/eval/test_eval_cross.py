@@ -251,7 +251,8 @@ def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt,
 
     monkeypatch.setattr(sweep, "run_suite", fake_run_suite)
     compiled = []  # nothing is rolled out: nothing to compile, but which rollouts would be is recorded
-    monkeypatch.setattr(sweep, "precompile", lambda ro, *a, **k: compiled.append(ro.cfg.use_events) or 0.0)
+    took = sweep.CompileTime(trace_s=1.0, lower_s=0.5, compile_s=2.0, cache_hit=True)
+    monkeypatch.setattr(sweep, "precompile", lambda ro, *a, **k: compiled.append(ro.cfg.use_events) or took)
     factory = lambda suite, ecfg: env_ev if ecfg.events else env_plain  # noqa: E731
     args = _args(tmp_path, ckpt, "--method", f"Ours w/o event={ckpt}:no_events")
     crash = {"on": True}
@@ -267,6 +268,8 @@ def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt,
     assert calls == ["Ours w/o event / tiny"] and first["meta"]["units_reused"] == 1
     assert compiled == [False]  # only the rollout with episodes left to run
     assert first["meta"]["timing"]["compiles"] == 1
+    t = first["meta"]["timing"]  # the compile's phases summed, and whether the cache served it
+    assert (t["trace_s"], t["lower_s"], t["xla_s"], t["cache_hits"]) == (1.0, 0.5, 2.0, 1)
     calls.clear()
     again = m.main(args, env_factory=factory)  # everything finished: nothing runs, same table
     assert calls == [] and again["counts"] == first["counts"] and again["per_task"] == first["per_task"]
@@ -275,7 +278,8 @@ def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt,
     for lv in LEVELS:  # one string per task, its solved trials matching the counts
         per = first["episodes"]["Ours"][lv]["tiny"]
         assert {t: [b.count("1"), len(b)] for t, b in per.items()} == first["per_task"]["Ours"][lv]["tiny"]
-    assert again["meta"]["timing"] == {"compile_s": 0.0, "compiles": 0, "run_s": 0.0, "episodes": 0}  # nothing ran
+    assert again["meta"]["timing"] == {"compile_s": 0.0, "compiles": 0, "trace_s": 0.0, "lower_s": 0.0, "xla_s": 0.0,
+                                       "cache_hits": 0, "run_s": 0.0, "episodes": 0}  # nothing ran
     fresh = m.main(args + ["--fresh"], env_factory=factory)
     assert calls == ["Ours / tiny", "Ours w/o event / tiny"] and fresh["counts"] == first["counts"]
     calls.clear()

@@ -69,3 +69,34 @@ def test_off_wins_over_the_environment(tmp_path):
                          check=True).stdout.split()
     assert out[0] == "None" and out[2] == "0"
     assert not os.path.exists(tmp_path / "env") or os.listdir(tmp_path / "env") == []
+
+
+_TIMED = """
+import sys
+import jax, jax.numpy as jnp
+from eventvla_jax.pipeline import compile_cache
+compile_cache.enable(sys.argv[1])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+f = jax.jit(lambda x: jnp.cumsum(jnp.sin(x) @ x.T, axis=0))
+exe, took = compile_cache.timed_compile(f, jax.ShapeDtypeStruct((8, 8), jnp.float32))
+assert float(exe(jnp.ones((8, 8))).sum()) == float(f(jnp.ones((8, 8))).sum())
+print(took.cache_hit, min(took.trace_s, took.lower_s, took.compile_s) >= 0, abs(took.total - took.trace_s - took.lower_s - took.compile_s) < 1e-9)
+print(took.describe())
+"""
+
+
+@pytest.mark.parametrize("cached", [True, False])
+def test_timed_compile_splits_the_phases_and_tells_a_cache_hit(tmp_path, cached):
+    """First process: a miss (XLA built it); second: a hit; with the cache off: None.  Phases add up."""
+    env = {k: v for k, v in os.environ.items() if k not in (compile_cache.ENV_DIR, compile_cache.ENV_ENABLE)}
+    env["JAX_PLATFORMS"] = "cpu"
+    arg = str(tmp_path / "cache") if cached else "off"
+    run = lambda: subprocess.run([sys.executable, "-c", _TIMED, arg], env=env, capture_output=True,  # noqa: E731
+                                 text=True, check=True).stdout.splitlines()
+    first = run()
+    if not cached:
+        assert first[0] == "None True True" and first[1].endswith("no cache)"), first
+        return
+    assert first[0] == "False True True" and first[1].endswith("cache miss)"), first
+    second = run()
+    assert second[0] == "True True True" and second[1].endswith("cache hit)"), second
