@@ -31,6 +31,8 @@
 # So finish a chain within one session, or keep what it trained: release the finished policies, params only
 # (python -m eventvla_jax.pipeline.transfer release runs/NAME/VARIANT results/policies NAME_VARIANT --config tiny
 # --set ...), and commit them; any later session evaluates them with run_all --from (on the CPU if need be).
+# A line whose arguments hold `--from RELEASE.manifest.json` evaluates a released policy (run_all --from: the
+# release's config, stage records and parameters): it shares no demos and reuses no other line's stages.
 # STAGES=demos,pretrain_rgb,distill_events,train trains only (evaluate later, e.g. on the CPU after the import);
 # STAGES=eval,latency,report (run_all --stages) limits every run to those stages, e.g. to finish the evaluation
 # of imported checkpoints without regenerating the demos.
@@ -76,7 +78,8 @@ while read -r variant args; do
     fi
     continue
   fi
-  if [ -n "$first" ] && [ -f "$ROOT/$first/demos/done.json" ]; then
+  released=""; case " $args " in *" --from "*) released=1 ;; esac  # evaluates a released policy: its own stages
+  if [ -z "$released" ] && [ -n "$first" ] && [ -f "$ROOT/$first/demos/done.json" ]; then
     a=$(python3 -c "import json,sys;print(json.load(open(sys.argv[1])).get('id'))" "$ROOT/$first/demos/done.json")
     b=$(python3 -c "import json,sys,os;p=sys.argv[1];print(json.load(open(p)).get('id') if os.path.exists(p) else 'none')" "$ROOT/$variant/demos/done.json")
     if [ "$b" = none ] || [ "$a" = "$b" ]; then  # same demos (or none yet): share the first variant's shards
@@ -85,9 +88,9 @@ while read -r variant args; do
   fi
   echo "[run.sh] $variant ($left s left): run_all $args"
   # shellcheck disable=SC2086
-  reuse=""; [ -n "$first" ] && reuse="--reuse $ROOT/$first"  # the first variant's stages 1-2 (and more) where they match
+  reuse=""; [ -n "$first" ] && [ -z "$released" ] && reuse="--reuse $ROOT/$first"  # the first variant's stages 1-2 (and more) where they match
   timeout "$left" python3 experiments/run_all.py --out "$ROOT/$variant" $args $reuse ${STAGES:+--stages $STAGES} 2>&1 | grep -v -i warp | tee -a "$OUT/$NAME.log"
-  [ -z "$first" ] && first=$variant
+  [ -z "$first" ] && [ -z "$released" ] && first=$variant
 done < "$PLAN"
 python3 -m eventvla_jax.pipeline.transfer export "$ROOT" "$OUT" "$NAME"
 for r in "$ROOT"/*/results/report.md; do [ -f "$r" ] && { echo "## $r"; cat "$r"; echo; }; done >> "$OUT/$NAME.log"

@@ -76,3 +76,27 @@ def test_a_fresh_machine_starts_from_the_campaigns_seed_unless_it_carries_progre
     _call(work, tmp_path / "o3")  # carried progress wins over the seed
     assert (work / "runs" / "t" / "v" / "carry.json").exists()
     assert not (work / "runs" / "t" / "v" / "seed.json").exists()
+
+
+FAKE_RUN_ALL = """import sys
+print("run_all got:", " ".join(sys.argv[1:]))
+"""
+
+
+def test_a_line_with_from_evaluates_its_release_alone(tmp_path):
+    """A `--from RELEASE` line gets neither the first line's demos nor --reuse, and does not become the line the
+    later ones reuse; ordinary lines still reuse the first ordinary one."""
+    work = tmp_path / "w"
+    (work / "experiments" / "device" / "campaigns").mkdir(parents=True)
+    shutil.copy(ROOT / "experiments" / "device" / "run.sh", work / "experiments" / "device" / "run.sh")
+    (work / "experiments" / "run_all.py").write_text(FAKE_RUN_ALL)
+    (work / "experiments" / "device" / "campaigns" / "t.txt").write_text(
+        "rel  --from results/policies/x.manifest.json --set run.event_frames=interp\n"
+        "a    --config tiny\n"
+        "rel2 --set run.trials=2 --from results/policies/y.manifest.json\n"
+        "b    --config tiny --set run.trials=3\n")
+    log = _call(work, tmp_path / "o1")
+    got = {ln.split("--out runs/t/")[1].split()[0]: ln for ln in log.splitlines() if ln.startswith("run_all got:")}
+    assert set(got) == {"rel", "a", "rel2", "b"}, log
+    assert "--reuse" not in got["rel"] and "--reuse" not in got["a"] and "--reuse" not in got["rel2"]
+    assert got["b"].rstrip().endswith("--reuse runs/t/a")
