@@ -308,22 +308,25 @@ class Rollout:
             a, b = jax.random.split(k)
             return a, b
 
-        k_reset, k_deg = jax.vmap(jax.vmap(split2))(keys)
+        k_reset, k_deg = _vmap_grid(split2)(keys)
         tasks_grid = jnp.broadcast_to(task_idx[None], (n_lv, n_env))
-        state = jax.vmap(jax.vmap(env.reset))(k_reset, tasks_grid)
+        state = _vmap_grid(env.reset)(k_reset, tasks_grid)
         tok = jnp.asarray(self.tokens)[task_idx]  # (E, Lt)
         tmask = jnp.asarray(self.token_mask)[task_idx]
         b = n_lv * n_env
 
-        deg_env = jax.vmap(lambda img, key, lv: degrade.apply(img, lv, key), in_axes=(0, 0, None))
-        deg_grid = jax.vmap(deg_env, in_axes=(0, 0, 0))  # (L, E, H, W, 3), keys (L, E), levels (L,)
+        lv_grid = jax.tree.map(lambda a: jnp.broadcast_to(a[:, None], (n_lv, n_env) + a.shape[1:]), levels)
+        deg_one = _vmap_grid(lambda img, key, lv: degrade.apply(img, lv, key))
+
+        def deg_grid(img, key):  # (L, E, H, W, 3), keys (L, E): each env's image at its level
+            return deg_one(img, key, lv_grid)
 
         def step_keys(k):
-            return jax.vmap(jax.vmap(lambda kk: jax.random.fold_in(kk, k)))(k_deg)
+            return _vmap_grid(lambda kk: jax.random.fold_in(kk, k))(k_deg)
 
         if src is not None:
             s = env.cfg.image_size
-            src_carry = jax.vmap(jax.vmap(lambda kk, img: src.init(jax.random.fold_in(kk, 0x5EED), img, 0)))(
+            src_carry = _vmap_grid(lambda kk, img: src.init(jax.random.fold_in(kk, 0x5EED), img, 0))(
                 k_reset, state.obs["rgb"])
             ev_hist = jnp.zeros((n_lv, n_env, pcfg.history_len, s, s, pcfg.event_channels), jnp.float32)
         else:
@@ -336,11 +339,11 @@ class Rollout:
 
         def plan(st, hist, k):
             kk = step_keys(k)
-            rgb = deg_grid(st.obs["rgb"], kk, levels)
+            rgb = deg_grid(st.obs["rgb"], kk)
             wrist = None
             if pcfg.use_wrist:
-                kw = jax.vmap(jax.vmap(lambda x: jax.random.fold_in(x, 1)))(kk)
-                wrist = deg_grid(st.obs["wrist"], kw, levels).reshape((b,) + rgb.shape[2:])
+                kw = _vmap_grid(lambda x: jax.random.fold_in(x, 1))(kk)
+                wrist = deg_grid(st.obs["wrist"], kw).reshape((b,) + rgb.shape[2:])
             ev = events_of(st, hist)
             batch = Batch(
                 rgb=rgb.reshape((b,) + rgb.shape[2:]),
@@ -354,7 +357,7 @@ class Rollout:
             return acts.reshape(n_lv, n_env, pcfg.chunk_len, pcfg.action_dim)
 
         def env_step(st, sc, hist, action):
-            new = jax.vmap(jax.vmap(env.step))(st, action)
+            new = _vmap_grid(env.step)(st, action)
             if src is not None:
 
                 def one(c, frame, t, done, h):
@@ -363,7 +366,7 @@ class Rollout:
                     keep = lambda a, bb: jnp.where(done, a, bb)  # noqa: E731  done envs stay frozen
                     return jax.tree.map(keep, c, c2), keep(h, h2)
 
-                sc, hist = jax.vmap(jax.vmap(one))(sc, new.obs["rgb"], new.info["frame_t_us"], st.done, hist)
+                sc, hist = _vmap_grid(one)(sc, new.obs["rgb"], new.info["frame_t_us"], st.done, hist)
             return new, sc, hist
 
         noop = jnp.zeros((ACTION_DIM,), jnp.float32).at[6].set(-1.0)
@@ -420,6 +423,19 @@ class Rollout:
         return RolloutResult(success=st.success, steps=st.t, nonfinite=st.info["nonfinite_action"],
                              failed=st.info["failed"], plans=plans, frames=frames, actions=actions,
                              reached=st.info["reached"], lifted=st.info["lifted"])
+
+
+def _vmap_grid(f):
+    """``jax.vmap(jax.vmap(f))`` over the two leading axes (L, E) of every argument, as one vmap over the
+    flattened L * E batch: the same function (values equal up to float rounding, as XLA may fuse the two
+    programs differently), but the env's physics, renders and event camera go through one batching pass
+    instead of two, which takes about a third off tracing the rollout (``experiments/bench_trace.py``)."""
+    def grid(*args):
+        lead = jax.tree.leaves(args)[0].shape[:2]
+        flat = jax.tree.map(lambda a: a.reshape((lead[0] * lead[1],) + a.shape[2:]), args)  # (L*E, ...), sizes may be 0
+        out = jax.vmap(f)(*flat)
+        return jax.tree.map(lambda a: a.reshape(lead + a.shape[1:]), out)
+    return grid
 
 
 def policy_actions(graphdef, params, batch: Batch, use_events: bool) -> jax.Array:

@@ -1,0 +1,132 @@
+"""What tracing the evaluation rollout costs, with its two batch axes vmapped nested or as one flat batch.
+
+The rollout (``eval.rollout``) runs ``L`` levels x ``E`` envs.  Batched as ``jax.vmap(jax.vmap(env.step))``,
+every primitive of the env step -- physics, renders, event camera, each inside its own ``lax.scan`` -- goes
+through two batching passes while JAX traces it; ``rollout._vmap_grid`` (the library's way) reshapes the
+``(L, E)`` grid to one ``L * E`` batch and vmaps once.  Both compute the same function (with ``--compile``
+the executed actions are compared: equal up to float rounding, as XLA fuses the two programs differently;
+a difference above 1e-3 fails the run).  The trace is paid on every start, also when the persistent compilation
+cache serves the executable (``eventvla_jax.pipeline.compile_cache``), so it bounds a warm start.
+
+Each row builds a fresh rollout of the ``--suite`` env for a small policy (``--config``'s preset, random
+weights, ``--image-size`` px, the wrist camera and the wrist event camera as in obj32) and times
+``trace`` and ``lower`` (and XLA with ``--compile``); ``--repeats`` alternate the two modes, median reported.
+
+    python experiments/bench_trace.py                                   # CPU: object suite, 32 px, 2 x 3 envs
+    python experiments/bench_trace.py --compile --steps 20              # + XLA and the same-actions check
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+import numpy as np
+
+MODES = ("nested", "flat")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--suite", default="object")
+    ap.add_argument("--config", default="tiny", help="experiment preset of the policy (configs.get)")
+    ap.add_argument("--image-size", type=int, default=32)
+    ap.add_argument("--envs", type=int, default=3, help="envs per level")
+    ap.add_argument("--levels", nargs="+", default=["clean", "ll_severe"])
+    ap.add_argument("--steps", type=int, default=6, help="control steps of the rollout (its scan length)")
+    ap.add_argument("--repeats", type=int, default=2, help="traces per mode, alternating (median)")
+    ap.add_argument("--compile", action="store_true", help="also compile, run, and check the actions agree")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    for name in ("image_size", "envs", "steps", "repeats"):
+        if getattr(a, name) < 1:
+            raise SystemExit(f"--{name.replace('_', '-')} must be >= 1")
+    from eventvla_jax import degrade
+    from eventvla_jax.eval.rollout import check_suites
+
+    try:
+        check_suites([a.suite])
+        degrade.stack_levels(a.levels)
+    except (ValueError, KeyError) as e:
+        raise SystemExit(str(e))
+    return a
+
+
+def main(argv=None) -> dict:
+    a = parse_args(argv)
+    import jax
+    from flax import nnx
+
+    import configs
+    from eventvla_jax.eval import rollout as R
+    from eventvla_jax.model import EventVLAPolicy
+    from eventvla_jax.model.language import WordTokenizer
+    from eventvla_jax.pipeline.jsonio import write_json_atomic
+    from eventvla_jax.sim.env import EnvConfig
+
+    pc = configs.get(a.config).policy.replace(image_size=a.image_size, use_wrist=True, event_camera="wrist")
+    env = R.suite_env(a.suite, EnvConfig(image_size=a.image_size, history=pc.history_len, events=True,
+                                         render_wrist=True, event_camera="wrist"))
+    model = EventVLAPolicy(pc, rngs=nnx.Rngs(0))
+    params = nnx.state(model)
+    tok = WordTokenizer.from_instructions(sorted(t.instruction for t in env.tasks))
+    lv = R.as_levels(a.levels)
+    keys = R.episode_keys(0, len(a.levels), a.envs)
+    tasks = np.arange(a.envs, dtype=np.int32) % env.num_tasks
+    flat = R._vmap_grid
+    nested = lambda f: jax.vmap(jax.vmap(f))  # noqa: E731  the alternative: one batching pass per axis
+    times = {m: {"trace_s": [], "lower_s": [], "xla_s": []} for m in MODES}
+    actions, hlo = {}, {}
+    try:
+        for r in range(a.repeats):
+            for mode in MODES if r % 2 == 0 else MODES[::-1]:
+                R._vmap_grid = flat if mode == "flat" else nested
+                ro = R.make_rollout(env, model, R.RolloutConfig(max_steps=a.steps, wait_steps=0,
+                                                                record_actions=True), tokenizer=tok)
+                t0 = time.perf_counter()
+                traced = ro.fn.trace(params, keys, tasks, lv)
+                t1 = time.perf_counter()
+                lowered = traced.lower()
+                t2 = time.perf_counter()
+                times[mode]["trace_s"].append(t1 - t0)
+                times[mode]["lower_s"].append(t2 - t1)
+                hlo[mode] = len(lowered.as_text())
+                if a.compile and r == 0:
+                    exe = lowered.compile()
+                    times[mode]["xla_s"].append(time.perf_counter() - t2)
+                    actions[mode] = np.asarray(exe(params, keys, tasks, lv).actions)
+                print(f"  {mode}: trace {t1 - t0:.1f} s, lower {t2 - t1:.1f} s", file=sys.stderr, flush=True)
+    finally:
+        R._vmap_grid = flat
+    same, diff = None, None
+    if a.compile:
+        same = bool(np.array_equal(actions["nested"], actions["flat"]))
+        diff = float(np.abs(actions["nested"] - actions["flat"]).max())
+        print(f"  executed actions: identical {same}, max |nested - flat| {diff:.3g}", file=sys.stderr)
+        if diff > 1e-3:
+            raise SystemExit(f"the flat and the nested vmap executed different actions (max diff {diff:.3g})")
+    med = {m: {k: (statistics.median(v) if v else None) for k, v in t.items()} for m, t in times.items()}
+    dev = jax.devices()[0].device_kind
+    print(f"\n## Tracing the evaluation rollout -- {dev}, jax {jax.__version__}, suite {a.suite}, policy {a.config} "
+          f"{a.image_size} px (wrist RGB + wrist events), {len(a.levels)} levels x {a.envs} envs, {a.steps} steps, "
+          f"median of {a.repeats}\n")
+    print("| batching of (L, E) | trace (s) | lower (s) | XLA (s) | StableHLO (MB) | vs nested (trace) |")
+    print("|---|---|---|---|---|---|")
+    for m in MODES:
+        x = med[m]
+        xla = "—" if x["xla_s"] is None else f"{x['xla_s']:.1f}"
+        print(f"| {m} | {x['trace_s']:.1f} | {x['lower_s']:.1f} | {xla} | {hlo[m] / 1e6:.2f} | "
+              f"{med['nested']['trace_s'] / x['trace_s']:.2f}x |")
+    if same is not None:
+        print(f"\nExecuted actions ({actions['flat'].size} values): bit-identical {same}, max difference {diff:.3g}.")
+    res = {"settings": {k: v for k, v in vars(a).items()}, "device": dev, "jax": jax.__version__,
+           "median": med, "runs": times, "hlo_chars": hlo, "same_actions": same,
+           "max_action_diff": diff}
+    if a.json:
+        write_json_atomic(a.json, res)
+    return res
+
+
+if __name__ == "__main__":
+    main()
