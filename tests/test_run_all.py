@@ -972,14 +972,13 @@ def test_readme_main_command_plans_to_evaluate_the_shipped_release(tmp_path):
         os.chdir(cwd)
     acts = dict(res["plan"])
     assert [k for k, a in acts.items() if a != "skip"] == ["eval", "latency", "report"], acts
-    assert {"train_eventvla", "train_rgb_only"} <= set(acts)
+    assert {"train_eventvla_ll", "train_rgb_only", "train_rgb_only_ll"} <= set(acts)
     assert not os.path.exists(tmp_path / "main")  # a dry run writes nothing into --out
-    # the shipped release was trained on the full collision model (before coarse became the default): --from
-    # evaluates it there
+    # the shipped release records the collision model its demos were made on (coarse): --from evaluates it there
     from eventvla_jax.pipeline import transfer
 
     rel = transfer.read_release(os.path.join(os.path.dirname(__file__), "..", args[args.index("--from") + 1]))
-    assert transfer.release_sets(rel)[0] == "run.collisions=full"
+    assert transfer.release_sets(rel)[0] == "run.collisions=coarse"
 
 
 def test_report_says_when_stages_ran_at_different_commits():
