@@ -23,7 +23,7 @@
 #     here:       mkdir -p .carry && cp /work/.device/<files>/NAME.* .carry/
 #     here:       python -m eventvla_jax.pipeline.transfer import .carry/NAME.manifest.json runs/NAME
 # .carry/ and .whl/ are git-ignored: a fresh development machine has neither (wheels: bash ../shared/device/wheels.sh).
-# A call carries at most 64 MiB (the tracked tree, ~23 MiB, + .whl + .carry): after wheels.sh, drop the wheels MJX
+# A call carries at most 64 MiB (the tracked tree, ~20 MiB, + .whl + .carry): after wheels.sh, drop the wheels MJX
 # does not import (rm .whl/mujoco_studio-*.whl .whl/glfw-*.whl .whl/pyopengl-*.whl: 29 -> 17 MiB; the viewer's,
 # checked with them blocked from import), or a chain's second call with a ~25 MiB export does not fit; on a machine
 # still warm from the previous call, carry [".carry"] alone (its .whl/ and runs/ are still there).  Keep only the
