@@ -206,7 +206,7 @@ def main(argv=None) -> dict:
         for (s, g), c in zip(todo, compile_each):
             print(f"    {_label({'suite': s, 'tasks': g}, a.levels)}: {c.describe()}", flush=True)
     for (suite, tgroup), (ro, _, _, batch), ct in zip(todo, jobs, compile_each):
-        compile_s, phases = ct.total, {"trace_s": ct.trace_s, "lower_s": ct.lower_s, "xla_s": ct.compile_s,
+        compile_s, phases = ct.total, {"trace_s": ct.trace_s, "lower_s": ct.lower_s, "xla_s": ct.xla_s,
                                        "cache_hit": ct.cache_hit}
         n_ep = ro.env.num_tasks * a.trials
         for group in units[(suite, tgroup)]:

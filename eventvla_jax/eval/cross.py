@@ -342,7 +342,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         timing["compiles"] += len(jobs)
         timing["trace_s"] += sum(c.trace_s for c in each)
         timing["lower_s"] += sum(c.lower_s for c in each)
-        timing["xla_s"] += sum(c.compile_s for c in each)
+        timing["xla_s"] += sum(c.xla_s for c in each)
         timing["cache_hits"] += sum(bool(c.cache_hit) for c in each)
         if progress is not None:
             progress.write(f" {wall:.1f} s; each: {'; '.join(c.describe() for c in each)}\n")

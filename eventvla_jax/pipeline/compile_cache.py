@@ -84,24 +84,24 @@ def enable(choice: Optional[str] = None) -> Optional[str]:
 @dataclasses.dataclass(frozen=True)
 class CompileTime:
     """Where :func:`timed_compile`'s seconds went: ``trace_s`` (Python tracing of the function to a jaxpr),
-    ``lower_s`` (jaxpr -> StableHLO), ``compile_s`` (XLA, or the persistent cache's lookup and load) and
+    ``lower_s`` (jaxpr -> StableHLO), ``xla_s`` (XLA, or the persistent cache's lookup and load) and
     ``cache_hit``: True if the executable came from JAX's persistent compilation cache, False if XLA built it
     (and the cache was consulted), None if the cache was not used.  Tracing and lowering are paid on every
     start, cache or not."""
     trace_s: float
     lower_s: float
-    compile_s: float
+    xla_s: float
     cache_hit: Optional[bool]
 
     @property
     def total(self) -> float:
-        return self.trace_s + self.lower_s + self.compile_s
+        return self.trace_s + self.lower_s + self.xla_s
 
     def describe(self) -> str:
-        """e.g. ``"61.2 s (trace 20.1, lower 3.0, compile 38.1, cache miss)"``."""
+        """e.g. ``"61.2 s (trace 20.1, lower 3.0, XLA 38.1, cache miss)"``."""
         cache = {True: "cache hit", False: "cache miss", None: "no cache"}[self.cache_hit]
         return (f"{self.total:.1f} s (trace {self.trace_s:.1f}, lower {self.lower_s:.1f}, "
-                f"compile {self.compile_s:.1f}, {cache})")
+                f"XLA {self.xla_s:.1f}, {cache})")
 
 
 # persistent-cache events of the compile running in this thread (jax.monitoring calls its listeners in the

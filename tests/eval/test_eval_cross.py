@@ -251,7 +251,7 @@ def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt,
 
     monkeypatch.setattr(sweep, "run_suite", fake_run_suite)
     compiled = []  # nothing is rolled out: nothing to compile, but which rollouts would be is recorded
-    took = sweep.CompileTime(trace_s=1.0, lower_s=0.5, compile_s=2.0, cache_hit=True)
+    took = sweep.CompileTime(trace_s=1.0, lower_s=0.5, xla_s=2.0, cache_hit=True)
     monkeypatch.setattr(sweep, "precompile", lambda ro, *a, **k: compiled.append(ro.cfg.use_events) or took)
     factory = lambda suite, ecfg: env_ev if ecfg.events else env_plain  # noqa: E731
     args = _args(tmp_path, ckpt, "--method", f"Ours w/o event={ckpt}:no_events")

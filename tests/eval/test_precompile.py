@@ -37,7 +37,7 @@ def test_precompile_many_in_threads_then_sweep(env_plain, tokenizer):
                           tokenizer=tokenizer) for r in (2, 4)]
     jobs = [(ros[0], params, LEVELS, 3), (ros[1], params, LEVELS[:1], 2)]
     each, wall = sweep.precompile_many(jobs, threads=2)
-    assert len(each) == 2 and all(c.trace_s > 0 and c.lower_s > 0 and c.compile_s > 0 for c in each) and wall > 0
+    assert len(each) == 2 and all(c.trace_s > 0 and c.lower_s > 0 and c.xla_s > 0 for c in each) and wall > 0
     assert all(c.cache_hit is None for c in each)  # the test suite runs without the persistent cache
     for ro, (_, _, levels, batch) in zip(ros, jobs):
         out = sweep.run_suite(ro, params, levels, trials=2, seed=1, batch_envs=batch, progress=None)

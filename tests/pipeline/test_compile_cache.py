@@ -80,7 +80,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 f = jax.jit(lambda x: jnp.cumsum(jnp.sin(x) @ x.T, axis=0))
 exe, took = compile_cache.timed_compile(f, jax.ShapeDtypeStruct((8, 8), jnp.float32))
 assert float(exe(jnp.ones((8, 8))).sum()) == float(f(jnp.ones((8, 8))).sum())
-print(took.cache_hit, min(took.trace_s, took.lower_s, took.compile_s) >= 0, abs(took.total - took.trace_s - took.lower_s - took.compile_s) < 1e-9)
+print(took.cache_hit, min(took.trace_s, took.lower_s, took.xla_s) >= 0, abs(took.total - took.trace_s - took.lower_s - took.xla_s) < 1e-9)
 print(took.describe())
 """
 
