@@ -1024,6 +1024,25 @@ def test_reuse_takes_the_matching_stages_of_another_variant(finished, tmp_path):
             _main(tmp_path / "b", Fakes(), "--reuse", str(bad), "--set", "train.lr=3e-4")
 
 
+def test_reuse_of_an_imported_seed_restores_its_demos_and_takes_its_stages(finished, tmp_path):
+    """A seed (an export: demo shards left out) reused by a folder of another name: the demos' record is taken
+    and its shards are restored from their seeds (same stage id), so stages 1-2 and the matching stage 3 are
+    taken too and only the demos and the evaluation run; nothing is written into the seed."""
+    from eventvla_jax.pipeline import transfer
+
+    transfer.export_run(_copy(finished, tmp_path), tmp_path / "exp", name="seed")
+    transfer.import_run(tmp_path / "exp" / "seed.manifest.json", tmp_path / "seed")
+    before = {p: os.stat(p).st_mtime_ns for p in glob.glob(str(tmp_path / "seed" / "**"), recursive=True)}
+    f = Fakes()
+    res = _main(tmp_path / "b", f, "--reuse", str(tmp_path / "seed"))
+    acts = dict(res["plan"])
+    assert acts["demos"] == "restore" and acts["pretrain_rgb"] == acts["distill_events"] == "skip", acts
+    assert f.stages_run() == ["demos", "eval"]
+    ida = json.loads((tmp_path / "seed" / "demos" / "done.json").read_text())["id"]
+    assert json.loads((tmp_path / "b" / "demos" / "done.json").read_text())["id"] == ida
+    assert {p: os.stat(p).st_mtime_ns for p in glob.glob(str(tmp_path / "seed" / "**"), recursive=True)} == before
+
+
 def test_variants_sharing_stages_export_and_import_with_their_links(finished, tmp_path):
     """A campaign folder whose second variant took the first's stages (--reuse: hard links) packs them once
     (tar hard-link entries) and imports with the links, and run_all then skips what was finished."""

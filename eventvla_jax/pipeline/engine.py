@@ -226,7 +226,9 @@ class StageJob:
         """Hard-link the finished stages ``names`` of another folder ``src_dir`` of this job into this one
         (variants of one experiment share their demos and common stages): a stage is taken where this
         folder has none of it yet and the source's record has this stage's settings and inputs (so running
-        it here would make the same outputs) and validates here as ``done``; any other stage is left to run
+        it here would make the same outputs) and validates here as ``done``, or as ``missing`` (finished, its
+        outputs to be restored by the plan: an imported seed's demo shards, regenerated from their seeds under
+        the stage's own record, so the stages taken after it still match); any other stage is left to run
         here.  Stages are tried in job order, so a taken stage makes its dependants' inputs match.  Returns
         the names taken.  ValueError if ``src_dir`` is no folder or is this one."""
         src_dir = os.path.abspath(src_dir)
@@ -249,11 +251,11 @@ class StageJob:
                 continue
             shutil.copytree(src, s.dir, copy_function=_link_or_copy,
                             ignore=shutil.ignore_patterns(run_lock.LOCK_NAME))
-            try:
-                ok = self.state(s) == "done"
+            try:  # 'missing': a record whose outputs the plan restores (e.g. demo shards an export left out,
+                ok = self.state(s) in ("done", "missing")  # regenerated from their seeds), keeping its id
             except ValueError:
                 ok = False
-            if not ok:  # e.g. a source whose demo shards were not carried (outputs missing): run it here instead
+            if not ok:
                 shutil.rmtree(s.dir)
                 continue
             taken.append(s.name)

@@ -2,10 +2,15 @@
 # The project's one device script: runs a *campaign* -- a list of run_all runs -- as a chain of short,
 # resumable GPU calls.  A campaign is a file experiments/device/campaigns/NAME.txt, one run a line:
 #     VARIANT  run_all arguments (--config, --set ...)
-# Runs go to runs/NAME/VARIANT.  Each call:
+# Runs go to runs/NAME/VARIANT.
 # A line `@check SCRIPT ARGS` runs a check script once per campaign (e.g. experiments/eval_experts.py, which must
 # take --json): its record goes to runs/NAME/checks/ and travels with the export, so a later call skips it; a check
 # cut short by the time limit keeps no record (its partial one stays as .part) and runs again in the next call.
+# A line `@seed OTHER` starts a fresh machine from another campaign's committed seed (experiments/device/seeds/
+# OTHER.*, e.g. obj32b's: obj32's stages 1-2, params only) instead of this campaign's own, and the first ordinary
+# line reuses the seed's run folder (run_all --reuse: its demo records, whose shards regenerate from their seeds,
+# and every stage whose settings and inputs are the line's own), so stage-3 variants need no seed of their own.
+# Each call:
 #   1. installs the carried wheels (source .whl/on_device.sh; see ../shared/device/README.md),
 #   2. imports the progress of earlier calls if this machine has none (.carry/NAME.manifest.json), or else the
 #      campaign's committed seed if it has one (experiments/device/seeds/NAME.manifest.json: e.g. stages 1-2 of an
@@ -23,10 +28,11 @@
 #     here:       mkdir -p .carry && cp /work/.device/<files>/NAME.* .carry/
 #     here:       python -m eventvla_jax.pipeline.transfer import .carry/NAME.manifest.json runs/NAME
 # .carry/ and .whl/ are git-ignored: a fresh development machine has neither (wheels: bash ../shared/device/wheels.sh).
-# A call carries at most 64 MiB (the tracked tree, ~20 MiB, + .whl + .carry): after wheels.sh, drop the wheels MJX
+# A call carries at most 64 MiB (the tracked tree, ~28 MiB, + .whl + .carry): after wheels.sh, drop the wheels MJX
 # does not import (rm .whl/mujoco_studio-*.whl .whl/glfw-*.whl .whl/pyopengl-*.whl: 29 -> 17 MiB; the viewer's,
-# checked with them blocked from import), or a chain's second call with a ~25 MiB export does not fit; on a machine
-# still warm from the previous call, carry [".carry"] alone (its .whl/ and runs/ are still there).  Keep only the
+# checked with them blocked from import): the tree and .whl then leave ~19 MiB for a chain's .carry (the two-part
+# exports of a six-policy run are ~17 MiB); on a machine still warm from the previous call, carry [] (its .whl/,
+# runs/NAME and compilation cache are still there: the call goes on from runs/NAME, not from .carry).  Keep only the
 # running campaign's files in .carry/ (another campaign's export there is carried too and can push a call over).
 # So finish a chain within one session, or keep what it trained: release the finished policies, params only
 # (python -m eventvla_jax.pipeline.transfer release runs/NAME/VARIANT results/policies NAME_VARIANT --config tiny
@@ -48,17 +54,27 @@ set -f  # no globbing from here: campaign lines hold unquoted lists such as run.
 { nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null || echo "no GPU"; } | tee -a "$OUT/$NAME.log"
 export JAX_COMPILATION_CACHE_DIR=$PWD/.cache/jax JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=1
 ROOT=runs/$NAME
+# the campaign's seed: experiments/device/seeds/NAME.*, or another campaign's, named by a line `@seed OTHER`; the
+# first ordinary line of a campaign with an @seed line reuses (run_all --reuse) the seed's run folder
+SEED=$NAME; seed_dir=""
+other=$(sed -n 's/^@seed[[:space:]]\{1,\}\([A-Za-z0-9_.-]\{1,\}\)[[:space:]]*$/\1/p' "$PLAN" | head -n 1)
+if [ -n "$other" ]; then
+  SEED=$other
+  [ -f "experiments/device/seeds/$SEED.manifest.json" ] || { echo "@seed $SEED: no experiments/device/seeds/$SEED.manifest.json"; exit 2; }
+  seed_dir=$(python3 -c "import json,sys;fs=json.load(open(sys.argv[1]))['files'];print(sorted({f.split('/')[0] for f in fs})[0])" \
+    "experiments/device/seeds/$SEED.manifest.json") || exit 1
+fi
 if [ ! -d "$ROOT" ] && [ -f ".carry/$NAME.manifest.json" ]; then
   python3 -m eventvla_jax.pipeline.transfer import ".carry/$NAME.manifest.json" "$ROOT" || exit 1
-elif [ ! -d "$ROOT" ] && [ -f "experiments/device/seeds/$NAME.manifest.json" ]; then
+elif [ ! -d "$ROOT" ] && [ -f "experiments/device/seeds/$SEED.manifest.json" ]; then
   # a campaign's committed starting point (e.g. an earlier campaign's stages 1-2, params only): a fresh machine
   # starts from it; the progress of this campaign's own calls (.carry/) takes precedence
-  python3 -m eventvla_jax.pipeline.transfer import "experiments/device/seeds/$NAME.manifest.json" "$ROOT" || exit 1
+  python3 -m eventvla_jax.pipeline.transfer import "experiments/device/seeds/$SEED.manifest.json" "$ROOT" || exit 1
 fi
 mkdir -p "$ROOT"
 first=""
 while read -r variant args; do
-  case "$variant" in ''|'#'*) continue ;; esac
+  case "$variant" in ''|'#'*|@seed) continue ;; esac
   left=$(( LIMIT - ($(date +%s) - t0) - 45 ))  # 45 s kept for the export
   if [ "$left" -lt 30 ]; then echo "[run.sh] out of time before $variant"; break; fi
   if [ "$variant" = "@check" ]; then  # a check script, run once per campaign: its JSON goes to $ROOT/checks/ (exported)
@@ -89,6 +105,9 @@ while read -r variant args; do
   echo "[run.sh] $variant ($left s left): run_all $args"
   # shellcheck disable=SC2086
   reuse=""; [ -n "$first" ] && [ -z "$released" ] && reuse="--reuse $ROOT/$first"  # the first variant's stages 1-2 (and more) where they match
+  if [ -z "$first" ] && [ -z "$released" ] && [ -n "$seed_dir" ] && [ "$seed_dir" != "$variant" ] && [ -d "$ROOT/$seed_dir" ]; then
+    reuse="--reuse $ROOT/$seed_dir"  # @seed: the first line takes the seed's finished stages
+  fi
   timeout "$left" python3 experiments/run_all.py --out "$ROOT/$variant" $args $reuse ${STAGES:+--stages $STAGES} 2>&1 | grep -v -i warp | tee -a "$OUT/$NAME.log"
   [ -z "$first" ] && [ -z "$released" ] && first=$variant
 done < "$PLAN"

@@ -32,6 +32,10 @@ def test_there_are_campaigns():
 def test_campaign_lines_plan(path, tmp_path):
     variants, checks, parsers = [], 0, {}
     for variant, args in _lines(path):
+        if variant == "@seed":  # another campaign's committed seed (run.sh imports it on a fresh machine)
+            assert len(args) == 1 and os.path.exists(os.path.join(ROOT, "experiments", "device", "seeds",
+                                                                  args[0] + ".manifest.json")), (path, args)
+            continue
         if variant == "@check":
             assert args and os.path.exists(os.path.join(ROOT, args[0])), f"{path}: check script {args[:1]} missing"
             assert "--json" not in args  # run.sh adds it

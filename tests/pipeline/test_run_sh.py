@@ -100,3 +100,35 @@ def test_a_line_with_from_evaluates_its_release_alone(tmp_path):
     assert set(got) == {"rel", "a", "rel2", "b"}, log
     assert "--reuse" not in got["rel"] and "--reuse" not in got["a"] and "--reuse" not in got["rel2"]
     assert got["b"].rstrip().endswith("--reuse runs/t/a")
+
+
+def test_an_at_seed_line_starts_from_another_campaigns_seed_and_the_first_line_reuses_it(tmp_path):
+    """`@seed OTHER`: a fresh machine imports experiments/device/seeds/OTHER.* into runs/NAME, the first ordinary
+    line gets --reuse of the seed's run folder, later lines reuse the first; a missing seed stops the call."""
+    from eventvla_jax.pipeline.transfer import export_run
+
+    work = tmp_path / "w"
+    (work / "experiments" / "device" / "campaigns").mkdir(parents=True)
+    shutil.copy(ROOT / "experiments" / "device" / "run.sh", work / "experiments" / "device" / "run.sh")
+    (work / "experiments" / "run_all.py").write_text(FAKE_RUN_ALL)
+    src = tmp_path / "seedsrc" / "other"
+    (src / "s0").mkdir(parents=True)
+    (src / "s0" / "rec.json").write_text("{}")
+    export_run(src, work / "experiments" / "device" / "seeds", "other")
+    plan = work / "experiments" / "device" / "campaigns" / "t.txt"
+    plan.write_text("# stage 3 variants on other's stages 1-2\n@seed other\n"
+                    "a    --config tiny\nrel  --from results/policies/x.manifest.json\nb    --config tiny --set run.trials=3\n")
+    log = _call(work, tmp_path / "o1")
+    assert (work / "runs" / "t" / "s0" / "rec.json").exists()
+    got = {ln.split("--out runs/t/")[1].split()[0]: ln for ln in log.splitlines() if ln.startswith("run_all got:")}
+    assert set(got) == {"a", "rel", "b"}, log
+    assert got["a"].rstrip().endswith("--reuse runs/t/s0") and "--reuse" not in got["rel"]
+    assert got["b"].rstrip().endswith("--reuse runs/t/a")
+    plan.write_text("@seed nowhere\na --config tiny\n")
+    shutil.rmtree(work / "runs")
+    env = dict(os.environ, SETUP="/dev/null", OUT=str(tmp_path / "o2"), LIMIT="120", PYTHONPATH=str(ROOT))
+    (tmp_path / "o2").mkdir()
+    res = subprocess.run(["bash", "experiments/device/run.sh", "t"], cwd=work, env=env, capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 2 and "@seed nowhere: no experiments/device/seeds/nowhere.manifest.json" in res.stdout
+    assert not (work / "runs").exists()
