@@ -134,8 +134,11 @@ def stage3_rgb(doc: dict) -> str:
 
 
 def event_camera(doc: dict) -> str:
-    """Where the run's event camera sat (``policy.event_camera``; absent from older records: the agentview)."""
-    return ((doc.get("experiment") or {}).get("policy") or {}).get("event_camera", "agentview")
+    """Where the run's event camera sat (``policy.event_camera``; absent from older records: the agentview), with
+    ", interpolated sub-frames" where its evaluation's DVS interpolated them (``run.event_frames="interp"``)."""
+    where = ((doc.get("experiment") or {}).get("policy") or {}).get("event_camera", "agentview")
+    interp = (doc.get("run_config") or {}).get("event_frames") == "interp"
+    return where + (", interpolated sub-frames" if interp else "")
 
 
 def section(name: str, doc: dict, loss_plot: Optional[str] = None, success_plot: Optional[str] = None) -> list[str]:

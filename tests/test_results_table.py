@@ -48,6 +48,11 @@ def test_stage3_augmentation_and_event_camera_are_read_from_the_experiment(tmp_p
     text = results_table.build([str(tmp_path / "aug.json")])
     assert "| aug | 10 | — | — | wrist | 0 | — | — | low-light p=0.5 | 0 | all | full |" in text
     assert "**Stage 3 of every method saw low-light RGB** (low-light p=0.5" in text and "event camera: wrist." in text
+    interp = {**aug, "run_config": {**DOC["run_config"], "event_frames": "interp"}}
+    (tmp_path / "interp.json").write_text(json.dumps(interp))
+    text = results_table.build([str(tmp_path / "interp.json")])
+    assert "| interp | 10 | — | — | wrist, interpolated sub-frames | 0 |" in text
+    assert "event camera: wrist, interpolated sub-frames." in text
 
 
 def test_summary_gets_a_column_pair_for_each_control(tmp_path):

@@ -217,11 +217,28 @@ def test_named_run_configs_and_validation():
         with pytest.raises(ValueError, match=msg):
             RunConfig(**{**base, **kw})
     assert eval_label("eventvla:no_events") == "Ours w/o event"
+    assert eval_label("eventvla_ll:no_images") == "Ours + low-light aug. w/o image"
+    assert RunConfig(**{**base, "methods": ("eventvla_ll",), "evals": ("eventvla_ll", "eventvla_ll:no_images")}).evals[1] \
+        == "eventvla_ll:no_images"
+    for m, msg in (("rgb_only", "no event pathway to act without its images"), ("events_only", "sees no image")):
+        with pytest.raises(ValueError, match=msg):
+            RunConfig(**{**base, "methods": (m,), "evals": (m + ":no_images",)})
     ctl = RunConfig(**{**base, "methods": ("rgb_only", "blind", "events_only"), "layout_shift": 0.05,
                        "suites": ("object",)})
     assert ctl.evals == ("rgb_only", "blind", "events_only") and ctl.layout_shift == 0.05
     with pytest.raises(ValueError, match="has no event pathway"):
         RunConfig(**{**base, "methods": ("blind",), "evals": ("blind:no_events",)})
+
+
+def test_an_images_off_entry_reaches_the_evaluation_as_its_own_row(tmp_path):
+    """``eventvla:no_images`` evaluates train_eventvla's checkpoint with use_images=False under its own label;
+    the plain entry keeps its images."""
+    run = dataclasses.replace(RUN, evals=("eventvla", "eventvla:no_images", "rgb_only"))
+    job = run_all.Job(run, str(tmp_path / "a"), experiment=EXP, progress=None, out=io.StringIO())
+    specs = {m.name: m for m in job._eval_methods()}
+    assert list(specs) == ["Ours", "Ours w/o image", "RGB only"]
+    assert specs["Ours w/o image"].path == specs["Ours"].path and specs["Ours w/o image"].use_events
+    assert [m.use_images for m in specs.values()] == [True, False, True]
 
 
 def test_layout_shift_and_controls_reach_the_stage_settings(tmp_path):

@@ -46,12 +46,14 @@ DEFAULT_SUITES = ("spatial", "object", "goal", "long")
 class MethodSpec(NamedTuple):
     """One evaluated method: table ``name``, checkpoint ``path`` (run dir or its ``checkpoints``),
     ``use_events`` (False = event pathway off), ``expect`` (None, or the PolicyConfig the
-    checkpoint must hold: another variant / config raises ValueError before anything runs)."""
+    checkpoint must hold: another variant / config raises ValueError before anything runs), ``use_images``
+    (False = the policy's RGB zeroed at inference: ``RolloutConfig.use_images``)."""
 
     name: str
     path: str
     use_events: bool = True
     expect: Optional[PolicyConfig] = None
+    use_images: bool = True
 
 
 def parse_method(spec: str) -> tuple[str, str, bool]:
@@ -229,11 +231,19 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         suite_tasks = {s: (list(tasks[s]) if s in tasks else None) for s in suites}
     else:
         suite_tasks = {s: (None if tasks is None else list(tasks)) for s in suites}
+    for m in methods:
+        if not isinstance(m.use_images, bool):
+            raise ValueError(f"method {m.name!r}: use_images must be a bool, got {m.use_images!r}")
+    images_of = {m.name: m.use_images for m in methods}  # False: RGB zeroed at inference
     policies = {}
     for m in methods:
         # missing / unreadable -> CheckpointError; another config than m.expect -> ValueError
         model, side = rollout.load_policy(_ckpt_dir(m.path), expect=m.expect)
         policies[m.name] = (model, side, m.use_events, _ckpt_dir(m.path))
+        if not m.use_images and (model.cfg.blind or not (m.use_events and model.cfg.has_events)):
+            raise ValueError(f"method {m.name!r}: use_images=False needs a policy that sees images and acts on its "
+                             f"events (blind={model.cfg.blind}, events {'on' if m.use_events else 'off'}, "
+                             f"fusion={model.cfg.fusion!r})")
     learned = None
     if event_source is not None:  # the simulator checkpoint and its fit to every event policy
         learned = load_event_source(event_source, [(n, p[0].cfg, p[2]) for n, p in policies.items()])
@@ -280,9 +290,9 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
                 tok_json = (side.get("meta") or {}).get("tokenizer")
                 tok = WordTokenizer.from_json(tok_json) if tok_json else default_tok
                 used_default |= not tok_json
-                key = (suite, g, ecfg, model.cfg, use_events, tok.to_json(), kind)
+                key = (suite, g, ecfg, model.cfg, use_events, images_of[name], tok.to_json(), kind)
                 if key not in compiled:  # methods of one config share one compiled rollout
-                    rc = rollout.RolloutConfig(use_events=use_events, **cfg_rollout)
+                    rc = rollout.RolloutConfig(use_events=use_events, use_images=images_of[name], **cfg_rollout)
                     src = None if kind is None else learned["sources"][kind]
                     compiled[key] = rollout.make_rollout(env, model, rc, tokenizer=tok, event_source=src)  # compat
                 rollouts[(suite, name)].append((compiled[key], task_idx, g, tok.to_json()))
@@ -315,6 +325,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         return {"suite": suite, "method": name, "group": None if g is None else list(g),
                 "tasks": [env_names[int(t)] for t in task_idx], "checkpoint": os.path.abspath(ckpt),
                 "step": int(side["step"]), "params_sha256": digests[name], "use_events": bool(use_events),
+                **({} if images_of[name] else {"use_images": False}),
                 "policy_config": model.cfg.to_dict(), "tokenizer": tok_json, "levels": levels,
                 "trials": trials, "seed": seed, "batch": batch, "replan": replan, "wait_steps": wait_steps,
                 "max_steps": max_steps, "event_fps": event_fps,
@@ -398,6 +409,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         "units_reused": store.reused,
         "timing": timing,
         "methods": {n: {"checkpoint": d, "step": int(side["step"]), "use_events": ue,
+                        **({} if images_of[n] else {"use_images": False}),
                         "policy_config": m.cfg.to_dict(), "tokenizer_from_checkpoint": bool(
                             (side.get("meta") or {}).get("tokenizer"))}
                     for n, (m, side, ue, d) in policies.items()},

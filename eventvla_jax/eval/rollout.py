@@ -63,6 +63,8 @@ class RolloutConfig:
       must be in [1, K]); wait_steps: no-op steps at the start (LIBERO: 10); max_steps: control
       steps of the scan including the wait steps (None = ``env.cfg.horizon``; at most that);
     use_events: False runs "Ours w/o event" (the event pathway switched off, no events fed);
+    use_images: False feeds the policy zeros for its RGB (agentview and wrist view), the constant that
+      ``TrainConfig.image_dropout`` and a blind policy's vision encoder see ("Ours w/o image");
     video_every: 0 = no frames, else keep the observation of env 0 of every level every
       ``video_every`` steps (clean RGB, degraded RGB, newest event map);
     record_actions: also return every executed action ``(L, E, T, 7)``;
@@ -73,6 +75,7 @@ class RolloutConfig:
     wait_steps: int = 10
     max_steps: Optional[int] = None
     use_events: bool = True
+    use_images: bool = True
     video_every: int = 0
     record_actions: bool = False
     skip_done: bool = True
@@ -90,7 +93,7 @@ class RolloutConfig:
         whole("wait_steps", 0)
         whole("max_steps", 1, allow_none=True)
         whole("video_every", 0)
-        for name in ("use_events", "record_actions", "skip_done"):
+        for name in ("use_events", "use_images", "record_actions", "skip_done"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"RolloutConfig.{name} must be a bool, got {getattr(self, name)!r}")
 
@@ -107,7 +110,7 @@ class RolloutResult:
     frames: None or dict 'rgb' / 'degraded' (L, F, H, W, 3), 'events' (L, F, H, W, C) float32 in
       [0, 1] (the newest event map; zeros without events) and 'proprio' (L, F, 8) of env 0: the
       observation before steps 0, video_every, ... (F = ceil(T / video_every)); at a replan step
-      'degraded' is exactly the image the policy saw;
+      'degraded' is exactly the image the policy saw (zeros with ``use_images=False``);
     actions: None or (L, E, T, 7) float32 executed actions;
     reached / lifted (L, E) bool: the episode's progress on its task's probe object
       (``State.info``; :func:`eventvla_jax.sim.env.failure_phase` turns them into failure phases).
@@ -345,6 +348,9 @@ class Rollout:
                 kw = _vmap_grid(lambda x: jax.random.fold_in(x, 1))(kk)
                 wrist = deg_grid(st.obs["wrist"], kw).reshape((b,) + rgb.shape[2:])
             ev = events_of(st, hist)
+            if not cfg.use_images:  # "w/o image": the policy's RGB zeroed (the degraded frames never reach it)
+                rgb = jnp.zeros_like(rgb)
+                wrist = None if wrist is None else jnp.zeros_like(wrist)
             batch = Batch(
                 rgb=rgb.reshape((b,) + rgb.shape[2:]),
                 proprio=st.obs["proprio"].reshape(b, -1).astype(jnp.float32),
@@ -385,6 +391,8 @@ class Rollout:
         def capture(frames, st, hist, k):
             kk = step_keys(k)[:, 0]
             deg = jax.vmap(lambda img, key, lv: degrade.apply(img, lv, key))(st.obs["rgb"][:, 0], kk, levels)
+            if not cfg.use_images:  # the image the policy saw: zeros
+                deg = jnp.zeros_like(deg)
             if src is not None:
                 ev = hist[:, 0, -1]
             elif env.cfg.events:

@@ -75,7 +75,7 @@ from eventvla_jax.pipeline.jsonio import write_json_atomic
 from eventvla_jax.pipeline.paths import ROOT
 
 EVAL_UNITS = "units"  # eval.units.UNIT_DIR (not imported here: the planner stays free of jax)
-from eventvla_jax.pipeline.runs import METHODS, RunConfig, eval_label, split_eval
+from eventvla_jax.pipeline.runs import METHODS, RunConfig, eval_label, no_images, split_eval
 
 
 FIXED_STAGES = ("demos", "pretrain_rgb", "distill_events")
@@ -430,7 +430,8 @@ class Job(StageJob):
         from eventvla_jax.eval import cross as eval_cross
 
         return [eval_cross.MethodSpec(eval_label(e), self.by_name[f"train_{split_eval(e)[0]}"].dir,
-                                      not split_eval(e)[1], self.policies[split_eval(e)[0]])
+                                      not split_eval(e)[1], self.policies[split_eval(e)[0]],
+                                      use_images=not no_images(e))
                 for e in self.run_cfg.evals]
 
     def _run_eval(self, resume: bool) -> dict:
@@ -570,7 +571,7 @@ class Job(StageJob):
             name, no_ev = split_eval(e)
             k, n = pool(counts[row["label"]][hard][s] for s in r.suites)
             lo, hi = wilson(k, n, Z95)
-            group = METHODS[name].row + (" (events off)" if no_ev else "")
+            group = METHODS[name].row + (" (events off)" if no_ev else " (images off)" if no_images(e) else "")
             rows3.append({"entry": e, "label": row["label"], "row": group,
                           "successes": int(k), "n": int(n), "rate": k / n, "ci_lo": float(lo), "ci_hi": float(hi),
                           "latency_ms": row["median_ms"], "p90_ms": row["p90_ms"], "p25_ms": row.get("p25_ms"),

@@ -13,7 +13,8 @@ Methods (:data:`METHODS`): each is the experiment's policy config with a few fie
 every method is fine-tuned by stage 3 (``train_eventvla``) from the same stage-1 checkpoint and
 (if it has an event encoder) the same stage-2 event encoder.  An evaluation entry is a method
 name, optionally with ``:no_events`` (the trained model with its event pathway off at inference,
-"Ours w/o event").  The controls ``blind`` (proprio + language) and ``events_only`` (+ events) get no image
+"Ours w/o event") or ``:no_images`` (its RGB zeroed at inference, as ``TrainConfig.image_dropout`` zeroes it in
+training: "Ours w/o image", the fused policy on its events alone; a deviation from the paper).  The controls ``blind`` (proprio + language) and ``events_only`` (+ events) get no image
 from stage 3 on (``PolicyConfig.blind``; stage 1 still saw images): if ``blind`` comes close to ``rgb_only``,
 the tasks do not need vision.  ``rgb_only_ll`` / ``eventvla_ll``: the same policies with stage 3 trained on
 low-light-augmented RGB (``TrainConfig.low_light_prob`` = 0.5; a documented deviation from the paper, reported as
@@ -59,19 +60,31 @@ METHODS: Mapping[str, Method] = {
     "events_only": Method("Events only", {"blind": True}, "Control: events, no image"),
 }
 NO_EVENTS = ":no_events"
+# the trained model with its RGB (agentview and wrist view) zeroed at inference, as TrainConfig.image_dropout
+# zeroes it in training: the fused policy run on its events alone (a deviation from the paper, its own row)
+NO_IMAGES = ":no_images"
 
 
 def eval_label(entry: str) -> str:
-    """Display name of an evaluation entry (``eventvla:no_events`` -> ``Ours w/o event``)."""
+    """Display name of an evaluation entry (``eventvla:no_events`` -> ``Ours w/o event``,
+    ``eventvla:no_images`` -> ``Ours w/o image``)."""
     name, no_ev = split_eval(entry)
-    return METHODS[name].label + (" w/o event" if no_ev else "")
+    return METHODS[name].label + (" w/o event" if no_ev else " w/o image" if no_images(entry) else "")
 
 
 def split_eval(entry: str) -> tuple[str, bool]:
-    """``"m"`` -> ``("m", False)``; ``"m:no_events"`` -> ``("m", True)``."""
+    """``"m"`` -> ``("m", False)``; ``"m:no_events"`` -> ``("m", True)``; ``"m:no_images"`` -> ``("m", False)``
+    (its images: :func:`no_images`)."""
     if entry.endswith(NO_EVENTS):
         return entry[: -len(NO_EVENTS)], True
+    if entry.endswith(NO_IMAGES):
+        return entry[: -len(NO_IMAGES)], False
     return entry, False
+
+
+def no_images(entry: str) -> bool:
+    """Whether the evaluation entry runs its model with the RGB zeroed (``m:no_images``)."""
+    return entry.endswith(NO_IMAGES)
 
 
 def _positive(owner: str, name: str, v, lo: int = 1, allow_none: bool = False) -> None:
@@ -161,9 +174,13 @@ class RunConfig:
             m, no_ev = split_eval(e) if isinstance(e, str) else (None, False)
             if m not in self.methods:
                 raise ValueError(f"evaluation entry {e!r} must be a trained method (one of {list(self.methods)}), "
-                                 f"optionally with {NO_EVENTS!r}")
+                                 f"optionally with {NO_EVENTS!r} or {NO_IMAGES!r}")
             if no_ev and METHODS[m].overrides.get("fusion") == "none":
                 raise ValueError(f"evaluation entry {e!r}: method {m!r} has no event pathway to switch off")
+            if no_images(e) and (METHODS[m].overrides.get("fusion") == "none" or METHODS[m].overrides.get("blind")):
+                raise ValueError(f"evaluation entry {e!r}: method {m!r} "
+                                 + ("sees no image to zero" if METHODS[m].overrides.get("blind") else
+                                    "has no event pathway to act without its images"))
         if len(set(evals)) != len(evals):
             raise ValueError(f"{own}.evals has duplicates: {list(evals)}")
         object.__setattr__(self, "evals", tuple(evals))

@@ -76,6 +76,19 @@ def test_bad_inputs_fail_before_running(tmp_path, ckpt, env_ev):
     assert not os.path.exists(tmp_path / "r")  # nothing was written
 
 
+def test_images_off_needs_an_event_policy_and_fails_before_running(tmp_path, ckpt, env_ev):
+    """MethodSpec(use_images=False) ("w/o image") is refused for a policy that would act on nothing but proprio
+    (its events off) and for a non-bool, before any env is built or anything written."""
+    f = Factory(env_ev)
+    kw = dict(out_dir=tmp_path / "r", suites=["tiny"], levels=LEVELS, trials=1, batch=2, wait_steps=WAIT,
+              env_factory=f, progress=None)
+    with pytest.raises(ValueError, match="use_images=False needs a policy that sees images and acts on its events"):
+        cross.evaluate([cross.MethodSpec("A", ckpt, use_events=False, use_images=False)], **kw)
+    with pytest.raises(ValueError, match="use_images must be a bool, got 'no'"):
+        cross.evaluate([cross.MethodSpec("A", ckpt, use_images="no")], **kw)
+    assert f.calls == [] and not os.path.exists(tmp_path / "r")
+
+
 def test_bad_event_frames_fail_before_running(tmp_path, ckpt):
     with pytest.raises(ValueError, match="event_frames must be 'render' or 'interp'"):
         cross.evaluate([cross.MethodSpec("A", str(ckpt), True)], out_dir=tmp_path / "r", suites=["object"],

@@ -156,6 +156,22 @@ def test_stub_replan_chunks_and_learned_events(env_plain, stub, tokenizer):
     np.testing.assert_array_equal(fr["degraded"][0], fr["rgb"][0])
 
 
+def test_stub_without_images_sees_zeros_and_its_events(env_plain, stub, tokenizer):
+    """use_images=False ("w/o image"): the policy's RGB is zeros at every call (its a[2] = w * mean RGB is 0 and
+    the recorded 'degraded' frame is the zeros it saw) while its events still reach it."""
+    cfg = R.RolloutConfig(wait_steps=WAIT, replan=2, video_every=1, record_actions=True, use_images=False)
+    ro = R.make_rollout(env_plain, stub, cfg, tokenizer=tokenizer, event_source=frame_diff_source())
+    res = jax.device_get(ro(nnx.state(stub), R.episode_keys(3, 2, 2), np.array([1, 0]), LEVELS))
+    a, fr = res.actions, res.frames
+    np.testing.assert_array_equal(a[:, :, WAIT:, 2], 0.0)
+    np.testing.assert_array_equal(fr["degraded"], 0.0)
+    assert fr["rgb"].max() > 0.1  # the env still rendered the scene
+    for lv in range(2):
+        for k0 in range(WAIT, HORIZON, 2):
+            assert a[lv, 0, k0, 1] == pytest.approx(fr["events"][lv, k0].mean(), abs=1e-6)
+    assert a[0, 0, WAIT + 2, 1] > 0
+
+
 def test_stub_without_events_traces_no_event_input(env_plain, stub, tokenizer):
     """use_events=False: the policy is called with use_events=False and no events (traced, not compiled)."""
     CALLS.clear()
@@ -211,7 +227,7 @@ def test_policy_env_mismatch_raises(env_ev, env_plain, tokenizer, model_info):
         R.make_rollout(env_ev, StubPolicy(PCFG), R.RolloutConfig(wait_steps=WAIT), tokenizer="words")
     with pytest.raises(ValueError, match="nnx.Module"):
         R.make_rollout(env_ev, object(), tokenizer=tokenizer)
-    for bad in ({"replan": 0}, {"wait_steps": -1}, {"video_every": 1.5}, {"use_events": 1}):
+    for bad in ({"replan": 0}, {"wait_steps": -1}, {"video_every": 1.5}, {"use_events": 1}, {"use_images": "no"}):
         with pytest.raises(ValueError):
             R.RolloutConfig(**bad)
     # events=False + use_events=False is fine without a source; building compiles nothing
