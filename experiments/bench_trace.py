@@ -14,6 +14,12 @@ weights, ``--image-size`` px, the wrist camera and the wrist event camera as in 
 
     python experiments/bench_trace.py                                   # CPU: object suite, 32 px, 2 x 3 envs
     python experiments/bench_trace.py --compile --steps 20              # + XLA and the same-actions check
+    python experiments/bench_trace.py --profile                         # + where one (flat) trace goes
+
+``--profile`` traces the flat rollout once more under ``cProfile`` and prints the cumulative seconds of the
+rollout's parts (env reset, env step and, inside it, the physics, the renders and the event camera; the
+policy call; the degradation) with their share of that trace.  The rows nest (a reset renders too), and the
+profiler slows tracing (its total is printed beside the unprofiled median): read the shares, not the seconds.
 """
 from __future__ import annotations
 
@@ -37,6 +43,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--steps", type=int, default=6, help="control steps of the rollout (its scan length)")
     ap.add_argument("--repeats", type=int, default=2, help="traces per mode, alternating (median)")
     ap.add_argument("--compile", action="store_true", help="also compile, run, and check the actions agree")
+    ap.add_argument("--profile", action="store_true", help="also profile one flat trace: its parts' shares")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     for name in ("image_size", "envs", "steps", "repeats"):
@@ -51,6 +58,44 @@ def parse_args(argv=None) -> argparse.Namespace:
     except (ValueError, KeyError) as e:
         raise SystemExit(str(e))
     return a
+
+
+# (part, file suffix, function name): the functions whose cumulative profile time is the part's
+PARTS = (
+    ("env reset", "eventvla_jax/sim/env.py", "reset"),
+    ("env step", "eventvla_jax/sim/env.py", "_step"),
+    ("  physics (mjx.step)", "mujoco/mjx/_src/forward.py", "step"),
+    ("  renders (reset and step)", "eventvla_jax/sim/render.py", "render"),
+    ("  event camera (DVS + PREI)", "eventvla_jax/events/source.py", "step"),
+    ("policy call", "eventvla_jax/eval/rollout.py", "policy_actions"),
+    ("degradation", "eventvla_jax/degrade.py", "apply"),
+)
+
+
+def profile_parts(fn) -> dict:
+    """Run ``fn()`` under cProfile: ``{"total_s", "parts": {part: (calls, cumulative s)}}`` for :data:`PARTS`
+    (a part's calls are its function's primitive calls, i.e. how often it was traced)."""
+    import cProfile
+    import pstats
+    import time
+
+    prof = cProfile.Profile()
+    t0 = time.perf_counter()
+    prof.enable()
+    try:
+        fn()
+    finally:
+        prof.disable()
+    total = time.perf_counter() - t0
+    stats = pstats.Stats(prof).stats  # (file, line, name) -> (primitive calls, calls, tottime, cumtime, callers)
+    out = {}
+    for part, suffix, func in PARTS:
+        calls, secs = 0, 0.0
+        for (path, _, name), (pcalls, _, _, cum, _) in stats.items():
+            if name == func and path.replace("\\", "/").endswith(suffix):
+                calls, secs = calls + pcalls, secs + cum
+        out[part] = (calls, secs)
+    return {"total_s": total, "parts": out}
 
 
 def main(argv=None) -> dict:
@@ -107,6 +152,11 @@ def main(argv=None) -> dict:
         if diff > 1e-3:
             raise SystemExit(f"the flat and the nested vmap executed different actions (max diff {diff:.3g})")
     med = {m: {k: (statistics.median(v) if v else None) for k, v in t.items()} for m, t in times.items()}
+    parts = None
+    if a.profile:
+        ro = R.make_rollout(env, model, R.RolloutConfig(max_steps=a.steps, wait_steps=0, record_actions=True),
+                            tokenizer=tok)
+        parts = profile_parts(lambda: ro.fn.trace(params, keys, tasks, lv))
     dev = jax.devices()[0].device_kind
     print(f"\n## Tracing the evaluation rollout -- {dev}, jax {jax.__version__}, suite {a.suite}, policy {a.config} "
           f"{a.image_size} px (wrist RGB + wrist events), {len(a.levels)} levels x {a.envs} envs, {a.steps} steps, "
@@ -120,9 +170,17 @@ def main(argv=None) -> dict:
               f"{med['nested']['trace_s'] / x['trace_s']:.2f}x |")
     if same is not None:
         print(f"\nExecuted actions ({actions['flat'].size} values): bit-identical {same}, max difference {diff:.3g}.")
+    if parts is not None:
+        total = parts["total_s"]
+        print(f"\nWhere one flat trace goes (cProfile, cumulative; the rows nest): {total:.1f} s profiled, "
+              f"{med['flat']['trace_s']:.1f} s unprofiled\n")
+        print("| part | calls traced | cumulative (s) | share of the trace |")
+        print("|---|---|---|---|")
+        for name, (calls, secs) in parts["parts"].items():
+            print(f"| {name} | {calls} | {secs:.1f} | {100 * secs / total:.0f} % |")
     res = {"settings": {k: v for k, v in vars(a).items()}, "device": dev, "jax": jax.__version__,
            "median": med, "runs": times, "hlo_chars": hlo, "same_actions": same,
-           "max_action_diff": diff}
+           "max_action_diff": diff, "profile": parts}
     if a.json:
         write_json_atomic(a.json, res)
     return res

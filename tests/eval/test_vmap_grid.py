@@ -41,3 +41,19 @@ def test_bench_trace_refuses_bad_arguments():
                       (["--suite", "kitchen"], "kitchen"), (["--levels", "clean", "dusk"], "dusk")):
         with pytest.raises(SystemExit, match=msg):
             bench.parse_args(argv)
+
+
+def test_bench_trace_profile_attributes_time_to_the_part_that_ran():
+    """profile_parts credits a part with the calls and cumulative time of its function only: a degradation run
+    shows up as 'degradation', every other part as zero calls."""
+    import jax
+
+    from eventvla_jax import degrade
+
+    bench = load_script("bench_trace")
+    got = bench.profile_parts(lambda: degrade.apply(np.zeros((1, 4, 4, 3), np.float32), "ll_severe",
+                                                    jax.random.PRNGKey(0)))
+    assert set(got["parts"]) == {p for p, _, _ in bench.PARTS} and got["total_s"] > 0
+    calls, secs = got["parts"]["degradation"]
+    assert calls == 1 and 0 < secs <= got["total_s"]
+    assert all(c == 0 and s == 0 for p, (c, s) in got["parts"].items() if p != "degradation")
