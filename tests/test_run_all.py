@@ -881,6 +881,7 @@ def test_export_packs_finished_stages_params_only_and_keeps_unfinished_ones_whol
         np.testing.assert_array_equal(np.asarray(got[k]), np.asarray(want[k]), err_msg=k)
     _, _, still = read_leaves(dst / "train_unified" / "checkpoints")
     assert any(k.startswith("opt_state/") for k in still)
+    assert still.keys() == read_leaves(open_ck)[2].keys()  # the unfinished stage travels whole
     p = params_of(PCFG, 0)
     reader = Checkpointer(str(dst / "pretrain_rgb" / "checkpoints"), read_only=True)
     try:
