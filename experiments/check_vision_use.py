@@ -7,6 +7,7 @@ For a trained stage folder (``train_*`` or ``pretrain_rgb``) and a demo folder, 
 * ``image from another``   -- each sample's agentview image (and wrist view) replaced by another sample's
   of the same batch (a cyclic shift: every sample gets a real image of another moment or episode);
 * ``image grey``           -- a constant 0.5 image;
+* ``image zero``           -- all zeros (what ``train.image_dropout`` and the ``:no_images`` evaluation feed);
 * ``image LL-Severe``      -- the images (agentview and wrist view) through the LL-Severe low-light
   degradation (``eventvla_jax.degrade``); with events also ``image LL-Severe, events from another``;
 * ``proprio from another`` / ``events from another`` -- the same swap for the robot state / event history.
@@ -42,6 +43,8 @@ def variants(batch, cfg, use_events: bool, key_seed: int) -> dict:
         grey = np.full_like(np.asarray(batch.rgb), 0.5)
         out["image grey"] = batch.replace(rgb=grey, wrist=None if batch.wrist is None else np.full_like(
             np.asarray(batch.wrist), 0.5))
+        out["image zero"] = batch.replace(rgb=np.zeros_like(np.asarray(batch.rgb)),
+                                          wrist=None if batch.wrist is None else np.zeros_like(np.asarray(batch.wrist)))
         import jax
 
         k_rgb, k_wrist = jax.random.split(jax.random.PRNGKey(key_seed))

@@ -22,7 +22,8 @@ def test_rows_and_swaps(trained, tmp_path):
     res = m.main(["--run", str(trained / "s1"), "--demos", str(trained / "demos"), "--batches", "2",
                   "--batch-size", "4", "--json", str(tmp_path / "v.json")])
     names = [r["input"] for r in res["rows"]]
-    assert names == ["as recorded", "image from another", "image grey", "image LL-Severe", "proprio from another"]
+    assert names == ["as recorded", "image from another", "image grey", "image zero", "image LL-Severe",
+                     "proprio from another"]
     assert all(np.isfinite(r["l1"]) and r["l1"] > 0 for r in res["rows"]) and res["use_events"] is False
     again = m.main(["--run", str(trained / "s1" / "checkpoints"), "--demos", str(trained / "demos"), "--batches",
                     "2", "--batch-size", "4"])
@@ -42,8 +43,9 @@ def test_variants_swap_one_input_only(trained):
     ds = DemoDataset(trained / "demos", history=cfg.history_len, chunk=cfg.chunk_len, max_text_len=cfg.max_text_len)
     b = ds.get(np.arange(4))
     v = m.variants(b, cfg, use_events=True, key_seed=0)
-    assert set(v) == {"as recorded", "image from another", "image grey", "image LL-Severe", "proprio from another",
-                      "events from another", "image LL-Severe, events from another"}
+    assert set(v) == {"as recorded", "image from another", "image grey", "image zero", "image LL-Severe",
+                      "proprio from another", "events from another", "image LL-Severe, events from another"}
+    assert not np.asarray(v["image zero"].rgb).any() and np.array_equal(v["image zero"].proprio, b.proprio)
     sw = v["image from another"]
     assert np.array_equal(np.asarray(sw.rgb)[1], np.asarray(b.rgb)[0]) and np.array_equal(sw.proprio, b.proprio)
     assert np.array_equal(np.asarray(v["proprio from another"].proprio)[0], np.asarray(b.proprio)[-1])
