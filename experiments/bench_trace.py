@@ -65,7 +65,7 @@ PARTS = (
     ("env reset", "eventvla_jax/sim/env.py", "reset"),
     ("env step", "eventvla_jax/sim/env.py", "_step"),
     ("  physics (mjx.step)", "mujoco/mjx/_src/forward.py", "step"),
-    ("  renders (reset and step)", "eventvla_jax/sim/render.py", "render"),
+    ("  renders (traced once per camera: env.Env._render_view)", "eventvla_jax/sim/render.py", "render"),
     ("  event camera (DVS + PREI)", "eventvla_jax/events/source.py", "step"),
     ("policy call", "eventvla_jax/eval/rollout.py", "policy_actions"),
     ("degradation", "eventvla_jax/degrade.py", "apply"),
@@ -127,6 +127,7 @@ def main(argv=None) -> dict:
         for r in range(a.repeats):
             for mode in MODES if r % 2 == 0 else MODES[::-1]:
                 R._vmap_grid = flat if mode == "flat" else nested
+                jax.clear_caches()  # every trace cold, as a fresh process's first (the env's jitted render too)
                 ro = R.make_rollout(env, model, R.RolloutConfig(max_steps=a.steps, wait_steps=0,
                                                                 record_actions=True), tokenizer=tok)
                 t0 = time.perf_counter()
@@ -154,9 +155,28 @@ def main(argv=None) -> dict:
     med = {m: {k: (statistics.median(v) if v else None) for k, v in t.items()} for m, t in times.items()}
     parts = None
     if a.profile:
+        jax.clear_caches()
         ro = R.make_rollout(env, model, R.RolloutConfig(max_steps=a.steps, wait_steps=0, record_actions=True),
                             tokenizer=tok)
         parts = profile_parts(lambda: ro.fn.trace(params, keys, tasks, lv))
+        # a second rollout of the same env (another method, another policy config) in the same process: the
+        # env's jitted pieces (its render) are traced already; the alternative, the render unjitted (traced at
+        # every call site of every rollout), side by side
+        warm = {}
+        for how in ("jitted render", "plain render"):
+            jax.clear_caches()
+            if how == "plain render":
+                env._render_jit = env._render_view
+            try:
+                for i in range(2):
+                    ro2 = R.make_rollout(env, model, R.RolloutConfig(max_steps=a.steps, wait_steps=0,
+                                                                     record_actions=True), tokenizer=tok)
+                    t0 = time.perf_counter()
+                    ro2.fn.trace(params, keys, tasks, lv)
+                    warm.setdefault(how, []).append(time.perf_counter() - t0)
+            finally:
+                env._render_jit = jax.jit(env._render_view, static_argnums=1)
+        parts["first_second_trace_s"] = warm
     dev = jax.devices()[0].device_kind
     print(f"\n## Tracing the evaluation rollout -- {dev}, jax {jax.__version__}, suite {a.suite}, policy {a.config} "
           f"{a.image_size} px (wrist RGB + wrist events), {len(a.levels)} levels x {a.envs} envs, {a.steps} steps, "
@@ -178,6 +198,11 @@ def main(argv=None) -> dict:
         print("|---|---|---|---|")
         for name, (calls, secs) in parts["parts"].items():
             print(f"| {name} | {calls} | {secs:.1f} | {100 * secs / total:.0f} % |")
+        print("\nTwo rollouts of one env in one process (as an evaluation traces its methods), unprofiled:\n")
+        print("| env render | first rollout trace (s) | second rollout trace (s) |")
+        print("|---|---|---|")
+        for how, (t1, t2) in parts["first_second_trace_s"].items():
+            print(f"| {how}{' (the library)' if how == 'jitted render' else ''} | {t1:.1f} | {t2:.1f} |")
     res = {"settings": {k: v for k, v in vars(a).items()}, "device": dev, "jax": jax.__version__,
            "median": med, "runs": times, "hlo_chars": hlo, "same_actions": same,
            "max_action_diff": diff, "profile": parts}

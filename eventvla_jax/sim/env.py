@@ -336,6 +336,10 @@ class Env:
         self.mj_model, self.info, self.tasks, self.cfg = model, info, tasks, cfg
         self.mx = mjx.put_model(model)
         self.rm = render_lib.make_render_model(model)
+        # one jitted render per env (camera static): its call sites (reset, the step's sub-frames and control
+        # frame) share one traced program per camera -- and, under vmap, one batching of it -- instead of tracing
+        # the ray caster again at each (BENCHMARKS.md "Tracing the evaluation rollout")
+        self._render_jit = jax.jit(self._render_view, static_argnums=1)
         # the tasks' initial-state samplers start from qpos0 with the fingers open
         self.qpos0 = jnp.asarray(model.qpos0, jnp.float32).at[jnp.asarray(info.finger_qpos_adr)].set(scene_lib.FINGER_OPEN)
         ee_j = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"ee_{k}") for k in ("x", "y", "z", "yaw", "pitch", "roll")]
@@ -416,6 +420,9 @@ class Env:
         return len(self.tasks)
 
     def _render_obs(self, data, camera):
+        return self._render_jit(data, camera)
+
+    def _render_view(self, data, camera):
         s = self.cfg.image_size
         return render_lib.render(self.rm, data, camera, s, s, self.cfg.shadows)
 
