@@ -28,9 +28,9 @@
 #     here:       mkdir -p .carry && cp /work/.device/<files>/NAME.* .carry/
 #     here:       python -m eventvla_jax.pipeline.transfer import .carry/NAME.manifest.json runs/NAME
 # .carry/ and .whl/ are git-ignored: a fresh development machine has neither (wheels: bash ../shared/device/wheels.sh).
-# A call carries at most 64 MiB (the tracked tree, ~28 MiB, + .whl + .carry): after wheels.sh, drop the wheels MJX
+# A call carries at most 64 MiB (the tracked tree, ~30 MiB, + .whl + .carry): after wheels.sh, drop the wheels MJX
 # does not import (rm .whl/mujoco_studio-*.whl .whl/glfw-*.whl .whl/pyopengl-*.whl: 29 -> 17 MiB; the viewer's,
-# checked with them blocked from import): the tree and .whl then leave ~19 MiB for a chain's .carry (the two-part
+# checked with them blocked from import): the tree and .whl then leave ~17 MiB for a chain's .carry (the two-part
 # exports of a six-policy run are ~17 MiB); on a machine still warm from the previous call, carry [] (its .whl/,
 # runs/NAME and compilation cache are still there: the call goes on from runs/NAME, not from .carry).  Keep only the
 # running campaign's files in .carry/ (another campaign's export there is carried too and can push a call over).
