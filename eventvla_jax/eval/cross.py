@@ -178,7 +178,7 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     split: each suite runs as one env per group of ``sim.tasks.task_groups`` (episodes keyed by the
     suite's task indices, so they start as in the shared scene; not with ``env_factory``); None (the
     default): on unless ``env_factory`` is given; False: every suite in its shared scene.
-    layout_shift: ``EnvConfig.layout_shift`` of every episode (m; object suite only; 0 = the fixed layouts).
+    layout_shift: ``EnvConfig.layout_shift`` of every episode (m; object and spatial suites; 0 = the fixed layouts).
     event_frames: ``EnvConfig.event_frames`` of the env's DVS ("render": every sub-frame rendered; "interp":
     interpolated from one render per control step).
     collisions: ``EnvConfig.collisions`` of the suite scenes ("coarse", the default, or "full").

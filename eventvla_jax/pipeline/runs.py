@@ -27,6 +27,7 @@ from typing import Mapping, Optional
 
 from eventvla_jax import degrade
 from eventvla_jax.events.source import EVENT_FRAME_MODES
+from eventvla_jax.sim.catalogue import SHIFTABLE_SUITES
 from eventvla_jax.sim.env import COLLISION_MODELS
 
 
@@ -113,7 +114,7 @@ class RunConfig:
     event camera's DVS emulator sees (demos and evaluation; a whole number of frames per 20 Hz control
     step: 100 renders 5 sub-frames per step, 20 only the observation frame, like a simulator run on
     LIBERO's 20 fps videos); layout_shift: metres by which each episode (demos and evaluation) moves the task's
-    layout by one random offset (``EnvConfig.layout_shift``; object suite only; 0 = LIBERO-like fixed layouts);
+    layout by one random offset (``EnvConfig.layout_shift``; object and spatial suites; 0 = LIBERO-like fixed layouts);
     replan: control steps of each predicted action chunk the evaluation executes before it calls the policy
     again (``RolloutConfig.replan``; None = the whole chunk, K; 1..K: more often, closer to closed loop);
     event_frames: the DVS sub-frames of demos and evaluation, ``"render"`` (each rendered) or ``"interp"``
@@ -216,9 +217,9 @@ class RunConfig:
         v = self.layout_shift
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 0.1:
             raise ValueError(f"{own}.layout_shift must be a number of metres in [0, 0.1], got {v!r}")
-        if v > 0 and any(s != "object" for s in self.suites):
-            raise ValueError(f"{own}.layout_shift={v} is defined for the object suite only; suites are "
-                             f"{list(self.suites)}")
+        if v > 0 and any(s not in SHIFTABLE_SUITES for s in self.suites):
+            raise ValueError(f"{own}.layout_shift={v} is defined for the {list(SHIFTABLE_SUITES)} suites only; "
+                             f"suites are {list(self.suites)}")
         if not isinstance(self.videos, bool):
             raise ValueError(f"{own}.videos must be a bool, got {self.videos!r}")
 

@@ -48,13 +48,15 @@ WAIT_STEPS = 10
 DROP = 0.003  # m: free objects start this far above their support
 PARK_X = 0.9  # m: parked objects stand on the floor at x >= PARK_X (outside the table and the views)
 HALF_PI = math.pi / 2
-SHIFTABLE_SUITES = ("object",)
+SHIFTABLE_SUITES = ("object", "spatial")  # suites whose tasks take a layout shift (Task.shiftable)
 
 
 @dataclasses.dataclass(frozen=True)
 class Pose:
     """Initial pose of a free object: base at (x, y) on its support, ``z`` = support height (m above
-    the table top), yaw (rad); uniform jitter ``±jitter`` m in x and y and ``±yaw_jitter`` rad."""
+    the table top), yaw (rad); uniform jitter ``±jitter`` m in x and y and ``±yaw_jitter`` rad.
+    ``fixed``: it stands on (or in) a fixture -- the stove, the cabinet, a drawer -- so a layout shift, which
+    moves the objects on the table, leaves it where its fixture is."""
 
     name: str
     x: float
@@ -63,6 +65,7 @@ class Pose:
     yaw: float = 0.0
     jitter: float = 0.01
     yaw_jitter: float = 0.1
+    fixed: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,7 +80,9 @@ class Task:
     movers: tuple
     plan: tuple
     joints: tuple = ()  # ((part, value), ...)
-    shiftable: bool = False  # every posed object stands on the bare table: a common layout shift keeps it valid
+    # a common layout shift keeps the task valid: every posed object stands on the table, on another posed object,
+    # or (Pose.fixed, left in place by the shift) on a fixture
+    shiftable: bool = False
 
     def success(self, info, data) -> jax.Array:
         """() bool: every goal holds and the moved objects are at rest."""
@@ -88,14 +93,15 @@ class Task:
 
         draw: the free objects the key's jitter is drawn for, in order (default: the scene's own);
         a scene of a subset of a suite's objects passes the suite's list, so one key gives the same
-        start in both.  shift (m, default 0): every posed object also moves by one common offset drawn
-        uniformly in ``±shift`` in x and y (from ``fold_in(key, 1)``; the jitter's draw is unchanged), so
-        the layout's place on the table varies and a policy has to see it; only for ``shiftable`` tasks."""
+        start in both.  shift (m, default 0): every posed object not on a fixture (``Pose.fixed``) also moves by
+        one common offset drawn uniformly in ``±shift`` in x and y (from ``fold_in(key, 1)``; the jitter's draw
+        is unchanged), so the layout's place on the table varies and a policy has to see it; only for
+        ``shiftable`` tasks."""
         if not (isinstance(shift, (int, float)) and math.isfinite(shift) and 0.0 <= shift <= MAX_SHIFT):
             raise ValueError(f"task {self.name!r}: shift must be in [0, {MAX_SHIFT}] m, got {shift!r}")
         if shift > 0 and not self.shiftable:
-            raise ValueError(f"task {self.name!r}: a layout shift is defined only for tasks whose objects all stand "
-                             f"on the bare table (the {SHIFTABLE_SUITES} suite); this one places objects on fixtures")
+            raise ValueError(f"task {self.name!r}: a layout shift is defined only for the tasks of the "
+                             f"{list(SHIFTABLE_SUITES)} suites; this one places objects on fixtures it does not mark")
         placed = {p.name: p for p in self.poses}
         unknown = [n for n in placed if n not in info.qpos_adr]
         if unknown:
@@ -116,7 +122,7 @@ class Task:
             if k not in info.parts:
                 raise ValueError(f"task {self.name!r}: unknown part {k!r}; valid: {sorted(info.parts)}")
         base_j, jit_j = jnp.asarray(base), jnp.asarray(jit)
-        posed = jnp.asarray([n in placed for n in free])
+        moves = jnp.asarray([n in placed and not placed[n].fixed for n in free])  # what a layout shift moves
         draw = free if draw is None else list(draw)
         missing = [n for n in free if n not in draw]
         if missing:
@@ -126,9 +132,9 @@ class Task:
         def init(key, qpos0):
             u = jax.random.uniform(key, (len(draw), 3), minval=-1.0, maxval=1.0)[pick]
             xy = base_j[:, :2] + u[:, :2] * jit_j[:, :2]
-            if shift > 0:  # one offset for the posed objects (parked ones have zero jitter and stay put)
+            if shift > 0:  # one offset for the posed objects off the fixtures (parked ones stay put)
                 d = jax.random.uniform(jax.random.fold_in(key, 1), (2,), minval=-shift, maxval=shift)
-                xy = xy + jnp.where(posed[:, None], d[None, :], 0.0)
+                xy = xy + jnp.where(moves[:, None], d[None, :], 0.0)
             yaw = base_j[:, 3] + u[:, 2] * jit_j[:, 2]
             quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw), jnp.sin(yaw / 2)], -1)
             q7 = jnp.concatenate([xy, base_j[:, 2:3], quat], -1)
@@ -224,15 +230,16 @@ def _spatial() -> tuple:
     rk, ck = support_height("ramekin"), support_height("cookie_box")
     B, PL, R, C = "black_bowl", "plate", "ramekin", "cookie_box"
     st = dict(jitter=0.005, yaw_jitter=0.05)  # objects on supports jitter less
+    fx = dict(st, fixed=True)  # ... and those on a fixture stay with it under a layout shift
     layouts = [
         ("between_plate_ramekin", "between the plate and the ramekin",
          [Pose(PL, -0.05, -0.2), Pose(B, -0.05, 0.0), Pose(R, -0.05, 0.16), Pose(C, -0.22, 0.22, yaw=HALF_PI)], ()),
         ("next_to_cookie_box", "next to the cookie box",
          [Pose(C, 0.05, 0.24), Pose(B, 0.05, 0.07), Pose(PL, -0.15, -0.2), Pose(R, -0.22, 0.12)], ()),
         ("on_stove", "on the stove",
-         [Pose(B, bx, by, z=stove_top, **st), Pose(PL, -0.05, 0.0), Pose(R, -0.2, -0.2), Pose(C, -0.15, 0.22)], ()),
+         [Pose(B, bx, by, z=stove_top, **fx), Pose(PL, -0.05, 0.0), Pose(R, -0.2, -0.2), Pose(C, -0.15, 0.22)], ()),
         ("in_top_drawer", "in the top drawer of the wooden cabinet",
-         [Pose(B, cx + drawer_q - 0.03, cy, z=dz, **st), Pose(PL, -0.05, -0.12), Pose(R, -0.22, 0.1),
+         [Pose(B, cx + drawer_q - 0.03, cy, z=dz, **fx), Pose(PL, -0.05, -0.12), Pose(R, -0.22, 0.1),
           Pose(C, 0.0, -0.34)], (("wooden_cabinet/drawer_top", drawer_q),)),
         ("on_ramekin", "on the ramekin",
          [Pose(R, 0.0, 0.15), Pose(B, 0.0, 0.15, z=rk, **st), Pose(PL, -0.1, -0.15), Pose(C, -0.25, 0.0, yaw=HALF_PI)], ()),
@@ -243,7 +250,7 @@ def _spatial() -> tuple:
         ("on_cookie_box", "on the cookie box",
          [Pose(C, 0.0, 0.16), Pose(B, 0.0, 0.16, z=ck, **st), Pose(PL, -0.12, -0.18), Pose(R, -0.25, 0.06)], ()),
         ("on_wooden_cabinet", "on the wooden cabinet",
-         [Pose(B, cx - 0.02, cy, z=cab_top, **st), Pose(PL, -0.08, -0.1), Pose(R, -0.22, 0.15), Pose(C, 0.0, -0.34)], ()),
+         [Pose(B, cx - 0.02, cy, z=cab_top, **fx), Pose(PL, -0.08, -0.1), Pose(R, -0.22, 0.15), Pose(C, 0.0, -0.34)], ()),
         ("next_to_plate", "next to the plate",
          [Pose(PL, -0.05, -0.12), Pose(B, -0.05, 0.1), Pose(R, 0.1, 0.22), Pose(C, -0.25, -0.1, yaw=HALF_PI)], ()),
     ]
@@ -252,7 +259,7 @@ def _spatial() -> tuple:
         instr = (f"pick up the black bowl {where} and place it on the plate" if where != "from table center"
                  else "pick up the black bowl from table center and place it on the plate")
         out.append(Task(s, f"bowl_{name}_to_plate", instr, tuple(poses), (P.On(B, "plate/top"),), REST(B),
-                        (("pick", B), ("place", B, "plate/top")), tuple(joints)))
+                        (("pick", B), ("place", B, "plate/top")), tuple(joints), shiftable=True))
     return tuple(out)
 
 

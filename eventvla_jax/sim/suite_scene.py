@@ -257,7 +257,7 @@ def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None, *, coarse: Optio
     """One :class:`Env` over all 10 tasks of ``suite`` (task index = position in ``SUITES[suite]``).
 
     cfg: env settings (default ``EnvConfig()``); its horizon is replaced by :func:`suite_horizon`;
-    ``cfg.layout_shift`` > 0 moves each episode's layout by a common random offset (object suite only);
+    ``cfg.layout_shift`` > 0 moves each episode's layout by a common random offset (object and spatial suites);
     ``cfg.collisions`` picks the collision model: ``"coarse"`` (the default, :func:`coarse_collisions`) or
     ``"full"``.  coarse: None (``cfg.collisions``) or a bool that overrides it (the env's cfg records the
     model it got).
@@ -279,8 +279,8 @@ def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None, *, coarse: Optio
         cfg = dataclasses.replace(cfg, collisions="coarse" if coarse else "full")
     if cfg.layout_shift > 0 and suite not in SHIFTABLE_SUITES:
         raise ValueError(f"EnvConfig.layout_shift={cfg.layout_shift} is defined for the {list(SHIFTABLE_SUITES)} "
-                         f"suite(s) only (their objects stand on the bare table); suite {suite!r} places objects on "
-                         "fixtures: use layout_shift=0")
+                         f"suites only (their tasks mark what stands on a fixture); suite {suite!r} places objects "
+                         "on fixtures it does not: use layout_shift=0")
     cfg = dataclasses.replace(cfg, horizon=suite_horizon(suite))
     m, info = build_suite_scene(suite, coarse=cfg.collisions == "coarse", tasks=tasks)
     # the jitter is drawn over the suite's free objects (the shared scene's own list), so a key

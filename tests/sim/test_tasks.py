@@ -176,15 +176,52 @@ def test_layout_shift_moves_every_posed_object_by_one_offset(scenes):
         assert np.linalg.norm(dd.xpos[info.body_id[n]] - x0[n]) < 0.01, n
 
 
+def test_spatial_layout_shift_moves_the_table_objects_and_leaves_the_fixtures_ones(scenes):
+    """The spatial suite's layout shift: the objects on the table (and on each other) move by one offset, a bowl
+    on a fixture (the stove, the top drawer, the cabinet: Pose.fixed) stays with it, parked objects stay; every
+    task's shifted start settles (MuJoCo, float64: nothing placed into a fixture or another object)."""
+    m, info = scenes["spatial"]
+    q0 = jnp.asarray(_qpos0(m, info))
+    fixed_tasks = {t.name for t in T.SUITES["spatial"] if any(p.fixed for p in t.poses)}
+    assert fixed_tasks == {"bowl_on_stove_to_plate", "bowl_in_top_drawer_to_plate", "bowl_on_wooden_cabinet_to_plate"}
+    for t in T.SUITES["spatial"]:
+        assert t.shiftable
+        base = jax.jit(t.init_fn(info))
+        moved = jax.jit(t.init_fn(info, shift=0.05))
+        placed = {p.name: p for p in t.poses}
+        for j in range(3):
+            key = jax.random.PRNGKey(11 + j)
+            a = np.asarray(base(key, q0), np.float64)
+            b = np.asarray(moved(key, q0), np.float64)
+            d = {n: b[adr:adr + 2] - a[adr:adr + 2] for n, adr in info.qpos_adr.items()}
+            ref = d["plate"]  # the plate stands on the table in every spatial layout
+            assert np.all(np.abs(ref) <= 0.05 + 1e-6) and np.any(np.abs(ref) > 1e-4)
+            for n, adr in info.qpos_adr.items():
+                want = ref if n in placed and not placed[n].fixed else 0.0
+                np.testing.assert_allclose(d[n], want, atol=1e-6, err_msg=f"{t.name}: {n}")
+                np.testing.assert_array_equal(b[adr + 2:adr + 7], a[adr + 2:adr + 7])
+            dd = mujoco.MjData(m)
+            dd.qpos[:] = b
+            for part, v in t.joints:  # an open drawer stays open while the start settles
+                dd.qpos[info.parts[part][1]] = v
+            dd.ctrl[info.finger_act] = scene.FINGER_OPEN
+            mujoco.mj_forward(m, dd)
+            x0 = {n: dd.xpos[info.body_id[n]].copy() for n in placed}
+            for _ in range(60):
+                mujoco.mj_step(m, dd)
+            for n in placed:
+                assert np.linalg.norm(dd.xpos[info.body_id[n]] - x0[n]) < 0.01, (t.name, n, j)
+
+
 def test_layout_shift_is_validated(scenes):
     m, info = scenes["object"]
     t = T.SUITES["object"][0]
     for bad in (-0.01, 0.2, float("nan")):
         with pytest.raises(ValueError, match="shift"):
             t.init_fn(info, shift=bad)
-    ms, info_s = scenes["spatial"]
+    mg, info_g = scenes["goal"]
     with pytest.raises(ValueError, match="fixtures"):
-        T.SUITES["spatial"][0].init_fn(info_s, shift=0.03)
+        T.SUITES["goal"][0].init_fn(info_g, shift=0.03)
     with pytest.raises(ValueError, match="layout_shift"):
         sim.EnvConfig(layout_shift=0.5)
     with pytest.raises(ValueError, match="layout_shift"):
