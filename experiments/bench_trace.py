@@ -162,7 +162,7 @@ def main(argv=None) -> dict:
         # a second rollout of the same env (another method, another policy config) in the same process: the
         # env's jitted pieces (its render) are traced already; the alternative, the render unjitted (traced at
         # every call site of every rollout), side by side
-        warm = {}
+        warm, jitted = {}, env._render_jit
         for how in ("jitted render", "plain render"):
             jax.clear_caches()
             if how == "plain render":
@@ -175,7 +175,7 @@ def main(argv=None) -> dict:
                     ro2.fn.trace(params, keys, tasks, lv)
                     warm.setdefault(how, []).append(time.perf_counter() - t0)
             finally:
-                env._render_jit = jax.jit(env._render_view, static_argnums=1)
+                env._render_jit = jitted
         parts["first_second_trace_s"] = warm
     dev = jax.devices()[0].device_kind
     print(f"\n## Tracing the evaluation rollout -- {dev}, jax {jax.__version__}, suite {a.suite}, policy {a.config} "

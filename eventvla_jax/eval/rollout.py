@@ -341,16 +341,17 @@ class Rollout:
             return st.obs["prei"] if src is None else hist
 
         def plan(st, hist, k):
-            kk = step_keys(k)
-            rgb = deg_grid(st.obs["rgb"], kk)
-            wrist = None
-            if pcfg.use_wrist:
-                kw = _vmap_grid(lambda x: jax.random.fold_in(x, 1))(kk)
-                wrist = deg_grid(st.obs["wrist"], kw).reshape((b,) + rgb.shape[2:])
+            if cfg.use_images:
+                kk = step_keys(k)
+                rgb = deg_grid(st.obs["rgb"], kk)
+                wrist = None
+                if pcfg.use_wrist:
+                    kw = _vmap_grid(lambda x: jax.random.fold_in(x, 1))(kk)
+                    wrist = deg_grid(st.obs["wrist"], kw).reshape((b,) + rgb.shape[2:])
+            else:  # "w/o image": zeros for the policy's RGB, no degradation computed
+                rgb = jnp.zeros(st.obs["rgb"].shape, jnp.float32)
+                wrist = jnp.zeros((b,) + rgb.shape[2:], jnp.float32) if pcfg.use_wrist else None
             ev = events_of(st, hist)
-            if not cfg.use_images:  # "w/o image": the policy's RGB zeroed (the degraded frames never reach it)
-                rgb = jnp.zeros_like(rgb)
-                wrist = None if wrist is None else jnp.zeros_like(wrist)
             batch = Batch(
                 rgb=rgb.reshape((b,) + rgb.shape[2:]),
                 proprio=st.obs["proprio"].reshape(b, -1).astype(jnp.float32),
@@ -389,10 +390,11 @@ class Rollout:
             frames0 = None
 
         def capture(frames, st, hist, k):
-            kk = step_keys(k)[:, 0]
-            deg = jax.vmap(lambda img, key, lv: degrade.apply(img, lv, key))(st.obs["rgb"][:, 0], kk, levels)
-            if not cfg.use_images:  # the image the policy saw: zeros
-                deg = jnp.zeros_like(deg)
+            if cfg.use_images:
+                kk = step_keys(k)[:, 0]
+                deg = jax.vmap(lambda img, key, lv: degrade.apply(img, lv, key))(st.obs["rgb"][:, 0], kk, levels)
+            else:  # the image the policy saw: zeros
+                deg = jnp.zeros(st.obs["rgb"][:, 0].shape, jnp.float32)
             if src is not None:
                 ev = hist[:, 0, -1]
             elif env.cfg.events:

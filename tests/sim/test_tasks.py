@@ -27,6 +27,20 @@ def _qpos0(m, info):
     return q
 
 
+def _assert_start_settles(m, info, qpos, names, what):
+    """MuJoCo (float64) from ``qpos``, fingers open: 60 physics steps move none of ``names`` by 1 cm or more
+    (nothing starts inside a fixture or another object)."""
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos
+    d.ctrl[info.finger_act] = scene.FINGER_OPEN
+    mujoco.mj_forward(m, d)
+    x0 = {n: d.xpos[info.body_id[n]].copy() for n in names}
+    for _ in range(60):
+        mujoco.mj_step(m, d)
+    for n in names:
+        assert np.linalg.norm(d.xpos[info.body_id[n]] - x0[n]) < 0.01, (what, n)
+
+
 def test_registry():
     assert tuple(sim.SUITES) == T.SUITE_NAMES == ("spatial", "object", "goal", "long")
     names = set()
@@ -165,15 +179,7 @@ def test_layout_shift_moves_every_posed_object_by_one_offset(scenes):
             np.testing.assert_array_equal(b[adr + 2:adr + 7], a[adr + 2:adr + 7])  # height and yaw unchanged
         offsets.append(ref)
     assert np.min(np.abs(np.diff(np.asarray(offsets), axis=0))) > 0  # keys differ -> offsets differ
-    dd = mujoco.MjData(m)
-    dd.qpos[:] = np.asarray(moved(jax.random.PRNGKey(3), q0), np.float64)
-    dd.ctrl[info.finger_act] = scene.FINGER_OPEN
-    mujoco.mj_forward(m, dd)
-    x0 = {n: dd.xpos[info.body_id[n]].copy() for n in placed}
-    for _ in range(60):
-        mujoco.mj_step(m, dd)
-    for n in placed:
-        assert np.linalg.norm(dd.xpos[info.body_id[n]] - x0[n]) < 0.01, n
+    _assert_start_settles(m, info, np.asarray(moved(jax.random.PRNGKey(3), q0), np.float64), placed, t.name)
 
 
 def test_spatial_layout_shift_moves_the_table_objects_and_leaves_the_fixtures_ones(scenes):
@@ -200,17 +206,7 @@ def test_spatial_layout_shift_moves_the_table_objects_and_leaves_the_fixtures_on
                 want = ref if n in placed and not placed[n].fixed else 0.0
                 np.testing.assert_allclose(d[n], want, atol=1e-6, err_msg=f"{t.name}: {n}")
                 np.testing.assert_array_equal(b[adr + 2:adr + 7], a[adr + 2:adr + 7])
-            dd = mujoco.MjData(m)
-            dd.qpos[:] = b
-            for part, v in t.joints:  # an open drawer stays open while the start settles
-                dd.qpos[info.parts[part][1]] = v
-            dd.ctrl[info.finger_act] = scene.FINGER_OPEN
-            mujoco.mj_forward(m, dd)
-            x0 = {n: dd.xpos[info.body_id[n]].copy() for n in placed}
-            for _ in range(60):
-                mujoco.mj_step(m, dd)
-            for n in placed:
-                assert np.linalg.norm(dd.xpos[info.body_id[n]] - x0[n]) < 0.01, (t.name, n, j)
+            _assert_start_settles(m, info, b, placed, (t.name, j))  # b holds the task's joints (an open drawer)
 
 
 def test_layout_shift_is_validated(scenes):
