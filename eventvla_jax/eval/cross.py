@@ -407,6 +407,9 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
         "replan": replan, "wait_steps": wait_steps, "max_steps": max_steps, "split": bool(split), "event_fps": event_fps,
         "layout_shift": float(layout_shift), "event_frames": event_frames, "collisions": collisions,
         "units_reused": store.reused,
+        # where the episodes were rolled out: this process's card for the units run here, the recorded one for
+        # those reused (a report assembled elsewhere still names the card that made its counts)
+        "units_device": units.describe_devices(timing["episodes"] > 0 or store.reused == 0, store.reused_devices),
         "timing": timing,
         "methods": {n: {"checkpoint": d, "step": int(side["step"]), "use_events": ue,
                         **({} if images_of[n] else {"use_images": False}),

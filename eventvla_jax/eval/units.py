@@ -6,7 +6,8 @@ trials.  When a unit's sweep ends, ``<out_dir>/units/<key>.json`` records its co
 everything the counts depend on (``settings``: checkpoint path and step, a SHA-256 digest of the
 parameter arrays, the policy config, events on/off, tokenizer, levels, tasks, trials, seed, episode
 length, event camera ...); ``key`` is a digest of the settings.  A later evaluation with the same
-settings takes the recorded counts; any difference in the settings (another checkpoint, other
+settings takes the recorded counts, and the card the unit ran on (``device``: a report assembled from
+records made elsewhere names the card that rolled its episodes out, not the one that read them); any difference in the settings (another checkpoint, other
 weights at the same path, more trials, ...) gives another key, so the unit is run again.  Episodes
 depend only on (seed, task, trial), so a reused unit's counts are the ones a fresh run computes.
 """
@@ -49,11 +50,16 @@ class UnitStore:
         self.dir = os.path.join(os.fspath(out_dir), UNIT_DIR)
         self.enabled = bool(enabled)
         self.reused = 0
+        self.reused_devices: list = []  # the ``device`` of each reused record (None: recorded before units kept it)
 
     def _path(self, settings: dict) -> str:
         return os.path.join(self.dir, unit_key(settings) + ".json")
 
     def _read(self, settings: dict) -> Optional[dict]:
+        doc = self._doc(settings)
+        return None if doc is None else doc["result"]
+
+    def _doc(self, settings: dict) -> Optional[dict]:
         if not self.enabled:
             return None
         path = self._path(settings)
@@ -63,7 +69,7 @@ class UnitStore:
         if not isinstance(doc, dict) or doc.get("settings") != normal(settings) or "result" not in doc:
             raise ValueError(f"{path} is not the record of this evaluation unit (settings differ or it is damaged); "
                              "delete it to run the unit again")
-        return doc["result"]
+        return doc
 
     def has(self, settings: dict) -> bool:
         """Whether a finished record of this unit would be reused (not counted in ``reused``)."""
@@ -71,13 +77,41 @@ class UnitStore:
 
     def get(self, settings: dict) -> Optional[dict]:
         """The unit's recorded result (counted in ``reused``), or None where it has to run."""
-        rec = self._read(settings)
-        if rec is not None:
-            self.reused += 1
-        return rec
+        doc = self._doc(settings)
+        if doc is None:
+            return None
+        self.reused += 1
+        self.reused_devices.append(doc.get("device"))
+        return doc["result"]
 
-    def put(self, settings: dict, result: dict) -> str:
+    def put(self, settings: dict, result: dict, device: Optional[dict] = None) -> str:
+        """Record a finished unit; ``device``: ``{"device": kind, "platform": name}`` where it ran (default: the
+        first JAX device of this process).  The device is not part of the key: a unit's counts do not depend on
+        the card within the rollouts' float tolerance, but the report says which card made them."""
         os.makedirs(self.dir, exist_ok=True)
         path = self._path(settings)
-        write_json_atomic(path, {"settings": normal(settings), "result": normal(result)})
+        doc = {"settings": normal(settings), "result": normal(result), "device": dict(device or this_device())}
+        write_json_atomic(path, doc)
         return path
+
+
+def this_device() -> dict:
+    """``{"device": kind, "platform": name}`` of this process's first JAX device (``"NVIDIA H200"``, ``"gpu"``)."""
+    dev = jax.devices()[0]
+    return {"device": dev.device_kind, "platform": dev.platform}
+
+
+def describe_devices(ran_here: bool, reused: list) -> dict:
+    """``{"device", "platform"}`` of an evaluation whose units ran here (``ran_here``) and/or were reused from
+    records made on ``reused`` devices: the one card they all ran on, else every card joined by " + " (platform
+    ``"mixed"``); a record from before units kept their device counts as ``"unknown"``."""
+    seen: list = []
+    if ran_here:
+        seen.append(this_device())
+    for d in reused:
+        seen.append(dict(d) if d else {"device": "unknown", "platform": "unknown"})
+    if not seen:
+        return this_device()
+    kinds = list(dict.fromkeys(d["device"] for d in seen))
+    plats = list(dict.fromkeys(d["platform"] for d in seen))
+    return {"device": " + ".join(kinds), "platform": plats[0] if len(plats) == 1 else "mixed"}

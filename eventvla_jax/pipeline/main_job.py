@@ -462,7 +462,9 @@ class Job(StageJob):
         out = {"line": f"best at {hard}: {best} {k}/{n}", "counts": counts, "per_task": paths.get("per_task"),
                "phases": paths.get("phases"), "episodes": paths.get("episodes"),
                "files": {k2: paths.get(k2) for k2 in ("markdown", "json", "plot")}, "videos": paths.get("videos", []),
-               **_device_fields()}  # where the rollouts ran (the report's card; latency may run elsewhere)
+               # where the rollouts ran (the report's card; latency may run elsewhere): the units' own record, so
+               # an evaluation that reused units made on another machine names that machine's card
+               **((paths.get("meta") or {}).get("units_device") or _device_fields())}
         timing = (paths.get("meta") or {}).get("timing")
         if timing:  # compile and run apart (the stage's wall time holds both)
             out["timing"] = timing

@@ -286,6 +286,8 @@ def test_an_interrupted_evaluation_resumes_at_its_finished_units(tmp_path, ckpt,
     calls.clear()
     again = m.main(args, env_factory=factory)  # everything finished: nothing runs, same table
     assert calls == [] and again["counts"] == first["counts"] and again["per_task"] == first["per_task"]
+    from eventvla_jax.eval.units import this_device
+    assert first["meta"]["units_device"] == again["meta"]["units_device"] == this_device()  # the records' card
     assert again["phases"] == first["phases"] and first["phases"]["Ours"][LEVELS[0]]["tiny"]  # kept in the units
     assert again["episodes"] == first["episodes"]  # the per-episode outcomes too (the paired record)
     for lv in LEVELS:  # one string per task, its solved trials matching the counts
@@ -326,3 +328,27 @@ def test_params_digest_sees_every_byte():
     assert params_digest(a) != params_digest({"w": jnp.zeros((2, 3), jnp.float16), "b": jnp.ones(3)})  # dtype
     assert unit_key({"a": (1, 2), "b": None}) == unit_key({"b": None, "a": [1, 2]})
     assert unit_key({"a": 1}) != unit_key({"a": 2})
+
+
+def test_unit_records_keep_the_card_they_ran_on(tmp_path):
+    """A unit's record names the card that rolled it out; an evaluation that reuses records made elsewhere
+    reports that card (or every card, joined), and records from before units kept it count as unknown."""
+    from eventvla_jax.eval import units
+
+    here = units.this_device()
+    store = units.UnitStore(str(tmp_path))
+    a, b, c = {"method": "A"}, {"method": "B"}, {"method": "C"}
+    store.put(a, {"totals": {}}, device={"device": "NVIDIA H200", "platform": "gpu"})
+    store.put(b, {"totals": {}})  # default: this process's first device
+    path_c = store.put(c, {"totals": {}})
+    doc = json.loads(open(path_c).read())
+    doc.pop("device")  # as written before units kept their device
+    open(path_c, "w").write(json.dumps(doc))
+    again = units.UnitStore(str(tmp_path))
+    assert again.get(a) == {"totals": {}} and again.get(b) == {"totals": {}} and again.get(c) == {"totals": {}}
+    assert again.reused_devices == [{"device": "NVIDIA H200", "platform": "gpu"}, here, None]
+    assert units.describe_devices(False, again.reused_devices[:1]) == {"device": "NVIDIA H200", "platform": "gpu"}
+    mixed = units.describe_devices(True, again.reused_devices)
+    assert mixed["device"] == f"{here['device']} + NVIDIA H200 + unknown" and mixed["platform"] == "mixed"
+    assert units.describe_devices(True, []) == here and units.describe_devices(False, []) == here
+    assert units.describe_devices(False, [here, here]) == here
