@@ -206,7 +206,7 @@ def main(argv=None) -> int:
                     help="one env per tasks.task_groups group (scenes without the other groups' parked objects; "
                          "default, validated at 50 seeds on the GPU); --no-split: the shared scene")
     ap.add_argument("--layout-shift", type=float, default=0.0,
-                    help="m: each episode moves the task's layout by one random offset in ±this (object and spatial suites)")
+                    help="m: each episode moves the task's layout by one random offset in ±this (the fixtures stay; docs/env.md)")
     add_set_argument(ap, help="override a field of the env config (EnvConfig) after the flags: FIELD=VALUE or "
                               "SECTION.FIELD=VALUE (e.g. layout_shift=0.05), VALUE read as JSON or else a string; "
                               "repeatable")

@@ -211,7 +211,6 @@ def test_named_run_configs_and_validation():
         (dict(trials=0), "trials must be an int >= 1"),
         (dict(suites="object"), "non-empty tuple"),
         (dict(layout_shift=0.5), "layout_shift must be a number of metres"),
-        (dict(layout_shift=0.03, suites=("object", "goal")), r"\['object', 'spatial'\] suites only"),
     ]
     for kw, msg in bad:
         with pytest.raises(ValueError, match=msg):

@@ -114,7 +114,7 @@ class RunConfig:
     event camera's DVS emulator sees (demos and evaluation; a whole number of frames per 20 Hz control
     step: 100 renders 5 sub-frames per step, 20 only the observation frame, like a simulator run on
     LIBERO's 20 fps videos); layout_shift: metres by which each episode (demos and evaluation) moves the task's
-    layout by one random offset (``EnvConfig.layout_shift``; object and spatial suites; 0 = LIBERO-like fixed layouts);
+    layout by one random offset (``EnvConfig.layout_shift``; every suite, fixtures stay; 0 = LIBERO-like fixed layouts);
     replan: control steps of each predicted action chunk the evaluation executes before it calls the policy
     again (``RolloutConfig.replan``; None = the whole chunk, K; 1..K: more often, closer to closed loop);
     event_frames: the DVS sub-frames of demos and evaluation, ``"render"`` (each rendered) or ``"interp"``

@@ -48,7 +48,7 @@ WAIT_STEPS = 10
 DROP = 0.003  # m: free objects start this far above their support
 PARK_X = 0.9  # m: parked objects stand on the floor at x >= PARK_X (outside the table and the views)
 HALF_PI = math.pi / 2
-SHIFTABLE_SUITES = ("object", "spatial")  # suites whose tasks take a layout shift (Task.shiftable)
+SHIFTABLE_SUITES = ("spatial", "object", "goal", "long")  # suites whose tasks take a layout shift (Task.shiftable)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,7 +56,8 @@ class Pose:
     """Initial pose of a free object: base at (x, y) on its support, ``z`` = support height (m above
     the table top), yaw (rad); uniform jitter ``±jitter`` m in x and y and ``±yaw_jitter`` rad.
     ``fixed``: it stands on (or in) a fixture -- the stove, the cabinet, a drawer -- so a layout shift, which
-    moves the objects on the table, leaves it where its fixture is."""
+    moves the objects on the table, leaves it where its fixture is; or its task's scripted plan needs it at its
+    nominal place (the goal suite's push: a fixed displacement to the front of the stove)."""
 
     name: str
     x: float
@@ -310,7 +311,11 @@ def _goal() -> tuple:
         ("wine_on_rack", "put the wine bottle on the rack", (P.In(W, "wine_rack/slot"),), (W,),
          (("pick", W), ("place", W, "wine_rack/slot"))),
     ]
-    return tuple(Task(s, n, ins, poses, g, REST(*m) if m else (), plan) for n, ins, g, m, plan in specs)
+    # a layout shift moves the four objects on the table together; the push task's plan is a fixed displacement from
+    # the plate's nominal start to the front of the stove, so its layout stays where it is (every pose fixed)
+    still = tuple(dataclasses.replace(p, fixed=True) for p in poses)
+    return tuple(Task(s, n, ins, still if n == "push_plate_front_of_stove" else poses, g, REST(*m) if m else (), plan,
+                      shiftable=True) for n, ins, g, m, plan in specs)
 
 
 RIGHT_OF_PLATE = (0.0, -0.15)
@@ -364,7 +369,9 @@ def _long() -> tuple:
          (Pose(MY, -0.08, -0.1), Pose(MW, -0.2, 0.15)), (P.In(MY, "microwave/inside"), P.Closed(door, 0.1)), (MY,),
          (("pick", MY), ("insert", MY, "microwave/inside"), ("close", door)), ((door, -1.7),)),
     ]
-    return tuple(Task(s, n, ins, tuple(poses), g, tuple(m), plan, j) for n, ins, poses, g, m, plan, j in specs)
+    # every posed object stands on the table: a layout shift moves each task's layout as one, the fixtures stay
+    return tuple(Task(s, n, ins, tuple(poses), g, tuple(m), plan, j, shiftable=True)
+                 for n, ins, poses, g, m, plan, j in specs)
 
 
 SUITES: Mapping[str, tuple] = {"spatial": _spatial(), "object": _object(), "goal": _goal(), "long": _long()}

@@ -103,7 +103,7 @@ class EnvConfig:
     prei: PREIConfig = PREIConfig()
     low_light: Optional[str] = None
     low_light_events: bool = False
-    layout_shift: float = 0.0  # m: each episode moves the task's layout by one offset in ±layout_shift (object suite)
+    layout_shift: float = 0.0  # m: each episode moves the task's layout by one offset in ±layout_shift (fixtures stay; docs/env.md)
     event_camera: str = "agentview"  # the DVS's view, one of EVENT_CAMERAS (docs/env.md "Event camera placement")
     # the DVS's sub-frames: "render" (each one rendered) or "interp" (one render per control step, the others
     # interpolated in log intensity from the previous step's; events.upsample, docs/env.md "Timing")

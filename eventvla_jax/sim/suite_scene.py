@@ -257,7 +257,7 @@ def make_suite_env(suite: str, cfg: Optional[EnvConfig] = None, *, coarse: Optio
     """One :class:`Env` over all 10 tasks of ``suite`` (task index = position in ``SUITES[suite]``).
 
     cfg: env settings (default ``EnvConfig()``); its horizon is replaced by :func:`suite_horizon`;
-    ``cfg.layout_shift`` > 0 moves each episode's layout by a common random offset (object and spatial suites);
+    ``cfg.layout_shift`` > 0 moves each episode's layout by a common random offset (the fixtures stay; docs/env.md);
     ``cfg.collisions`` picks the collision model: ``"coarse"`` (the default, :func:`coarse_collisions`) or
     ``"full"``.  coarse: None (``cfg.collisions``) or a bool that overrides it (the env's cfg records the
     model it got).

@@ -1,5 +1,6 @@
 """Task suites and predicates: the registry, every suite's scene and initial states, and the jnp
 predicates against an independent float64 NumPy reading of hand-placed MuJoCo states."""
+import dataclasses
 import math
 
 import jax
@@ -182,26 +183,38 @@ def test_layout_shift_moves_every_posed_object_by_one_offset(scenes):
     _assert_start_settles(m, info, np.asarray(moved(jax.random.PRNGKey(3), q0), np.float64), placed, t.name)
 
 
-def test_spatial_layout_shift_moves_the_table_objects_and_leaves_the_fixtures_ones(scenes):
-    """The spatial suite's layout shift: the objects on the table (and on each other) move by one offset, a bowl
-    on a fixture (the stove, the top drawer, the cabinet: Pose.fixed) stays with it, parked objects stay; every
-    task's shifted start settles (MuJoCo, float64: nothing placed into a fixture or another object)."""
-    m, info = scenes["spatial"]
+# the tasks whose layout a shift leaves (partly) in place: a bowl on a fixture, or the goal suite's pushed plate
+FIXED_UNDER_SHIFT = {
+    "spatial": {"bowl_on_stove_to_plate", "bowl_in_top_drawer_to_plate", "bowl_on_wooden_cabinet_to_plate"},
+    "goal": {"push_plate_front_of_stove"},
+    "long": set(),
+}
+
+
+@pytest.mark.parametrize("suite", ["spatial", "goal", "long"])
+def test_layout_shift_moves_the_table_objects_and_leaves_the_fixtures_ones(scenes, suite):
+    """A suite's layout shift: the objects on the table (and on each other) move by one offset, an object on a
+    fixture (the stove, the top drawer, the cabinet: Pose.fixed) stays with it, as does the goal suite's pushed
+    plate (its plan is a fixed displacement), parked objects stay; every task's shifted start settles (MuJoCo,
+    float64: nothing placed into a fixture or another object)."""
+    m, info = scenes[suite]
     q0 = jnp.asarray(_qpos0(m, info))
-    fixed_tasks = {t.name for t in T.SUITES["spatial"] if any(p.fixed for p in t.poses)}
-    assert fixed_tasks == {"bowl_on_stove_to_plate", "bowl_in_top_drawer_to_plate", "bowl_on_wooden_cabinet_to_plate"}
-    for t in T.SUITES["spatial"]:
+    fixed_tasks = {t.name for t in T.SUITES[suite] if any(p.fixed for p in t.poses)}
+    assert fixed_tasks == FIXED_UNDER_SHIFT[suite]
+    for t in T.SUITES[suite]:
         assert t.shiftable
         base = jax.jit(t.init_fn(info))
         moved = jax.jit(t.init_fn(info, shift=0.05))
         placed = {p.name: p for p in t.poses}
+        free = [p.name for p in t.poses if not p.fixed]
         for j in range(3):
             key = jax.random.PRNGKey(11 + j)
             a = np.asarray(base(key, q0), np.float64)
             b = np.asarray(moved(key, q0), np.float64)
             d = {n: b[adr:adr + 2] - a[adr:adr + 2] for n, adr in info.qpos_adr.items()}
-            ref = d["plate"]  # the plate stands on the table in every spatial layout
-            assert np.all(np.abs(ref) <= 0.05 + 1e-6) and np.any(np.abs(ref) > 1e-4)
+            ref = d[free[0]] if free else np.zeros(2)  # one offset for every object the shift moves
+            if free:
+                assert np.all(np.abs(ref) <= 0.05 + 1e-6) and np.any(np.abs(ref) > 1e-4)
             for n, adr in info.qpos_adr.items():
                 want = ref if n in placed and not placed[n].fixed else 0.0
                 np.testing.assert_allclose(d[n], want, atol=1e-6, err_msg=f"{t.name}: {n}")
@@ -215,15 +228,13 @@ def test_layout_shift_is_validated(scenes):
     for bad in (-0.01, 0.2, float("nan")):
         with pytest.raises(ValueError, match="shift"):
             t.init_fn(info, shift=bad)
-    mg, info_g = scenes["goal"]
+    unshiftable = dataclasses.replace(t, shiftable=False)  # a task that does not mark its layout shiftable
     with pytest.raises(ValueError, match="fixtures"):
-        T.SUITES["goal"][0].init_fn(info_g, shift=0.03)
+        unshiftable.init_fn(info, shift=0.03)
     with pytest.raises(ValueError, match="layout_shift"):
         sim.EnvConfig(layout_shift=0.5)
     with pytest.raises(ValueError, match="layout_shift"):
         sim.EnvConfig(layout_shift=True)
-    with pytest.raises(ValueError, match="object"):  # raised before the scene is built
-        T.make_suite_env("goal", sim.EnvConfig(layout_shift=0.02))
 
 
 # ----------------------------------------------------------------------------- predicates
