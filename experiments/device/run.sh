@@ -6,6 +6,10 @@
 # A line `@check SCRIPT ARGS` runs a check script once per campaign (e.g. experiments/eval_experts.py, which must
 # take --json): its record goes to runs/NAME/checks/ and travels with the export, so a later call skips it; a check
 # cut short by the time limit keeps no record (its partial one stays as .part) and runs again in the next call.
+# A line `@gate SCRIPT ARGS` is a check whose failure stops the campaign: once it has finished with a nonzero exit
+# (e.g. experiments/eval_experts.py --min-rate 0.95: a task's experts below 95 %), this call and every later one
+# (the exit travels beside the record, NAME.json.exit) run none of the lines after it; a gate cut short stops this
+# call and runs again in the next.
 # A line `@seed OTHER` starts a fresh machine from another campaign's committed seed (experiments/device/seeds/
 # OTHER.*, e.g. obj32b's: obj32's stages 1-2, params only) instead of this campaign's own, and the first ordinary
 # line reuses the seed's run folder (run_all --reuse: its demo records, whose shards regenerate from their seeds,
@@ -77,7 +81,7 @@ while read -r variant args; do
   case "$variant" in ''|'#'*|@seed) continue ;; esac
   left=$(( LIMIT - ($(date +%s) - t0) - 45 ))  # 45 s kept for the export
   if [ "$left" -lt 30 ]; then echo "[run.sh] out of time before $variant"; break; fi
-  if [ "$variant" = "@check" ]; then  # a check script, run once per campaign: its JSON goes to $ROOT/checks/ (exported)
+  if [ "$variant" = "@check" ] || [ "$variant" = "@gate" ]; then  # run once per campaign: JSON to $ROOT/checks/ (exported)
     f="$ROOT/checks/$(printf %s "$args" | md5sum | cut -c1-10).json"
     if [ ! -f "$f" ]; then
       mkdir -p "$ROOT/checks"; echo "[run.sh] check ($left s left): $args" | tee -a "$OUT/$NAME.log"
@@ -87,10 +91,15 @@ while read -r variant args; do
       timeout "$left" python3 $args --json "$f.part" 2>&1 | grep -v -i warp | tee -a "$OUT/$NAME.log"
       rc=${PIPESTATUS[0]}
       if [ "$rc" -ne 124 ] && [ "$rc" -ne 137 ] && [ -f "$f.part" ]; then
-        mv "$f.part" "$f"
+        mv "$f.part" "$f"; echo "$rc" > "$f.exit"
       else
         echo "[run.sh] check cut short or without a record (exit $rc): it runs again in the next call" | tee -a "$OUT/$NAME.log"
+        if [ "$variant" = "@gate" ]; then echo "[run.sh] gate not passed yet: this call stops here" | tee -a "$OUT/$NAME.log"; break; fi
       fi
+    fi
+    if [ "$variant" = "@gate" ] && [ -f "$f" ] && [ "$(cat "$f.exit" 2>/dev/null || echo 0)" != 0 ]; then
+      echo "[run.sh] gate failed (exit $(cat "$f.exit"), record $f): $args -- the campaign stops here" | tee -a "$OUT/$NAME.log"
+      break
     fi
     continue
   fi

@@ -132,3 +132,26 @@ def test_an_at_seed_line_starts_from_another_campaigns_seed_and_the_first_line_r
                          timeout=60)
     assert res.returncode == 2 and "@seed nowhere: no experiments/device/seeds/nowhere.manifest.json" in res.stdout
     assert not (work / "runs").exists()
+
+
+def test_a_failed_gate_stops_the_campaign_in_this_call_and_the_next(tmp_path):
+    """`@gate`: a passed gate lets the lines after it run; one that finished with a nonzero exit stops them now and in
+    every later call (its exit travels beside the record); a gate cut short stops this call and runs again next."""
+    work = tmp_path / "w"
+    (work / "experiments" / "device" / "campaigns").mkdir(parents=True)
+    shutil.copy(ROOT / "experiments" / "device" / "run.sh", work / "experiments" / "device" / "run.sh")
+    (work / "chk.py").write_text(CHECK)
+    plan = work / "experiments" / "device" / "campaigns" / "t.txt"
+    plan.write_text("@gate chk.py 0\n@check chk.py 5\n@gate chk.py 1\n@check chk.py 7\n")
+    rec = lambda a: work / "runs" / "t" / "checks" / f"{hashlib.md5(a.encode()).hexdigest()[:10]}.json"  # noqa: E731
+    log = _call(work, tmp_path / "o1")
+    assert rec("chk.py 0").exists() and rec("chk.py 5").exists()  # the passed gate let the next line run
+    assert json.loads(rec("chk.py 1").read_text()) == {"rc": 1} and (rec("chk.py 1").parent / (rec("chk.py 1").name + ".exit")).read_text().strip() == "1"
+    assert "gate failed (exit 1" in log and not rec("chk.py 7").exists()
+    man = json.loads((tmp_path / "o1" / "t.manifest.json").read_text())
+    assert f"checks/{rec('chk.py 1').name}.exit" in man["files"]  # the verdict travels with the export
+    log = _call(work, tmp_path / "o2")  # the next call: the failed gate still stops it, nothing runs again
+    assert "gate failed (exit 1" in log and "[run.sh] check (" not in log and not rec("chk.py 7").exists()
+    plan.write_text("@gate chk.py 124\n@check chk.py 9\n")  # cut short (what `timeout` exits with)
+    log = _call(work, tmp_path / "o3")
+    assert "gate not passed yet" in log and not rec("chk.py 9").exists() and not rec("chk.py 124").exists()
