@@ -21,7 +21,7 @@ from typing import Callable, Optional
 
 from eventvla_jax import degrade
 from eventvla_jax.eval import report, rollout
-from eventvla_jax.eval.cross import DEFAULT_SUITES, MethodSpec, evaluate, parse_event_source, parse_method
+from eventvla_jax.eval.cross import DEFAULT_SUITES, evaluate, parse_event_source, parse_method
 from eventvla_jax.events.source import EVENT_FRAME_MODES
 from eventvla_jax.pipeline import compile_cache
 from eventvla_jax.sim.env import COLLISION_MODELS, EnvConfig
@@ -30,7 +30,7 @@ from eventvla_jax.sim.env import COLLISION_MODELS, EnvConfig
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", required=True, help="name of the results folder under --out")
-    ap.add_argument("--method", action="append", required=True, help="NAME=DIR[:no_events] (repeatable)")
+    ap.add_argument("--method", action="append", required=True, help="NAME=DIR[:no_events|:no_images] (repeatable; :no_images zeroes its RGB, an event policy only)")
     ap.add_argument("--suites", nargs="+", default=list(DEFAULT_SUITES))
     ap.add_argument("--tasks", nargs="+", default=None, help="task names (default: every task of each suite)")
     ap.add_argument("--levels", nargs="+", default=list(degrade.LEVEL_NAMES))
@@ -79,7 +79,7 @@ def main(argv=None, env_factory: Optional[Callable] = None) -> dict:
         degrade.get_level(lv)
     if env_factory is None:
         rollout.check_suites(a.suites)
-    methods = [MethodSpec(*parse_method(m)) for m in a.method]
+    methods = [parse_method(m) for m in a.method]
     compile_cache.enable(a.compile_cache)
     paths = evaluate(methods, out_dir=os.path.join(a.out, a.run), suites=a.suites, levels=a.levels, trials=a.trials,
                      seed=a.seed, batch=a.batch, tasks=a.tasks, replan=a.replan, wait_steps=a.wait_steps,

@@ -56,17 +56,21 @@ class MethodSpec(NamedTuple):
     use_images: bool = True
 
 
-def parse_method(spec: str) -> tuple[str, str, bool]:
-    """``NAME=DIR[:no_events]`` -> (name, dir, use_events)."""
+def parse_method(spec: str) -> MethodSpec:
+    """``NAME=DIR[:no_events|:no_images]`` -> its :class:`MethodSpec` (``:no_events``: the event pathway off;
+    ``:no_images``: the RGB zeroed, the events kept, as ``run_all``'s ``METHOD:no_images`` entry)."""
+    usage = f"--method must be NAME=DIR[:no_events|:no_images], got {spec!r}"
     if "=" not in spec:
-        raise ValueError(f"--method must be NAME=DIR[:no_events], got {spec!r}")
+        raise ValueError(usage)
     name, path = spec.split("=", 1)
-    use_events = True
+    use_events = use_images = True
     if path.endswith(":no_events"):
         path, use_events = path[: -len(":no_events")], False
+    elif path.endswith(":no_images"):
+        path, use_images = path[: -len(":no_images")], False
     if not name.strip() or not path:
-        raise ValueError(f"--method must be NAME=DIR[:no_events], got {spec!r}")
-    return name.strip(), path, use_events
+        raise ValueError(usage)
+    return MethodSpec(name.strip(), path, use_events, use_images=use_images)
 
 
 # policy event_repr -> the simulator head that produces it (events.source.LEARNED_OF_REPR)

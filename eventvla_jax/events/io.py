@@ -73,6 +73,7 @@ by time window is an error, not an empty window.
 """
 from __future__ import annotations
 
+import importlib
 import os
 import struct
 import warnings
@@ -146,7 +147,7 @@ def _import_h5py():
             "reading or writing HDF5 event files needs h5py: pip install 'eventvla-jax[io]'"
         ) from e
     try:  # registers the Blosc / Zstd / LZ4 ... filters DSEC files are written with
-        import hdf5plugin  # noqa: F401
+        importlib.import_module("hdf5plugin")
     except ImportError:
         pass
     return h5py

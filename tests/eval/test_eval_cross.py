@@ -352,3 +352,13 @@ def test_unit_records_keep_the_card_they_ran_on(tmp_path):
     assert mixed["device"] == f"{here['device']} + NVIDIA H200 + unknown" and mixed["platform"] == "mixed"
     assert units.describe_devices(True, []) == here and units.describe_devices(False, []) == here
     assert units.describe_devices(False, [here, here]) == here
+
+
+def test_parse_method_reads_the_events_and_images_suffixes():
+    assert cross.parse_method("Ours=runs/a") == cross.MethodSpec("Ours", "runs/a", True)
+    assert cross.parse_method(" Ours w/o event =runs/a:no_events") == cross.MethodSpec("Ours w/o event", "runs/a", False)
+    spec = cross.parse_method("Ours w/o image=runs/a:no_images")
+    assert (spec.path, spec.use_events, spec.use_images) == ("runs/a", True, False)
+    for bad in ("runs/a", "=runs/a", "Ours=", "Ours=:no_images"):
+        with pytest.raises(ValueError, match="NAME=DIR"):
+            cross.parse_method(bad)
