@@ -271,7 +271,8 @@ def path_dropout(doc: dict) -> str:
         return "n/a"
     tr = exp.get("train") or {}
     img = float(tr.get("image_dropout") or 0.0)  # TrainConfig.image_dropout, event policies only
-    return f"{float(tr.get('event_path_dropout') or 0.0):g}" + (f", image {img:g}" if img else "")
+    spare = ", clean RGB only" if tr.get("event_path_dropout_clean_only") else ""  # the dark samples keep events
+    return f"{float(tr.get('event_path_dropout') or 0.0):g}{spare}" + (f", image {img:g}" if img else "")
 
 
 def stage3_losses(doc: dict) -> str:

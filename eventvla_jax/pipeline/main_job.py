@@ -596,6 +596,8 @@ class Job(StageJob):
                               "; event policies only" if k == "image_dropout" else "") + ")"
                            for k in ("event_dropout", "event_path_dropout", "image_dropout")
                            if getattr(self.exp.train, k))
+                 + ("; the event-path dropout spares the low-light samples (train.event_path_dropout_clean_only)"
+                    if self.exp.train.event_path_dropout_clean_only else "")
                  + ("; a method's own augmentation is in its name." if not self.exp.train.low_light_prob else "."),
                  "",
                  *_code_lines(self._stage_code(), self.code),

@@ -83,7 +83,7 @@ def augment_batch(batch, key: Array, *, shift_px: int = 0, low_light_prob: float
     if not shift_px and not low_light_prob and not event_dropout:
         return batch
     b = batch.rgb.shape[0]
-    k_shift, k_wshift, k_on, k_lv, k_deg, k_wdeg, k_drop = jax.random.split(key, 7)
+    k_shift, k_wshift, _, k_lv, k_deg, k_wdeg, k_drop = jax.random.split(key, 7)
     rgb, wrist, events, future = batch.rgb, batch.wrist, batch.events, batch.future_prei
     if shift_px:
         off = _offsets(k_shift, b, shift_px)
@@ -97,7 +97,7 @@ def augment_batch(batch, key: Array, *, shift_px: int = 0, low_light_prob: float
         if wrist is not None:
             wrist = shift_images(wrist, off_w, shift_px)
     if low_light_prob:
-        on = jax.random.uniform(k_on, (b,)) < low_light_prob
+        on = low_light_mask(key, b, low_light_prob)
         which = jax.random.randint(k_lv, (b,), 0, len(DARK_LEVELS))
         rgb = low_light_images(rgb, k_deg, on, which)
         if wrist is not None:
@@ -106,6 +106,14 @@ def augment_batch(batch, key: Array, *, shift_px: int = 0, low_light_prob: float
         drop = jax.random.uniform(k_drop, (b,)) < event_dropout
         events = jnp.where(drop.reshape((-1,) + (1,) * (events.ndim - 1)), 0.0, events).astype(events.dtype)
     return batch.replace(rgb=rgb, wrist=wrist, events=events, future_prei=future)
+
+
+def low_light_mask(key: Array, batch_size: int, low_light_prob: float) -> Array:
+    """``(batch_size,) bool``: the samples :func:`augment_batch` degrades with the same ``key`` and
+    ``low_light_prob`` (the same draw; all False at 0), e.g. to treat the dark samples apart in the loss."""
+    if not low_light_prob:
+        return jnp.zeros((batch_size,), bool)
+    return jax.random.uniform(jax.random.split(key, 7)[2], (batch_size,)) < low_light_prob
 
 
 def drop_images(batch, key: Array, prob: float):
@@ -123,4 +131,4 @@ def drop_images(batch, key: Array, prob: float):
     return batch.replace(rgb=zero(batch.rgb), wrist=zero(batch.wrist)), dropped
 
 
-__all__ = ["augment_batch", "drop_images", "shift_images", "low_light_images", "DARK_LEVELS"]
+__all__ = ["augment_batch", "drop_images", "low_light_mask", "shift_images", "low_light_images", "DARK_LEVELS"]

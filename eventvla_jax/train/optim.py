@@ -43,6 +43,10 @@ class TrainConfig(JsonConfig):
     with events disabled at inference; 0 = off (the paper's recipe).  Unlike ``event_dropout`` the
     event encoder and interface are bypassed, not fed zeros.  A blind policy (``PolicyConfig.blind``,
     the events-only control) ignores it: its events are all it sees.
+    event_path_dropout_clean_only: the event-pathway dropout spares the samples whose RGB the low-light
+    augmentation darkened (``low_light_prob``), so every dark sample trains the fused policy with its events on,
+    as the events-only control always is, and the blind-trained samples are only ones whose RGB can stand alone;
+    False (default): any sample may lose its event pathway.  Needs ``event_path_dropout`` > 0.
     image_dropout: with this probability per sample the agentview (and wrist) RGB is replaced by zeros -- the
     constant the blind control's vision encoder sees -- and the sample keeps its event pathway (it is exempt from
     ``event_path_dropout``), so the fused policy also learns to act from its events alone, the solution the
@@ -75,6 +79,7 @@ class TrainConfig(JsonConfig):
     low_light_prob: float = 0.0
     event_dropout: float = 0.0
     event_path_dropout: float = dataclasses.field(default=0.0, metadata=OMIT_DEFAULT)
+    event_path_dropout_clean_only: bool = dataclasses.field(default=False, metadata=OMIT_DEFAULT)
     image_dropout: float = dataclasses.field(default=0.0, metadata=OMIT_DEFAULT)
     device_batches: bool = dataclasses.field(default=False, metadata=OMIT_DEFAULT)
 
@@ -104,6 +109,12 @@ class TrainConfig(JsonConfig):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1.0:
                 raise ValueError(f"TrainConfig.{name} must be a probability in [0, 1], got {v!r}")
+        if not isinstance(self.event_path_dropout_clean_only, bool):
+            raise ValueError("TrainConfig.event_path_dropout_clean_only must be true or false, got "
+                             f"{self.event_path_dropout_clean_only!r}")
+        if self.event_path_dropout_clean_only and not self.event_path_dropout:
+            raise ValueError("TrainConfig.event_path_dropout_clean_only needs event_path_dropout > 0 (it says which "
+                             "samples the event-pathway dropout may hit)")
         if not isinstance(self.device_batches, bool):
             raise ValueError(f"TrainConfig.device_batches must be true or false, got {self.device_batches!r}")
         if self.decay_step and self.warmup_steps > self.decay_step:

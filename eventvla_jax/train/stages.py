@@ -42,7 +42,7 @@ from ..events.source import sources_of_repr
 from ..model import EventVLAPolicy, PolicyConfig, synthetic_batch, trainable_filter
 from .checkpoint import CheckpointError, load_params
 from .distill import make_distill_eval_fn, make_distill_loss_fn, train_val_split
-from .augment import augment_batch, drop_images
+from .augment import augment_batch, drop_images, low_light_mask
 from .loop import TrainResult, train
 from .losses import compute_loss
 from .optim import TrainConfig
@@ -229,15 +229,20 @@ def _policy_loss(cfg: PolicyConfig, *, use_events: bool, tcfg: Optional[TrainCon
     # dropping their pathway would train it on blind samples instead of teaching an RGB path to stand alone.
     routed = tcfg is not None and use_events and cfg.has_events and not cfg.blind
     path_drop = float(tcfg.event_path_dropout) if routed else 0.0
+    # ... sparing the samples the low-light augmentation darkened (TrainConfig.event_path_dropout_clean_only)
+    spare_dark = bool(path_drop and tcfg.event_path_dropout_clean_only and tcfg.low_light_prob)
     # Image dropout (TrainConfig.image_dropout) likewise only where an event pathway can stand in for the image.
     img_drop = float(tcfg.image_dropout) if routed else 0.0
 
     def loss_fn(model, batch, step, key):
+        k_aug = jax.random.fold_in(key, 0xA06)
         if aug:
-            batch = augment_batch(batch, jax.random.fold_in(key, 0xA06), **aug)
+            batch = augment_batch(batch, k_aug, **aug)
         keep = None
         if path_drop:  # per-sample event-pathway dropout (TrainConfig.event_path_dropout), from the step key
             keep = jax.random.uniform(jax.random.fold_in(key, 0xE0F), (batch.rgb.shape[0],)) >= path_drop
+            if spare_dark:  # the darkened samples keep their events (the same draw as augment_batch's)
+                keep = keep | low_light_mask(k_aug, batch.rgb.shape[0], tcfg.low_light_prob)
         if img_drop:  # per-sample image dropout: the RGB zeroed, the event pathway kept on for that sample
             batch, dropped = drop_images(batch, jax.random.fold_in(key, 0x1D0), img_drop)
             keep = None if keep is None else keep | dropped

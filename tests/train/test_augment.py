@@ -238,3 +238,47 @@ def test_image_dropout_one_trains_the_event_policy_on_blank_images_with_its_even
     plain = float(compute_loss(m2, batch, step, rgb, use_events=True)[0])
     got = float(_policy_loss(rgb, use_events=True, tcfg=TrainConfig(image_dropout=1.0))(m2, batch, step, key)[0])
     np.testing.assert_allclose(got, plain, rtol=1e-5)
+
+
+# ------------------------------------------------------------------------ event-path dropout on clean samples only
+def test_low_light_mask_is_the_augmentations_own_draw():
+    """low_light_mask(key, B, p) marks exactly the samples augment_batch darkens with that key and p."""
+    from eventvla_jax.train.augment import low_light_mask
+
+    batch = _batch(64).replace(rgb=jnp.full((64, 16, 16, 3), 0.5, jnp.float32))
+    for seed, p in ((7, 0.5), (8, 0.3)):
+        out = augment_batch(batch, jax.random.key(seed), low_light_prob=p, shift_px=1, event_dropout=0.2)
+        dark = ~np.isclose(np.asarray(out.rgb).mean(axis=(1, 2, 3)), 0.5)
+        mask = np.asarray(low_light_mask(jax.random.key(seed), 64, p))
+        assert 0 < dark.sum() < 64 and np.array_equal(mask, dark)
+    assert not np.asarray(low_light_mask(jax.random.key(7), 5, 0.0)).any()
+
+
+def test_clean_only_path_dropout_keeps_the_events_of_every_dark_sample():
+    """At low_light_prob=1 every sample is dark: with event_path_dropout=1 the stage-3 loss is the events-off loss
+    of the darkened batch, but with event_path_dropout_clean_only it is the events-on one (no sample dropped)."""
+    from eventvla_jax.train import compute_loss
+    from eventvla_jax.train.stages import _policy_loss
+
+    cfg = get_config("tiny")
+    model = _model_with_live_interface(cfg, 6)
+    batch = synthetic_batch(cfg, jax.random.key(1), 4)
+    step, key = jnp.int32(200), jax.random.key(2)
+    dark = augment_batch(batch, jax.random.fold_in(key, 0xA06), low_light_prob=1.0, events_view=cfg.event_camera)
+    on = float(compute_loss(model, dark, step, cfg, use_events=True)[0])
+    off = float(compute_loss(model, dark, step, cfg, use_events=False)[0])
+    assert abs(on - off) > 1e-4
+    for clean_only, want in ((False, off), (True, on)):
+        tc = TrainConfig(low_light_prob=1.0, event_path_dropout=1.0, event_path_dropout_clean_only=clean_only)
+        got = float(_policy_loss(cfg, use_events=True, tcfg=tc)(model, batch, step, key)[0])
+        np.testing.assert_allclose(got, want, rtol=1e-5)
+
+
+def test_clean_only_path_dropout_config_is_checked_and_recorded_only_when_set():
+    with pytest.raises(ValueError, match="needs event_path_dropout"):
+        TrainConfig(event_path_dropout_clean_only=True)
+    with pytest.raises(ValueError, match="true or false"):
+        TrainConfig(event_path_dropout=0.3, event_path_dropout_clean_only=1)
+    assert "event_path_dropout_clean_only" not in TrainConfig(event_path_dropout=0.3).to_dict()
+    tc = TrainConfig(event_path_dropout=0.3, event_path_dropout_clean_only=True)
+    assert TrainConfig.from_dict(tc.to_dict()) == tc
