@@ -311,6 +311,70 @@ def summary(runs) -> list[str]:
                     ""]
 
 
+# issue 17's targets, judged for the paper's recipe (Ours) and for its low-light-augmented deviation
+TARGET_POLICIES = (("Ours", "Ours w/o event"), ("Ours + low-light aug.", "Ours + low-light aug. w/o event"))
+
+
+def _pct(counts: dict, method: str, level: str, suites) -> Optional[float]:
+    """The pooled success rate (%) of ``method`` at ``level`` over ``suites``, None where the run lacks it."""
+    per = counts.get(method, {}).get(level)
+    if not per or not any(s in per for s in suites):
+        return None
+    k, n = pool(tuple(per[s]) for s in suites if s in per)
+    return 100.0 * k / n
+
+
+def target_cells(doc: dict, ours: str, ours_off: str) -> Optional[list[str]]:
+    """The five target cells of one run for the fused policy ``ours`` (``ours_off``: its events-off row), each
+    ``'yes 97.6'`` / ``'no 70.8'`` (the figure the target is judged on) or '—' where the run lacks a row it needs;
+    None where the run has neither Clean and LL-Severe nor ``ours``."""
+    r = doc["run_config"]
+    c, s = doc["counts"], r["suites"]
+    if ours not in c or not {"clean", "ll_severe"} <= set(r["levels"]) or stage3_rgb(doc) != "clean":
+        return None  # (a run whose stage 3 darkened every method's RGB has no paper-recipe Ours / RGB only rows)
+    oc, od = _pct(c, ours, "clean", s), _pct(c, ours, "ll_severe", s)
+    off, rc, rd = _pct(c, ours_off, "clean", s), _pct(c, "RGB only", "clean", s), _pct(c, "RGB only", "ll_severe", s)
+    ra = _pct(c, "RGB only + low-light aug.", "ll_severe", s)
+
+    def cell(ok: bool, figure: float, signed: bool = True) -> str:
+        return f"{'yes' if ok else 'no'} {figure:+.1f}" if signed else f"{'yes' if ok else 'no'} {figure:.1f}"
+
+    return [
+        "—" if oc is None else cell(oc >= 80, oc, signed=False),
+        "—" if oc is None or off is None else cell(abs(oc - off) <= 5, off - oc),
+        "—" if rc is None or rd is None else cell(rc - rd >= 25, rd - rc),
+        "—" if od is None or rd is None else cell(od - rd >= 25, od - rd),
+        "—" if od is None or oc is None else cell(oc - od <= 10, od - oc),
+        "—" if od is None or ra is None else f"{od - ra:+.1f}",  # no target: is the dark-light gain the events'?
+    ]
+
+
+def targets(runs) -> list[str]:
+    """Issue 17's targets per run with Clean and LL-Severe rows whose stage 3 trained on clean RGB (the paper's
+    recipe; a method's own augmentation in its name): for the paper-faithful Ours and for Ours + low-light aug. (a
+    documented deviation), each met ('yes') or missed ('no') with the figure it is judged on."""
+    rows = []
+    for name, doc in runs:
+        for ours, off in TARGET_POLICIES:
+            cells = target_cells(doc, ours, off)
+            if cells is not None:
+                rows.append(f"| {name} | {ours} | " + " | ".join(cells) + " |")
+    if not rows:
+        return []
+    return ["## Targets (issue 17)", "",
+            "| run | policy | Clean >= 80 % | w/o event within 5 points at Clean | RGB only loses >= 25 points in the "
+            "dark | >= 25 points over RGB only in the dark | within 10 points of its Clean rate in the dark | over RGB only + "
+            "low-light aug. in the dark |",
+            "|---|---|---|---|---|---|---|---|", *rows, "",
+            "Each cell: whether the target is met and the figure it is judged on (the policy's Clean rate; its events-off "
+            "row minus it at Clean; RGB only's LL-Severe minus Clean rate; the policy minus RGB only at LL-Severe; its "
+            "LL-Severe minus Clean rate), in points of the pooled rates; the last column, no target, is the policy minus "
+            "RGB only + low-light aug. at LL-Severe: how much of the dark-light gain the augmentation alone does not "
+            "get.  The dark is LL-Severe; RGB only is the paper's "
+            "recipe (stage 3 on clean RGB).  —: the run lacks a row the target needs (a suite's other rows may be in "
+            "another run of the same campaign).", ""]
+
+
 def build(paths, *, out_dir: str = ROOT, plots: bool = True) -> str:
     """The page's text.  For a report with ``curves``, its loss-curve PNG is (re)written beside it if ``plots``;
     it and the success-vs-level PNG beside the report (``<name>.png``) are linked, relative to ``out_dir`` (the
@@ -322,6 +386,8 @@ def build(paths, *, out_dir: str = ROOT, plots: bool = True) -> str:
         out.append("No run has been committed yet.\n")
         return "\n".join(out)
     out += summary(runs)
+    out += targets(runs)
+
     def rel(path):
         return os.path.relpath(path, out_dir).replace(os.sep, "/") if os.path.exists(path) else None
 

@@ -62,6 +62,7 @@ def test_summary_gets_a_column_pair_for_each_control(tmp_path):
     (tmp_path / "a.json").write_text(json.dumps(DOC))
     (tmp_path / "b.json").write_text(json.dumps(ctrl))
     text = results_table.build([str(tmp_path / "a.json"), str(tmp_path / "b.json")])
+    text = text.split("## Targets")[0]  # the recipe and summary tables (the targets table follows them)
     head = next(line for line in text.splitlines() if line.startswith("| run | Ours Clean"))
     assert head.endswith("| RGB only Clean | RGB only hardest | Blind (no image) Clean | Blind (no image) hardest |")
     row_b = [line for line in text.splitlines() if line.startswith("| b |")][-1]  # the rates (after the recipe)
@@ -282,3 +283,32 @@ def _write(tmp_path, name, doc):
     p = tmp_path / f"{name}.json"
     p.write_text(json.dumps(doc))
     return p
+
+
+def test_targets_table_judges_each_fused_policy_on_its_figures(tmp_path):
+    """Issue 17's targets per run: met / missed with the figure each is judged on; rows a run lacks read '—'; a run
+    without LL-Severe gets no row."""
+    doc = {**DOC, "experiment": {"train": {"low_light_prob": 0.0}}, "counts": {
+        "Ours": {"clean": {"object": [17, 20]}, "ll_severe": {"object": [15, 20]}},
+        "Ours w/o event": {"clean": {"object": [16, 20]}, "ll_severe": {"object": [2, 20]}},
+        "RGB only": {"clean": {"object": [16, 20]}, "ll_severe": {"object": [1, 20]}},
+        "Ours + low-light aug.": {"clean": {"object": [12, 20]}, "ll_severe": {"object": [10, 20]}}}}
+    (tmp_path / "run_t.json").write_text(json.dumps(doc))
+    clean_only = {**DOC, "run_config": {**DOC["run_config"], "levels": ["clean"]}}
+    (tmp_path / "run_c.json").write_text(json.dumps(clean_only))
+    text = results_table.build([str(tmp_path / "run_t.json"), str(tmp_path / "run_c.json")], plots=False)
+    assert "## Targets (issue 17)" in text
+    # Ours 85 % (>= 80), w/o event -5 (within 5), RGB only -75 (>= 25 lost), +70 over RGB only, -10 (within 10)
+    assert "| run_t | Ours | yes 85.0 | yes -5.0 | yes -75.0 | yes +70.0 | yes -10.0 | — |" in text
+    # Ours + aug.: 60 %, no events-off row, the same RGB only, +45 over it, -10 of its own Clean rate
+    assert "| run_t | Ours + low-light aug. | no 60.0 | — | yes -75.0 | yes +45.0 | yes -10.0 | — |" in text
+    aug = {**doc, "counts": {**doc["counts"], "RGB only + low-light aug.": {"clean": {"object": [14, 20]}, "ll_severe": {"object": [8, 20]}}}}
+    (tmp_path / "run_a.json").write_text(json.dumps(aug))
+    text = results_table.build([str(tmp_path / "run_a.json")], plots=False)
+    assert "| run_a | Ours + low-light aug. | no 60.0 | — | yes -75.0 | yes +45.0 | yes -10.0 | +10.0 |" in text
+    assert "| run_c |" not in text.split("## Targets (issue 17)")[1].split("## ")[0]
+    no_targets = results_table.build([str(tmp_path / "run_c.json")], plots=False)
+    assert "## Targets" not in no_targets
+    dark = {**doc, "experiment": {"train": {"low_light_prob": 0.5}}}  # every method's stage 3 on low-light RGB
+    (tmp_path / "run_d.json").write_text(json.dumps(dark))
+    assert "## Targets" not in results_table.build([str(tmp_path / "run_d.json")], plots=False)
