@@ -314,8 +314,12 @@ def _goal() -> tuple:
     # a layout shift moves the four objects on the table together; the push task's plan is a fixed displacement from
     # the plate's nominal start to the front of the stove, so its layout stays where it is (every pose fixed)
     still = tuple(dataclasses.replace(p, fixed=True) for p in poses)
-    return tuple(Task(s, n, ins, still if n == "push_plate_front_of_stove" else poses, g, REST(*m) if m else (), plan,
-                      shiftable=True) for n, ins, g, m, plan in specs)
+    # the top drawer opens towards the bowl: with the bowl shifted towards the cabinet (y >~ 0.17) the open drawer
+    # blocked the expert's grasp (12 of 50 shifted episodes), so in that task the bowl stands 5 cm further off
+    away = tuple(dataclasses.replace(p, y=p.y - 0.05) if p.name == B else p for p in poses)
+    own = {"push_plate_front_of_stove": still, "open_top_drawer_bowl_inside": away}
+    return tuple(Task(s, n, ins, own.get(n, poses), g, REST(*m) if m else (), plan, shiftable=True)
+                 for n, ins, g, m, plan in specs)
 
 
 RIGHT_OF_PLATE = (0.0, -0.15)

@@ -57,8 +57,15 @@ def test_registry():
     assert T.suite_horizon("long") == 530 and T.WAIT_STEPS == 10
     assert all(t.instruction.startswith("pick up the black bowl") for t in sim.SUITES["spatial"])
     assert {t.plan[0][1] for t in sim.SUITES["object"]} == set(T.GROCERIES)
-    goal_poses = {t.poses for t in sim.SUITES["goal"]}
-    assert len(goal_poses) == 1  # LIBERO-Goal: one scene, ten goals
+    # LIBERO-Goal: one scene, ten goals -- but for the top-drawer task, whose bowl stands 5 cm further from the
+    # cabinet (the open drawer blocked grasps of a bowl shifted towards it), and the push task, whose layout a shift
+    # leaves in place (Pose.fixed)
+    where = {t.name: tuple((p.name, p.x, p.y, p.z, p.yaw) for p in t.poses) for t in sim.SUITES["goal"]}
+    shared = where["open_middle_drawer"]
+    assert [n for n, w in where.items() if w != shared] == ["open_top_drawer_bowl_inside"]
+    moved = dict((p[0], p) for p in where["open_top_drawer_bowl_inside"])
+    assert all(moved[n] == p or (n == "black_bowl" and abs(moved[n][2] - (p[2] - 0.05)) < 1e-9)
+               for n, *_ in shared for p in [dict((q[0], q) for q in shared)[n]])
     assert all(len(t.plan) >= 2 for t in sim.SUITES["long"])  # two-stage tasks
     with pytest.raises(ValueError, match="valid: \\['spatial', 'object', 'goal', 'long'\\]"):
         sim.get_suite("libero_90")
