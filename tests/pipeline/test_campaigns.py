@@ -1,5 +1,5 @@
 """Every device campaign (experiments/device/campaigns/*.txt) plans: its run_all arguments and --set items
-are valid, and so are its @check lines' for a script with ``parse_args`` (bench_breakdown, bench_env, check_event_interp), so no GPU call is
+are valid, and so are its @check / @gate lines' for a script with ``parse_args`` (bench_breakdown, bench_env, check_event_interp), so no GPU call is
 spent on a typo.  A dry run writes nothing.  The lines are split as run.sh splits
 them (bash word splitting of an unquoted variable, no globbing: whitespace only, quotes stay literal)."""
 import glob
@@ -36,7 +36,7 @@ def test_campaign_lines_plan(path, tmp_path):
             assert len(args) == 1 and os.path.exists(os.path.join(ROOT, "experiments", "device", "seeds",
                                                                   args[0] + ".manifest.json")), (path, args)
             continue
-        if variant == "@check":
+        if variant in ("@check", "@gate"):  # a gate is a check whose failure stops the campaign
             assert args and os.path.exists(os.path.join(ROOT, args[0])), f"{path}: check script {args[:1]} missing"
             assert "--json" not in args  # run.sh adds it
             script = os.path.basename(args[0])[:-3]
