@@ -117,11 +117,19 @@ def plot_loss_curves(path: str, name: str, curves: dict) -> Optional[str]:
     return os.fspath(path)
 
 
-def _rate(counts: dict, method: str, level: str, suites) -> str:
+def _pooled(counts: dict, method: str, level: str, suites) -> Optional[tuple[int, int]]:
+    """(successes, trials) of ``method`` at ``level`` pooled over ``suites``, None where the run lacks them."""
     per = counts.get(method, {}).get(level)
-    if not per:
+    if not per or not any(s in per for s in suites):
+        return None
+    return pool(tuple(per[s]) for s in suites if s in per)
+
+
+def _rate(counts: dict, method: str, level: str, suites) -> str:
+    kn = _pooled(counts, method, level, suites)
+    if kn is None:
         return "—"
-    k, n = pool(tuple(per[s]) for s in suites if s in per)
+    k, n = kn
     lo, hi = wilson(k, n, Z95)
     return f"{100 * k / n:.0f} [{100 * lo:.0f}, {100 * hi:.0f}]"
 
@@ -317,11 +325,8 @@ TARGET_POLICIES = (("Ours", "Ours w/o event"), ("Ours + low-light aug.", "Ours +
 
 def _pct(counts: dict, method: str, level: str, suites) -> Optional[float]:
     """The pooled success rate (%) of ``method`` at ``level`` over ``suites``, None where the run lacks it."""
-    per = counts.get(method, {}).get(level)
-    if not per or not any(s in per for s in suites):
-        return None
-    k, n = pool(tuple(per[s]) for s in suites if s in per)
-    return 100.0 * k / n
+    kn = _pooled(counts, method, level, suites)
+    return None if kn is None else 100.0 * kn[0] / kn[1]
 
 
 def target_cells(doc: dict, ours: str, ours_off: str) -> Optional[list[str]]:

@@ -662,10 +662,9 @@ def _stage_train(cfg) -> dict:
 
 def _device_fields() -> dict:
     """``{"device": kind, "platform": name}`` of the first JAX device (``"NVIDIA H200"``, ``"gpu"``)."""
-    import jax
+    from eventvla_jax.eval.units import this_device  # imported here: the planner stays free of jax
 
-    dev = jax.devices()[0]
-    return {"device": dev.device_kind, "platform": dev.platform}
+    return this_device()
 
 
 def _section_lines(title: str, table: str) -> list[str]:
