@@ -68,6 +68,9 @@ __all__ = [
     "LowLight",
     "LEVELS",
     "LEVEL_NAMES",
+    "EXTRA_LEVELS",
+    "EXTRA_LEVEL_NAMES",
+    "LEVEL_DISPLAY",
     "KERNEL_TAPS",
     "MAX_BLUR_PX",
     "PATCH_SIZE",
@@ -142,7 +145,25 @@ LEVELS: dict[str, LowLight] = {
     ),
 }
 LEVEL_NAMES: tuple[str, ...] = tuple(LEVELS)
-_DISPLAY = {"clean": "Clean", "ll_mild": "LL-Mild", "ll_dark": "LL-Dark", "ll_severe": "LL-Severe"}
+
+# Beyond LIBERO-Cross (this project's stress levels, not in the paper's Table 5; docs/env.md): where the paper's
+# hardest level still leaves an RGB policy trained with low-light augmentation something to see, these ask whether
+# the event pathway earns its place when the RGB carries less.  The same sensor model (gamma, noise, black floor)
+# as LL-Severe, so only the named factor changes:
+#   ll_severe_blur  LL-Severe with the longest motion blur the kernel holds (7 px instead of 3): "LL-Severe plus
+#                   motion blur", a slower shutter in the same light.
+#   ll_extreme      two stops below LL-Severe (exposure / 4: 6.78 EV, SNR at 18 % gray -22.1 dB; 18 % gray now lies
+#                   under the 1/255 black floor, so every mid-tone reads as the floor plus noise), blur 3 px.
+# The event camera still sees the clean scene at these levels (as at the paper's, Sec. 4.1), unless the env's
+# dark event model is on (EnvConfig.low_light_events).
+EXTRA_LEVELS: dict[str, LowLight] = {
+    "ll_severe_blur": LEVELS["ll_severe"].replace(blur_px=MAX_BLUR_PX),
+    "ll_extreme": LEVELS["ll_severe"].replace(exposure=LEVELS["ll_severe"].exposure / 4.0),
+}
+EXTRA_LEVEL_NAMES: tuple[str, ...] = tuple(EXTRA_LEVELS)
+_ALL_LEVELS: dict[str, LowLight] = {**LEVELS, **EXTRA_LEVELS}
+LEVEL_DISPLAY: dict[str, str] = {"clean": "Clean", "ll_mild": "LL-Mild", "ll_dark": "LL-Dark", "ll_severe": "LL-Severe",
+                                 "ll_severe_blur": "LL-Severe + blur 7 px", "ll_extreme": "LL-Extreme"}
 _FIELDS = ("exposure", "gamma", "black_floor", "sigma_read", "sigma_shot", "blur_px")
 
 
@@ -161,12 +182,14 @@ def _is_tracer(x) -> bool:
 
 
 def get_level(name: str) -> LowLight:
-    """The named level; ValueError listing the valid names if unknown."""
-    if not isinstance(name, str) or name not in LEVELS:
+    """The named level (one of ``LEVEL_NAMES``, the paper's, or ``EXTRA_LEVEL_NAMES``, this project's stress
+    levels); ValueError listing the valid names if unknown."""
+    if not isinstance(name, str) or name not in _ALL_LEVELS:
         raise ValueError(
-            f"unknown low-light level {name!r}; valid names: {', '.join(LEVEL_NAMES)}"
+            f"unknown low-light level {name!r}; valid names: {', '.join(LEVEL_NAMES)} "
+            f"(beyond the paper's levels: {', '.join(EXTRA_LEVEL_NAMES)})"
         )
-    return LEVELS[name]
+    return _ALL_LEVELS[name]
 
 
 def _as_level(level: str | LowLight) -> LowLight:
@@ -295,7 +318,7 @@ def summary_table(names: Sequence[str] | None = None) -> str:
         s = summary(n)
         snr = "inf dB" if math.isinf(s["snr_db"]) else f"{s['snr_db']:.1f} dB"
         rows.append(
-            f"| {_DISPLAY.get(n, n)} | {s['ev_reduction']:.2f} EV / {_trunc(s['gain_db'], 1):.1f} dB "
+            f"| {LEVEL_DISPLAY.get(n, n)} | {s['ev_reduction']:.2f} EV / {_trunc(s['gain_db'], 1):.1f} dB "
             f"| {snr} | {s['blur_px']:g} px | {s['blur_patch']:.2f} |"
         )
     return "\n".join(rows) + "\n"
@@ -375,7 +398,7 @@ _apply_levels_jit = jax.jit(jax.vmap(_apply_core, in_axes=(None, 0, None)))
 def apply(images, level: str | LowLight, key: jax.Array) -> jax.Array:
     """Degrade ``images`` ``(..., H, W, 3)`` float in [0, 1] -> same shape float32 in [0, 1].
 
-    level: a name from LEVELS or a (single, unstacked) LowLight; key: a
+    level: a level name (:func:`get_level`) or a (single, unstacked) LowLight; key: a
     ``jax.random`` key (one blur angle for the whole call, i.i.d. noise per
     element). Deterministic given the key. Works under jit / vmap: validation
     of values is skipped for traced inputs (shape / dtype are still checked);

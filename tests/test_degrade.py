@@ -106,6 +106,41 @@ def test_summary_clean_and_table():
     assert degrade.summary_table(["ll_dark"]).count("\n") == 3
 
 
+def test_extra_levels_are_severe_with_one_factor_changed():
+    # this project's stress levels: known to get_level / stack_levels / summary, not among the paper's four
+    assert set(degrade.EXTRA_LEVEL_NAMES) == {"ll_severe_blur", "ll_extreme"}
+    assert not set(degrade.EXTRA_LEVEL_NAMES) & set(degrade.LEVEL_NAMES) and degrade.LEVEL_NAMES == ALL
+    sev = _ref_params("ll_severe")
+    blur = {f: float(getattr(degrade.get_level("ll_severe_blur"), f)) for f in sev}
+    ext = {f: float(getattr(degrade.get_level("ll_extreme"), f)) for f in sev}
+    assert blur == {**sev, "blur_px": 7.0}
+    assert ext == pytest.approx({**sev, "exposure": sev["exposure"] / 4.0}, rel=1e-12)
+    s_sev, s_ext = degrade.summary("ll_severe"), degrade.summary("ll_extreme")
+    assert s_ext["ev_reduction"] == pytest.approx(s_sev["ev_reduction"] + 2.0, abs=1e-9)  # two stops darker
+    i18 = ext["exposure"] * 0.18 ** ext["gamma"]
+    sig = ext["sigma_read"] + ext["sigma_shot"] * math.sqrt(i18)
+    assert s_ext["snr_db"] == pytest.approx(20 * math.log10(i18 / sig), abs=1e-9)
+    assert round(s_ext["snr_db"], 1) == -22.1
+    tab = degrade.summary_table(["ll_severe_blur", "ll_extreme"])
+    assert "| LL-Severe + blur 7 px | 4.78 EV / -14.4 dB | -11.9 dB | 7 px | 0.44 |" in tab
+    assert "| LL-Extreme | 6.78 EV / -20.4 dB | -22.1 dB | 3 px | 0.19 |" in tab
+    assert degrade.stack_levels(["clean", "ll_extreme"]).exposure.shape == (2,)
+
+
+def test_extreme_level_floors_mid_gray():
+    # at LL-Extreme 18 % gray attenuates below the 1/255 black floor: the output is the floor plus clipped noise
+    img = np.full((128, 128, 3), 0.18, np.float32)
+    x = np.asarray(degrade.apply(img, "ll_extreme", jax.random.key(5))).astype(np.float64)
+    p = {f: float(getattr(degrade.get_level("ll_extreme"), f)) for f in _ref_params("ll_severe")}
+    assert p["exposure"] * 0.18 ** p["gamma"] < p["black_floor"]
+    mu = p["black_floor"]
+    s = p["sigma_read"] + p["sigma_shot"] * math.sqrt(mu)
+    a = mu / s
+    m1 = mu * stats.norm.cdf(a) + s * stats.norm.pdf(a)
+    assert abs(x.mean() - m1) < 0.02 * m1
+    assert abs((x == 0).mean() - stats.norm.cdf(-a)) < 0.01
+
+
 # ---------------------------------------------------------------- noise / luminance statistics
 
 
@@ -279,7 +314,8 @@ def test_bad_images_raise(images, match):
 def test_bad_levels_raise():
     img = np.zeros((8, 8, 3), np.float32)
     key = jax.random.key(0)
-    with pytest.raises(ValueError, match="valid names: clean, ll_mild, ll_dark, ll_severe"):
+    with pytest.raises(ValueError, match=r"valid names: clean, ll_mild, ll_dark, ll_severe \(beyond the paper's "
+                                         r"levels: ll_severe_blur, ll_extreme\)"):
         degrade.get_level("ll_pitch_black")
     with pytest.raises(ValueError, match="valid names"):
         degrade.apply(img, "dark", key)

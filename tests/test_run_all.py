@@ -215,6 +215,7 @@ def test_named_run_configs_and_validation():
     for kw, msg in bad:
         with pytest.raises(ValueError, match=msg):
             RunConfig(**{**base, **kw})
+    assert RunConfig(**{**base, "levels": ("ll_severe", "ll_severe_blur", "ll_extreme")}).levels[2] == "ll_extreme"
     assert eval_label("eventvla:no_events") == "Ours w/o event"
     assert eval_label("eventvla_ll:no_images") == "Ours + low-light aug. w/o image"
     assert RunConfig(**{**base, "methods": ("eventvla_ll",), "evals": ("eventvla_ll", "eventvla_ll:no_images")}).evals[1] \

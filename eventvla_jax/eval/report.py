@@ -23,7 +23,7 @@ __all__ = ["EPISODE_FIELDS", "cross_run_paired", "LEVEL_DISPLAY", "SUITE_DISPLAY
            "write_report", "plot_levels", "video_strip", "write_gif", "PHASE_DISPLAY", "pool_phases", "phase_note", "phase_table",
            "paired_outcomes", "paired_comparisons", "paired_table"]
 
-LEVEL_DISPLAY = {"clean": "Clean", "ll_mild": "LL-Mild", "ll_dark": "LL-Dark", "ll_severe": "LL-Severe"}
+LEVEL_DISPLAY = degrade.LEVEL_DISPLAY  # level name -> its display name (the paper's four and the stress levels)
 SUITE_DISPLAY = {"spatial": "Spatial", "object": "Object", "goal": "Goal", "long": "Long"}
 
 Counts = Mapping[str, Mapping[str, Mapping[str, tuple]]]

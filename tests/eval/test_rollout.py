@@ -294,6 +294,9 @@ def test_levels_and_keys():
         R.as_levels(degrade.LEVELS["ll_dark"])  # a single, unstacked level
     k = R.episode_keys(0, 2, 3, paired=False)
     assert k.shape == (2, 3, 2) and not np.array_equal(k[0], k[1])
+    ext = R.as_levels(["ll_severe", "ll_extreme", "ll_severe_blur"])  # the stress levels beyond the paper's
+    np.testing.assert_allclose(ext.blur_px, [3.0, 3.0, 7.0])
+    np.testing.assert_allclose(ext.exposure[1] * 4.0, ext.exposure[0], rtol=1e-6)
 
 
 # --------------------------------------------------------------------------- sweeps (reuse the compiled rollout)

@@ -293,6 +293,7 @@ def test_dark_event_camera_sees_the_dimmed_scene(low_light_run, cube_env):
 def test_low_light_config_validation(cube_env):
     with pytest.raises(ValueError, match="low_light must be None or one of"):
         env_lib.EnvConfig(low_light="pitch_black")
+    assert env_lib.EnvConfig(low_light="ll_extreme", low_light_events=True).low_light_on  # a stress level is a level
     with pytest.raises(ValueError, match="low_light_events=True"):
         env_lib.EnvConfig(low_light_events=True)
     with pytest.raises(ValueError, match="low_light_events=True"):
