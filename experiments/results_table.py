@@ -308,15 +308,24 @@ def summary(runs) -> list[str]:
               "experiment's augmentation, so its Ours / RGB only are augmented rows); a method's own augmentation is "
               "in its name.  Card: where the evaluation ran (a run's section says where its stages were trained).", "",
               "## Summary of the runs", "",
-              "| run | " + " | ".join(f"{m} {lv}" for m in methods for lv in ("Clean", "hardest")) + " |",
-              "|---|" + "---|" * (2 * len(methods))]
+              "| run | hardest level | " + " | ".join(f"{m} {lv}" for m in methods for lv in ("Clean", "hardest"))
+              + " |",
+              "|---|---|" + "---|" * (2 * len(methods))]
     for name, doc in runs:
         r = doc["run_config"]
-        cells = [_rate(doc["counts"], m, lv, r["suites"]) if i == 0 or len(r["levels"]) > 1 else "—"
-                 for m in methods for i, lv in enumerate((r["levels"][0], r["levels"][-1]))]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return lines + ["", "Hardest: the run's last level (— where a run evaluated one level only or lacks the method).",
-                    ""]
+        hard = hardest_level(r["levels"])
+        cells = [_rate(doc["counts"], m, lv, r["suites"]) if lv is not None else "—"
+                 for m in methods for lv in ("clean" if "clean" in r["levels"] else None, hard)]
+        lines.append(f"| {name} | {report_lib.LEVEL_DISPLAY.get(hard, hard) if hard else '—'} | "
+                     + " | ".join(cells) + " |")
+    return lines + ["", "Hardest: the run's last level other than Clean (— where a run evaluated Clean only, or lacks "
+                    "the method or Clean).", ""]
+
+
+def hardest_level(levels) -> Optional[str]:
+    """The last of a run's ``levels`` other than 'clean' (its darkest, in the order evaluated), None if it has none."""
+    dark = [lv for lv in levels if lv != "clean"]
+    return dark[-1] if dark else None
 
 
 # issue 17's targets, judged for the paper's recipe (Ours) and for its low-light-augmented deviation

@@ -28,7 +28,7 @@ def test_results_page_holds_every_run_with_intervals(tmp_path):
     text = results_table.build([str(tmp_path / "run_a.json")])
     assert "## run_a" in text and "commit 0123456789" in text and "episodes run to the suite horizon" in text
     assert "60.0 [38.7, 78.1]" in text  # 12/20 with its Wilson interval, in the Table 1/2 layout
-    assert "| run_a | 60 [39, 78] | 50 [30, 70] | 45 [26, 66] | 0 [0, 16] | 55 [34, 74] | 15 [5, 36] |" in text
+    assert "| run_a | LL-Severe | 60 [39, 78] | 50 [30, 70] | 45 [26, 66] | 0 [0, 16] | 55 [34, 74] | 15 [5, 36] |" in text
     # an old record without its experiment config: the knobs it lacks are '—', the losses come from `training`
     assert "| run_a | 10 | — | — | agentview | 0 | — | — | clean | — | all | full | Ours 0.150<br>RGB only 0.190 | cpu |" in text
     assert "No run" in results_table.build([]) and "Stage 3 of every method saw low-light RGB" not in text
@@ -63,12 +63,20 @@ def test_summary_gets_a_column_pair_for_each_control(tmp_path):
     (tmp_path / "b.json").write_text(json.dumps(ctrl))
     text = results_table.build([str(tmp_path / "a.json"), str(tmp_path / "b.json")])
     text = text.split("## Targets")[0]  # the recipe and summary tables (the targets table follows them)
-    head = next(line for line in text.splitlines() if line.startswith("| run | Ours Clean"))
+    head = next(line for line in text.splitlines() if line.startswith("| run | hardest level | Ours Clean"))
     assert head.endswith("| RGB only Clean | RGB only hardest | Blind (no image) Clean | Blind (no image) hardest |")
     row_b = [line for line in text.splitlines() if line.startswith("| b |")][-1]  # the rates (after the recipe)
-    assert row_b.endswith("| — | — | — | — | 20 [8, 42] | — | 10 [3, 30] | — |")
+    assert row_b.startswith("| b | — |") and row_b.endswith("| — | — | — | — | 20 [8, 42] | — | 10 [3, 30] | — |")
     row_a = [line for line in text.splitlines() if line.startswith("| a |")][-1]
-    assert row_a.endswith("| 55 [34, 74] | 15 [5, 36] | — | — |")
+    assert row_a.startswith("| a | LL-Severe |") and row_a.endswith("| 55 [34, 74] | 15 [5, 36] | — | — |")
+    # a run without Clean (stress levels only) shows no Clean rate, and names its hardest level
+    dark = {**DOC, "run_config": {**DOC["run_config"], "levels": ["ll_severe", "ll_extreme"]},
+            "counts": {"RGB only": {"ll_severe": {"object": [3, 20]}, "ll_extreme": {"object": [2, 20]}}}}
+    (tmp_path / "c.json").write_text(json.dumps(dark))
+    text = results_table.build([str(tmp_path / "c.json")], plots=False).split("## Targets")[0]
+    row_c = [line for line in text.splitlines() if line.startswith("| c |")][-1]
+    assert row_c.startswith("| c | LL-Extreme |") and row_c.endswith("| — | 10 [3, 30] |")
+    assert results_table.hardest_level(["clean"]) is None and results_table.hardest_level(["ll_dark", "clean"]) == "ll_dark"
 
 
 def test_what_was_tried_reads_each_knob_from_the_run_and_experiment_configs(tmp_path):
