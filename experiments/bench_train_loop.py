@@ -38,7 +38,7 @@ from eventvla_jax.model.flops import matmul_ceiling, train_flops
 from eventvla_jax.pipeline.overrides import add_set_argument, apply_experiment_overrides
 from eventvla_jax.train import loop as loop_lib
 from eventvla_jax.train.optim import lr_schedule, make_optimizer
-from eventvla_jax.train.stages import _policy_loss
+from eventvla_jax.train.stages import policy_loss
 from eventvla_jax.train.step import init_train_state, make_mesh, make_train_step, shard_batch
 
 VARIANTS = ("bare", "fetch every step", "library loop")
@@ -70,7 +70,7 @@ def measure(a: argparse.Namespace) -> dict:
     pol = a.exp.policy
     tcfg = a.exp.train.replace(batch_size=a.batch, num_steps=a.warmup + a.steps, save_every=10 ** 9, eval_every=0,
                                log_every=10 ** 9, keep=1)
-    loss_fn = _policy_loss(pol, use_events=True, tcfg=tcfg)
+    loss_fn = policy_loss(pol, use_events=True, tcfg=tcfg)
     filt = trainable_filter("train_eventvla")
     mesh = make_mesh()
     batch = shard_batch(jax.jit(synthetic_batch, static_argnums=(0, 2))(pol, jax.random.key(1), a.batch), mesh)

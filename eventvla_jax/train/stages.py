@@ -216,7 +216,7 @@ def _batch_fn(cfg: PolicyConfig, batch_size: int, data=None, seed: int = 0, pool
     return lambda step, key: make(key)
 
 
-def _policy_loss(cfg: PolicyConfig, *, use_events: bool, tcfg: Optional[TrainConfig] = None):
+def policy_loss(cfg: PolicyConfig, *, use_events: bool, tcfg: Optional[TrainConfig] = None):
     """The stage's loss ``(model, batch, step, key)``: the batch augmented with ``tcfg``'s settings
     (:func:`.augment.augment_batch`, keyed by the step key), then Eq. 12 (Eq. 9 alone without events)."""
     loss_cfg = cfg if use_events else cfg.replace(aux="none")
@@ -272,7 +272,7 @@ def pretrain_rgb(exp: ExperimentConfig, run_dir: str | os.PathLike, *, resume: b
     data = None if data_dir is None else open_dataset(exp.policy, data_dir)
     pool, eval_fn, split = _held_out(exp, data, cfg, use_events=False)
     model = _new_model(exp)
-    return train(model, _policy_loss(exp.policy, use_events=False, tcfg=cfg),
+    return train(model, policy_loss(exp.policy, use_events=False, tcfg=cfg),
                  _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed, pool, with_events=False,
                            device=cfg.device_batches), cfg,
                  trainable_filter("pretrain_rgb"), run_dir, resume=resume,
@@ -351,7 +351,7 @@ def train_eventvla(exp: ExperimentConfig, run_dir: str | os.PathLike, pretrain_d
         _check_policy(side2, exp, src2)
         loaded["distill_checkpoint"] = {"dir": src2, "step": side2["step"]}
     pool, eval_fn, split = _held_out(exp, data, cfg, use_events=exp.policy.has_events)
-    return train(model, _policy_loss(exp.policy, use_events=True, tcfg=cfg),
+    return train(model, policy_loss(exp.policy, use_events=True, tcfg=cfg),
                  _batch_fn(exp.policy, cfg.batch_size, data, cfg.seed, pool, with_events=_reads_events(exp.policy),
                            device=cfg.device_batches), cfg,
                  trainable_filter("train_eventvla"), run_dir, resume=resume,

@@ -155,14 +155,14 @@ def _path_dropout_losses(cfg, seed: int, p: float):
     """(loss with events, loss without, stage-3 loss at event_path_dropout=p) of
     :func:`_model_with_live_interface`."""
     from eventvla_jax.train import compute_loss
-    from eventvla_jax.train.stages import _policy_loss
+    from eventvla_jax.train.stages import policy_loss
 
     model = _model_with_live_interface(cfg, seed)
     batch = synthetic_batch(cfg, jax.random.key(1), 4)
     step, key = jnp.int32(200), jax.random.key(2)
     on = float(compute_loss(model, batch, step, cfg, use_events=True)[0])
     off = float(compute_loss(model, batch, step, cfg, use_events=False)[0])
-    got = float(_policy_loss(cfg, use_events=True, tcfg=TrainConfig(event_path_dropout=p))(model, batch, step, key)[0])
+    got = float(policy_loss(cfg, use_events=True, tcfg=TrainConfig(event_path_dropout=p))(model, batch, step, key)[0])
     return on, off, got
 
 
@@ -216,7 +216,7 @@ def test_image_dropout_one_trains_the_event_policy_on_blank_images_with_its_even
     even at event_path_dropout=1 (an image-dropped sample keeps its events); RGB only ignores it."""
     from eventvla_jax.train import compute_loss
     from eventvla_jax.train.augment import drop_images
-    from eventvla_jax.train.stages import _policy_loss
+    from eventvla_jax.train.stages import policy_loss
 
     from flax import nnx
 
@@ -231,12 +231,12 @@ def test_image_dropout_one_trains_the_event_policy_on_blank_images_with_its_even
     want_off = float(compute_loss(model, blank, step, cfg, use_events=False)[0])
     assert abs(want - want_off) > 1e-4 and abs(want - float(compute_loss(model, batch, step, cfg)[0])) > 1e-4
     for tc in (TrainConfig(image_dropout=1.0), TrainConfig(image_dropout=1.0, event_path_dropout=1.0)):
-        got = float(_policy_loss(cfg, use_events=True, tcfg=tc)(model, batch, step, key)[0])
+        got = float(policy_loss(cfg, use_events=True, tcfg=tc)(model, batch, step, key)[0])
         np.testing.assert_allclose(got, want, rtol=1e-5)
     rgb = cfg.replace(fusion="none", aux="none")
     m2 = EventVLAPolicy(rgb, rngs=nnx.Rngs(0))
     plain = float(compute_loss(m2, batch, step, rgb, use_events=True)[0])
-    got = float(_policy_loss(rgb, use_events=True, tcfg=TrainConfig(image_dropout=1.0))(m2, batch, step, key)[0])
+    got = float(policy_loss(rgb, use_events=True, tcfg=TrainConfig(image_dropout=1.0))(m2, batch, step, key)[0])
     np.testing.assert_allclose(got, plain, rtol=1e-5)
 
 
@@ -258,7 +258,7 @@ def test_clean_only_path_dropout_keeps_the_events_of_every_dark_sample():
     """At low_light_prob=1 every sample is dark: with event_path_dropout=1 the stage-3 loss is the events-off loss
     of the darkened batch, but with event_path_dropout_clean_only it is the events-on one (no sample dropped)."""
     from eventvla_jax.train import compute_loss
-    from eventvla_jax.train.stages import _policy_loss
+    from eventvla_jax.train.stages import policy_loss
 
     cfg = get_config("tiny")
     model = _model_with_live_interface(cfg, 6)
@@ -270,7 +270,7 @@ def test_clean_only_path_dropout_keeps_the_events_of_every_dark_sample():
     assert abs(on - off) > 1e-4
     for clean_only, want in ((False, off), (True, on)):
         tc = TrainConfig(low_light_prob=1.0, event_path_dropout=1.0, event_path_dropout_clean_only=clean_only)
-        got = float(_policy_loss(cfg, use_events=True, tcfg=tc)(model, batch, step, key)[0])
+        got = float(policy_loss(cfg, use_events=True, tcfg=tc)(model, batch, step, key)[0])
         np.testing.assert_allclose(got, want, rtol=1e-5)
 
 

@@ -298,7 +298,7 @@ def test_stage1_loss_is_the_same_without_the_event_fields(tmp_path):
     """Stage 1 reads its demo batches without the event history and future-PREI target (a sixth of the bytes):
     its loss, augmentation included, is the same as on the full batch."""
     from eventvla_jax.model import EventVLAPolicy
-    from eventvla_jax.train.stages import _policy_loss, open_dataset
+    from eventvla_jax.train.stages import policy_loss, open_dataset
 
     exp = configs.get("tiny")
     tcfg = exp.pretrain.replace(shift_px=2, low_light_prob=0.5)
@@ -306,7 +306,7 @@ def test_stage1_loss_is_the_same_without_the_event_fields(tmp_path):
     _tiny_dataset(data, exp.policy.image_size)
     ds = open_dataset(exp.policy, data)
     model = EventVLAPolicy(exp.policy, rngs=nnx.Rngs(0))
-    loss_fn = _policy_loss(exp.policy, use_events=False, tcfg=tcfg)
+    loss_fn = policy_loss(exp.policy, use_events=False, tcfg=tcfg)
     idx, key = np.arange(6), jax.random.PRNGKey(3)
     a, _ = loss_fn(model, ds.get(idx), 0, key)
     b, _ = loss_fn(model, ds.get(idx, with_events=False), 0, key)
@@ -317,7 +317,7 @@ def test_rgb_only_stage3_loss_is_the_same_without_the_event_fields(tmp_path):
     """Stage 3 of RGB only (fusion none, no event head) reads its batches without the event history and the
     future-PREI target: its loss, augmentation and event dropout included, is the same as on the full batch."""
     from eventvla_jax.model import EventVLAPolicy
-    from eventvla_jax.train.stages import _policy_loss, _reads_events, open_dataset
+    from eventvla_jax.train.stages import policy_loss, _reads_events, open_dataset
 
     exp = configs.get("tiny")
     pol = exp.policy.replace(fusion="none", aux="none")
@@ -328,7 +328,7 @@ def test_rgb_only_stage3_loss_is_the_same_without_the_event_fields(tmp_path):
     _tiny_dataset(data, pol.image_size)
     ds = open_dataset(pol, data)
     model = EventVLAPolicy(pol, rngs=nnx.Rngs(0))
-    loss_fn = _policy_loss(pol, use_events=True, tcfg=tcfg)
+    loss_fn = policy_loss(pol, use_events=True, tcfg=tcfg)
     idx, key = np.arange(6), jax.random.PRNGKey(4)
     a, _ = loss_fn(model, ds.get(idx), 0, key)
     b, _ = loss_fn(model, ds.get(idx, with_events=False), 0, key)
