@@ -339,6 +339,9 @@ def _long() -> tuple:
                 (("pick", a), ("place", a, "basket/inside", (0.055, 0.0)), ("pick", b),
                  ("place", b, "basket/inside", (-0.055, 0.0))), ())
 
+    # bowl_in_bottom_drawer_close: the bowl stands at y 0.10, not 0.15: shifted towards the cabinet (y >~ 0.19) the
+    # expert's grasp missed it beside the open bottom drawer (4 of 50 shifted episodes; the goal suite's top-drawer
+    # task had the same fault)
     specs = [
         both_in_basket(AS, TS, (Pose(BK, -0.02, 0.3, jitter=0.01, yaw_jitter=0.0), Pose(AS, -0.15, -0.05),
                                 Pose(TS, 0.0, -0.12), Pose(CC, -0.2, 0.12))),
@@ -348,7 +351,7 @@ def _long() -> tuple:
          (Pose(MK, -0.05, 0.15), Pose(B, -0.2, -0.15)), (P.TurnedOn(), P.On(MK, "flat_stove/burner")), (MK,),
          (("turn_on", "flat_stove/knob"), ("pick", MK), ("place", MK, "flat_stove/burner")), ()),
         ("bowl_in_bottom_drawer_close", "put the black bowl in the bottom drawer of the cabinet and close it",
-         (Pose(B, -0.1, 0.15), Pose(PL, -0.15, -0.15)), (P.In(B, f"{bottom}/inside"), P.Closed(bottom)), (B,),
+         (Pose(B, -0.1, 0.10), Pose(PL, -0.15, -0.15)), (P.In(B, f"{bottom}/inside"), P.Closed(bottom)), (B,),
          (("pick", B), ("place", B, f"{bottom}/inside"), ("close", bottom)), ((bottom, -0.18),)),
         ("white_mug_plate_yellow_mug_tray",
          "put the white mug on the plate and put the yellow and white mug on the tray",
