@@ -70,6 +70,7 @@ __all__ = [
     "LEVEL_NAMES",
     "EXTRA_LEVELS",
     "EXTRA_LEVEL_NAMES",
+    "ALL_LEVEL_NAMES",
     "LEVEL_DISPLAY",
     "KERNEL_TAPS",
     "MAX_BLUR_PX",
@@ -162,6 +163,7 @@ EXTRA_LEVELS: dict[str, LowLight] = {
 }
 EXTRA_LEVEL_NAMES: tuple[str, ...] = tuple(EXTRA_LEVELS)
 _ALL_LEVELS: dict[str, LowLight] = {**LEVELS, **EXTRA_LEVELS}
+ALL_LEVEL_NAMES: tuple[str, ...] = tuple(_ALL_LEVELS)  # every name get_level knows: the paper's, then the stress levels
 LEVEL_DISPLAY: dict[str, str] = {"clean": "Clean", "ll_mild": "LL-Mild", "ll_dark": "LL-Dark", "ll_severe": "LL-Severe",
                                  "ll_severe_blur": "LL-Severe + blur 7 px", "ll_extreme": "LL-Extreme"}
 _FIELDS = ("exposure", "gamma", "black_floor", "sigma_read", "sigma_shot", "blur_px")

@@ -110,6 +110,7 @@ def test_extra_levels_are_severe_with_one_factor_changed():
     # this project's stress levels: known to get_level / stack_levels / summary, not among the paper's four
     assert set(degrade.EXTRA_LEVEL_NAMES) == {"ll_severe_blur", "ll_extreme"}
     assert not set(degrade.EXTRA_LEVEL_NAMES) & set(degrade.LEVEL_NAMES) and degrade.LEVEL_NAMES == ALL
+    assert degrade.ALL_LEVEL_NAMES == ALL + ("ll_severe_blur", "ll_extreme")
     sev = _ref_params("ll_severe")
     blur = {f: float(getattr(degrade.get_level("ll_severe_blur"), f)) for f in sev}
     ext = {f: float(getattr(degrade.get_level("ll_extreme"), f)) for f in sev}

@@ -123,9 +123,8 @@ class EnvConfig:
         v = self.layout_shift
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v <= MAX_LAYOUT_SHIFT):
             raise ValueError(f"EnvConfig.layout_shift must be a number of metres in [0, {MAX_LAYOUT_SHIFT}], got {v!r}")
-        known = degrade.LEVEL_NAMES + degrade.EXTRA_LEVEL_NAMES
-        if self.low_light is not None and self.low_light not in known:
-            raise ValueError(f"low_light must be None or one of {list(known)}, got {self.low_light!r}")
+        if self.low_light is not None and self.low_light not in degrade.ALL_LEVEL_NAMES:
+            raise ValueError(f"low_light must be None or one of {list(degrade.ALL_LEVEL_NAMES)}, got {self.low_light!r}")
         if not isinstance(self.low_light_events, bool):
             raise ValueError(f"low_light_events must be a bool, got {self.low_light_events!r}")
         if self.low_light_events and not self.low_light_on:
