@@ -31,6 +31,7 @@ from typing import Optional
 from eventvla_jax.eval import report as report_lib
 from eventvla_jax.eval.stats import Z95, pool, wilson
 from eventvla_jax.pipeline.jsonio import write_json_atomic
+from eventvla_jax.pipeline.provenance import code_tag
 from eventvla_jax.pipeline.runs import METHODS
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -154,7 +155,7 @@ def section(name: str, doc: dict, loss_plot: Optional[str] = None, success_plot:
     success-vs-level PNGs (none if None)."""
     r = doc["run_config"]
     git = doc.get("git") or {}
-    commit = (git.get("commit") or "?")[:10] + (" (uncommitted changes)" if git.get("dirty") else "")
+    commit = code_tag(git) if git.get("commit") else "?"
     lines = [f"## {name}", "", f"`{doc.get('command', 'experiments/run_all.py --config ' + r['name'])}`", "",
              f"Card: {doc.get('device', '?')} ({doc.get('platform', '?')})"
              + (f", latency timed on {doc['latency_device']}"

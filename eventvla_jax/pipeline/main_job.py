@@ -73,6 +73,7 @@ from eventvla_jax.pipeline.engine import (DONE, START, Stage, StageJob, check_ou
                                           read_record)
 from eventvla_jax.pipeline.jsonio import write_json_atomic
 from eventvla_jax.pipeline.paths import ROOT
+from eventvla_jax.pipeline.provenance import code_tag as _tag, source_digest
 
 EVAL_UNITS = "units"  # eval.units.UNIT_DIR (not imported here: the planner stays free of jax)
 from eventvla_jax.pipeline.runs import METHODS, RunConfig, eval_label, no_images, split_eval
@@ -684,10 +685,6 @@ def paired_plan(labels: list, levels: list) -> list[tuple]:
     return out
 
 
-def _tag(code: Optional[dict]) -> str:
-    return "?" if not code else code["commit"][:10] + (" (uncommitted changes)" if code.get("dirty") else "")
-
-
 def _code_lines(stage_code: dict, report_code: Optional[dict]) -> list[str]:
     """The report's line on the code its numbers come from: one commit, or which stage ran at which."""
     if report_code is None and not any(stage_code.values()):
@@ -703,7 +700,9 @@ def _code_lines(stage_code: dict, report_code: Optional[dict]) -> list[str]:
 
 
 def _git_commit() -> Optional[dict]:
-    """``{"commit", "dirty"}`` of the checkout this script runs from (None outside a git checkout)."""
+    """``{"commit", "dirty", "source"}`` of the checkout this script runs from (None outside a git checkout):
+    ``source`` is the source digest of the files on disk (:mod:`.provenance`), which names the code where
+    ``dirty`` says HEAD does not."""
     import subprocess
 
     try:
@@ -713,7 +712,7 @@ def _git_commit() -> Optional[dict]:
                                     capture_output=True, text=True, timeout=10).stdout.strip())
     except (OSError, subprocess.SubprocessError):
         return None
-    return {"commit": commit, "dirty": dirty} if commit else None
+    return {"commit": commit, "dirty": dirty, "source": source_digest(ROOT)} if commit else None
 
 
 def _camera_lines(src: Optional[dict]) -> list[str]:
