@@ -52,7 +52,7 @@ def _disk_files(root: str):
             for name in filenames:
                 full = os.path.join(dirpath, name)
                 rel = os.path.relpath(full, root).replace(os.sep, "/")
-                if is_source(rel) and os.path.isfile(full):
+                if is_source(rel) and os.path.isfile(full) and not os.path.islink(full):  # as commit_digest
                     with open(full, "rb") as f:
                         yield rel, f.read()
     for rel in SOURCE_FILES:
