@@ -95,29 +95,24 @@ def main(argv=None) -> int:
     from eventvla_jax.eval import rollout as R
     from eventvla_jax.eval import sweep
     from eventvla_jax.model.language import WordTokenizer
-    from eventvla_jax.sim import suite_scene
-    from eventvla_jax.sim.env import PHASES, EnvConfig, failure_phase
+    from eventvla_jax.eval.cross import checkpoint_dir, policy_env_config
+    from eventvla_jax.sim import catalogue, suite_scene
+    from eventvla_jax.sim.env import PHASES, failure_phase
 
-    ckpt = os.path.join(a.policy, "checkpoints") if os.path.isdir(os.path.join(a.policy, "checkpoints")) else a.policy
-    model, side = R.load_policy(ckpt)  # missing / unreadable -> CheckpointError naming it
-    pc = model.cfg
-    ecfg = EnvConfig(image_size=pc.image_size, history=pc.history_len, render_wrist=pc.use_wrist,
-                     events=pc.has_events, layout_shift=a.layout_shift, event_camera=pc.event_camera,
-                     collisions=a.collisions)
-    group = suite_scene.scene_groups(a.suite, [a.task])[0]
+    model, side = R.load_policy(checkpoint_dir(a.policy))  # missing / unreadable -> CheckpointError naming it
+    ecfg = policy_env_config(model.cfg, events=model.cfg.has_events, layout_shift=a.layout_shift,
+                             collisions=a.collisions)
+    group = suite_scene.scene_groups(a.suite, [a.task])[0]  # None: the suite's shared scene
     env = R.suite_env(a.suite, ecfg, tasks=group)
     env_names = [t.name for t in env.tasks]
     ti = env_names.index(a.task)
-    tok_json = (side.get("meta") or {}).get("tokenizer")
+    tok_json = (side.get("meta") or {}).get("tokenizer")  # else eval_cross's default: the suite's instructions
     tok = (WordTokenizer.from_json(tok_json) if tok_json
-           else WordTokenizer.from_instructions(sorted({t.instruction for t in env.tasks})))
+           else WordTokenizer.from_instructions(sorted({t.instruction for t in catalogue.get_suite(a.suite)})))
     ro = R.make_rollout(env, model, R.RolloutConfig(wait_steps=a.wait_steps, record_actions=True, video_every=1),
                         tokenizer=tok)
-    n = max(a.trials) + 1
-    if group is None:
-        _, keys = sweep.trial_keys(a.seed, [ti], n)
-    else:
-        _, keys = sweep.sweep_episodes(a.seed, [ti], n, key_ids=list(group), num_tasks=len(env_names))
+    _, keys = sweep.sweep_episodes(a.seed, [ti], max(a.trials) + 1, key_ids=None if group is None else list(group),
+                                   num_tasks=len(env_names))
     levels = R.as_levels(a.levels)
     params = nnx.state(model)
     has_probe = bool(np.asarray(env.has_probe)[ti])

@@ -155,9 +155,19 @@ def load_event_source(spec: Union[str, EventSourceSpec], policies: Sequence[tupl
     return {"run_dir": run_dir, "step": int(side["step"]), "config": scfg, "kinds": kinds, "sources": sources}
 
 
-def _ckpt_dir(path: str) -> str:
+def checkpoint_dir(path: str) -> str:
+    """A trained stage folder's ``checkpoints/`` (or ``path`` itself when it is one)."""
     sub = os.path.join(path, "checkpoints")
     return sub if os.path.isdir(sub) else path
+
+
+def policy_env_config(pc, *, events: bool, event_fps: float = EnvConfig.event_fps, layout_shift: float = 0.0,
+                      event_frames: str = "render", collisions: str = "coarse") -> EnvConfig:
+    """The env a policy of config ``pc`` is evaluated in: its image size, history, wrist view and event camera;
+    ``events``: whether the env runs its DVS (the policy reads the env's events)."""
+    return EnvConfig(image_size=pc.image_size, history=pc.history_len, render_wrist=pc.use_wrist,
+                     events=bool(events), event_fps=event_fps, layout_shift=float(layout_shift),
+                     event_camera=pc.event_camera, event_frames=event_frames, collisions=collisions)
 
 
 def _slug(s: str) -> str:
@@ -242,8 +252,8 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
     policies = {}
     for m in methods:
         # missing / unreadable -> CheckpointError; another config than m.expect -> ValueError
-        model, side = rollout.load_policy(_ckpt_dir(m.path), expect=m.expect)
-        policies[m.name] = (model, side, m.use_events, _ckpt_dir(m.path))
+        model, side = rollout.load_policy(checkpoint_dir(m.path), expect=m.expect)
+        policies[m.name] = (model, side, m.use_events, checkpoint_dir(m.path))
         if not m.use_images and (model.cfg.blind or not (m.use_events and model.cfg.has_events)):
             raise ValueError(f"method {m.name!r}: use_images=False needs a policy that sees images and acts on its "
                              f"events (blind={model.cfg.blind}, events {'on' if m.use_events else 'off'}, "
@@ -255,10 +265,8 @@ def evaluate(methods: Sequence[MethodSpec], *, out_dir: Union[str, os.PathLike],
 
     def env_cfg(model, use_events, kind=None):
         pc = model.cfg  # a learned event camera runs in the rollout: the env needs no DVS then
-        return EnvConfig(image_size=pc.image_size, history=pc.history_len, render_wrist=pc.use_wrist,
-                         events=bool(use_events and pc.has_events and kind is None), event_fps=event_fps,
-                         layout_shift=float(layout_shift), event_camera=pc.event_camera,
-                         event_frames=event_frames, collisions=collisions)
+        return policy_env_config(pc, events=use_events and pc.has_events and kind is None, event_fps=event_fps,
+                                 layout_shift=layout_shift, event_frames=event_frames, collisions=collisions)
 
     groups = {}  # suite -> [(task group (suite indices) or None: the shared scene), ...]
     for suite in suites:

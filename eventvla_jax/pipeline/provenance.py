@@ -57,7 +57,7 @@ def _disk_files(root: str):
                         yield rel, f.read()
     for rel in SOURCE_FILES:
         full = os.path.join(root, rel)
-        if os.path.isfile(full):
+        if os.path.isfile(full) and not os.path.islink(full):
             with open(full, "rb") as f:
                 yield rel, f.read()
 
